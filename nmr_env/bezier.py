@@ -1,0 +1,179 @@
+"""The road-surface manifold: tensor-product Bézier patches over the ego region.
+
+One home for the geometry that the labeller and the agent share. A patch has ``E × F`` control
+points ``P[i, j] ∈ R³`` in the ego frame; ``u ∈ [0, 1]`` and the ``E`` points run across (ego Y,
+from ``Y_MIN`` at ``u = 0`` to ``Y_MAX`` at ``u = 1``), ``v ∈ [0, 1]`` and the ``F`` points along
+(ego X, from ``X_MIN`` to ``X_MAX``)::
+
+    S(u, v) = Σ_i Σ_j B_i^{E-1}(u) B_j^{F-1}(v) P[i, j]
+
+The labels' nets have x, y on a regular grid, so ``S_x = X_MIN + v (X_MAX - X_MIN)`` and
+``S_y = Y_MIN + u (Y_MAX - Y_MIN)`` exactly (Bernstein polynomials reproduce linear functions)
+and only z is fitted. Arc-length coordinates are measured from the ego's parameters
+``(u_ego, v_ego)`` (the ego frame's origin): ``s_v(u, v) = ∫_{v_ego}^{v} |∂S/∂v(u, w)| dw`` along
+an iso-u line and ``s_u(u, v) = ∫_{u_ego}^{u} |∂S/∂u(w, v)| dw`` along an iso-v line, signed.
+
+Every function accepts numpy arrays or torch tensors (and returns the same kind).
+"""
+
+from __future__ import annotations
+
+from math import comb
+from typing import Any
+
+import numpy as np
+
+# The ego region (DESIGN.md): X ∈ [−8, 40] m, Y ∈ [−24, 24] m, 0.5 m cells.
+X_MIN, X_MAX = -8.0, 40.0
+Y_MIN, Y_MAX = -24.0, 24.0
+CELL = 0.5
+GRID_X = int(round((X_MAX - X_MIN) / CELL))  # 96 cells along X
+GRID_Y = int(round((Y_MAX - Y_MIN) / CELL))  # 96 cells across
+NET_E, NET_F = 5, 7  # control points across (u) and along (v)
+U_EGO = (0.0 - Y_MIN) / (Y_MAX - Y_MIN)
+V_EGO = (0.0 - X_MIN) / (X_MAX - X_MIN)
+QUADRATURE_NODES = 16  # Gauss-Legendre nodes per arc-length integral
+
+
+def _is_torch(a: Any) -> bool:
+    return type(a).__module__.startswith("torch")
+
+
+def _like(a: Any, values: np.ndarray) -> Any:
+    """``values`` as the same array type, dtype and device as ``a``."""
+    if _is_torch(a):
+        import torch
+
+        return torch.as_tensor(values, dtype=a.dtype, device=a.device)
+    return np.asarray(values, dtype=np.asarray(a).dtype if np.asarray(a).dtype.kind == "f" else float)
+
+
+def _einsum(eq: str, *ops: Any) -> Any:
+    if _is_torch(ops[0]):
+        import torch
+
+        return torch.einsum(eq, *ops)
+    return np.einsum(eq, *ops)
+
+
+def _stack(xs: list, axis: int) -> Any:
+    if _is_torch(xs[0]):
+        import torch
+
+        return torch.stack(xs, dim=axis)
+    return np.stack(xs, axis=axis)
+
+
+def bernstein(n: int, t: Any) -> Any:
+    """Bernstein basis of degree ``n`` at ``t``: shape ``(..., n + 1)``."""
+    k = _like(t, np.arange(n + 1, dtype=float))
+    c = _like(t, np.array([comb(n, i) for i in range(n + 1)], dtype=float))
+    t = t[..., None]
+    return c * t**k * (1 - t) ** (n - k)
+
+
+def bernstein_derivative(n: int, t: Any) -> Any:
+    """``d/dt`` of the Bernstein basis of degree ``n``: shape ``(..., n + 1)``."""
+    low = bernstein(n - 1, t)  # (..., n)
+    zero = low[..., :1] * 0
+    if _is_torch(t):
+        import torch
+
+        pad_left, pad_right = torch.cat([zero, low], -1), torch.cat([low, zero], -1)
+    else:
+        pad_left, pad_right = np.concatenate([zero, low], -1), np.concatenate([low, zero], -1)
+    return n * (pad_left - pad_right)
+
+
+def evaluate(ctrl: Any, u: Any, v: Any) -> Any:
+    """Surface points ``S(u, v)``: ctrl ``(..., E, F, 3)``, u, v ``(..., N)`` → ``(..., N, 3)``."""
+    e, f = ctrl.shape[-3], ctrl.shape[-2]
+    return _einsum("...ni,...nj,...ijc->...nc", bernstein(e - 1, u), bernstein(f - 1, v), ctrl)
+
+
+def partials(ctrl: Any, u: Any, v: Any) -> tuple[Any, Any]:
+    """``(∂S/∂u, ∂S/∂v)`` at ``(u, v)``, each ``(..., N, 3)``."""
+    e, f = ctrl.shape[-3], ctrl.shape[-2]
+    bu, bv = bernstein(e - 1, u), bernstein(f - 1, v)
+    du, dv = bernstein_derivative(e - 1, u), bernstein_derivative(f - 1, v)
+    su = _einsum("...ni,...nj,...ijc->...nc", du, bv, ctrl)
+    sv = _einsum("...ni,...nj,...ijc->...nc", bu, dv, ctrl)
+    return su, sv
+
+
+def xy_to_uv(x: Any, y: Any) -> tuple[Any, Any]:
+    """Patch parameters of ego-frame plan coordinates [m] on a regular net (linear map)."""
+    return (y - Y_MIN) / (Y_MAX - Y_MIN), (x - X_MIN) / (X_MAX - X_MIN)
+
+
+def regular_net_xy(e: int = NET_E, f: int = NET_F) -> np.ndarray:
+    """``(E, F, 2)`` x, y [m] of a regular control net over the ego region."""
+    y = np.linspace(Y_MIN, Y_MAX, e)
+    x = np.linspace(X_MIN, X_MAX, f)
+    gy, gx = np.meshgrid(y, x, indexing="ij")
+    return np.stack([gx, gy], axis=-1)
+
+
+class SurfaceFitter:
+    """Least-squares fit of a regular-net patch's z to heights sampled at fixed points.
+
+    Args:
+        x: ``(N,)`` ego X of the samples [m].
+        y: ``(N,)`` ego Y of the samples [m].
+        e, f: net size.
+    """
+
+    def __init__(self, x: np.ndarray, y: np.ndarray, e: int = NET_E, f: int = NET_F) -> None:
+        u, v = xy_to_uv(np.asarray(x, float), np.asarray(y, float))
+        basis = np.einsum("ni,nj->nij", bernstein(e - 1, u), bernstein(f - 1, v)).reshape(len(u), -1)
+        self._pinv = np.linalg.pinv(basis)  # (E·F, N)
+        self._xy = regular_net_xy(e, f)
+        self.shape = (e, f)
+
+    def fit(self, z: np.ndarray) -> np.ndarray:
+        """Control points ``(E, F, 3)`` [m] whose surface best fits heights ``z`` ``(N,)`` [m]."""
+        cz = (self._pinv @ np.asarray(z, float)).reshape(self.shape)
+        return np.concatenate([self._xy, cz[..., None]], axis=-1)
+
+
+def arc_lengths(
+    ctrl: Any, u: Any, v: Any, u0: float = U_EGO, v0: float = V_EGO, nodes: int = QUADRATURE_NODES
+) -> tuple[Any, Any]:
+    """Signed arc-length coordinates ``(s_u, s_v)`` [m] of ``(u, v)`` ``(..., N)`` on a patch.
+
+    ``s_v`` integrates ``|∂S/∂v|`` from ``v0`` to ``v`` along the iso-u line through the point,
+    ``s_u`` integrates ``|∂S/∂u|`` from ``u0`` to ``u`` along the iso-v line (Gauss-Legendre).
+    """
+    xi, w = np.polynomial.legendre.leggauss(nodes)
+    xi, w = _like(u, xi), _like(u, w)
+    half = (xi + 1) / 2  # (Q,)
+    # Quadrature points along v for each query: (..., N, Q).
+    vq = v0 + (v[..., None] - v0) * half
+    uq = u[..., None] + 0 * half
+    _, sv = partials(ctrl, uq.reshape(*uq.shape[:-2], -1), vq.reshape(*vq.shape[:-2], -1))
+    speed_v = _norm(sv).reshape(vq.shape)
+    s_v = (v - v0) / 2 * (speed_v * w).sum(-1)
+    uq = u0 + (u[..., None] - u0) * half
+    vq = v[..., None] + 0 * half
+    su, _ = partials(ctrl, uq.reshape(*uq.shape[:-2], -1), vq.reshape(*vq.shape[:-2], -1))
+    speed_u = _norm(su).reshape(uq.shape)
+    s_u = (u - u0) / 2 * (speed_u * w).sum(-1)
+    return s_u, s_v
+
+
+def _norm(a: Any) -> Any:
+    return (a**2).sum(-1) ** 0.5
+
+
+def cell_centres() -> tuple[np.ndarray, np.ndarray]:
+    """Ego X and Y [m] of the ``(GRID_X, GRID_Y)`` cell centres (index ``[ix, iy]``)."""
+    x = X_MIN + CELL * (np.arange(GRID_X) + 0.5)
+    y = Y_MIN + CELL * (np.arange(GRID_Y) + 0.5)
+    gx, gy = np.meshgrid(x, y, indexing="ij")
+    return gx, gy
+
+
+__all__ = [
+    "arc_lengths", "bernstein", "bernstein_derivative", "cell_centres", "evaluate", "partials",
+    "regular_net_xy", "SurfaceFitter", "xy_to_uv", "_stack",
+]

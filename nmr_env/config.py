@@ -1,0 +1,96 @@
+"""Environment configuration: one frozen dataclass, validated, built from ``gym.make`` kwargs."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nmr_env.dynamics import VehicleParams
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Options of the NMR environments (every field is a ``gym.make`` keyword).
+
+    Attributes:
+        max_grade: bound of the terrain gradient, hence of every lane's grade [m/m].
+        flat: zero terrain height (same layout as the graded town of the same seed).
+        town_seed: fix the town; ``None`` draws one per reset from the episode's seed.
+        town_pool: with ``town_seed=None``, towns are drawn from ``range(town_pool)``.
+        grid: junctions per side of the town.
+        lanes_per_direction: lanes each way on every road.
+        route_length: length of the ego's route [m].
+        target_spacing: distance between sparse route targets [m].
+        traffic_density: background vehicles per kilometre of lane [1/km].
+        num_walkers: pedestrians on the sidewalks.
+        num_jaywalkers: pedestrians that cross mid-block, preferably just past crests.
+        cameras: number of surround cameras; ``None`` disables images (state-only).
+        camera_width: image width [px].
+        camera_height: image height [px].
+        camera_fov_deg: horizontal field of view [deg].
+        policy_dt: duration of one ``step`` [s].
+        physics_substeps: ego integration steps per ``step``.
+        vehicle: physical parameters of the ego.
+    """
+
+    max_grade: float = 0.12
+    flat: bool = False
+    town_seed: int | None = None
+    town_pool: int = 1000
+    grid: tuple[int, int] = (3, 3)
+    lanes_per_direction: int = 2
+    route_length: float = 300.0
+    target_spacing: float = 30.0
+    traffic_density: float = 4.0
+    num_walkers: int = 10
+    num_jaywalkers: int = 3
+    cameras: int | None = 4
+    camera_width: int = 128
+    camera_height: int = 96
+    camera_fov_deg: float = 100.0
+    policy_dt: float = 0.1
+    physics_substeps: int = 5
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+
+    def __post_init__(self) -> None:
+        checks = {
+            "max_grade": self.max_grade >= 0 and np.isfinite(self.max_grade),
+            "town_pool": self.town_pool >= 1,
+            "route_length": 20.0 <= self.route_length <= 5000.0,
+            "target_spacing": 5.0 <= self.target_spacing,
+            "traffic_density": self.traffic_density >= 0 and np.isfinite(self.traffic_density),
+            "num_walkers": self.num_walkers >= 0,
+            "num_jaywalkers": self.num_jaywalkers >= 0,
+            "camera_width": self.camera_width >= 8,
+            "camera_height": self.camera_height >= 8,
+            "camera_fov_deg": 10.0 <= self.camera_fov_deg <= 170.0,
+            "policy_dt": 0.0 < self.policy_dt <= 1.0,
+            "physics_substeps": self.physics_substeps >= 1,
+            "lanes_per_direction": self.lanes_per_direction >= 1,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ValueError(f"invalid value for {name!r}: {getattr(self, name)!r}")
+        if self.cameras is not None and self.cameras < 1:
+            raise ValueError(
+                f"invalid value for 'cameras': {self.cameras!r}; use cameras=None to turn "
+                "images off, or at least one camera"
+            )
+
+    @classmethod
+    def from_kwargs(cls, **kwargs) -> EnvConfig:
+        """Build from keyword options; an unknown option raises naming it."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(kwargs) - names)
+        if unknown:
+            raise ValueError(f"unknown option(s) {unknown} for the NMR env; valid: {sorted(names)}")
+        if "grid" in kwargs:
+            kwargs["grid"] = tuple(kwargs["grid"])
+        return cls(**kwargs)
+
+    @property
+    def effective_max_grade(self) -> float:
+        """The terrain's gradient bound (0 for a flat town) [m/m]."""
+        return 0.0 if self.flat else self.max_grade

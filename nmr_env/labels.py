@@ -1,0 +1,106 @@
+"""Ground-truth labels of a frame, built from privileged snapshots (DESIGN.md).
+
+Given the snapshot of a frame and those of the ``H_Z = 4`` label times after it (0.5 s apart),
+:class:`Labeller` produces, in the frame's ego frame:
+
+* ``surface_ctrl`` ``(5, 7, 3)``: the least-squares Bézier patch of the road surface;
+* ``height`` ``(96, 96)``: ego-frame Z of the terrain at each cell centre;
+* ``semantics`` ``(5, 96, 96)`` uint8: class of the surface point at each cell at t = 0..4;
+* ``waypoints`` ``(4, 3)``: the ego's positions at t = 1..4.
+
+Cells are indexed ``[ix, iy]`` with ego X = −8 + 0.5 (ix + ½), Y = −24 + 0.5 (iy + ½). The surface
+point of a cell is where the line through ``(X, Y)`` along the ego Z axis meets the terrain.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nmr_env import bezier
+from nmr_env.snapshot import ActorSnapshot, WorldSnapshot
+from nmr_env.town import GROUND_ROAD
+
+#: Semantic classes (index = label value).
+CLASSES = ("none", "road", "obstacle", "red_light", "green_light")
+NONE, ROAD, OBSTACLE, RED_LIGHT, GREEN_LIGHT = range(5)
+H_Z = 4  # future label times
+LABEL_DT = 0.5  # [s] between label times
+NEWTON_ITERATIONS = 4
+
+
+class Labeller:
+    """Labels frames; holds the precomputed cell grid and the Bézier fitter."""
+
+    def __init__(self) -> None:
+        self.cell_x, self.cell_y = bezier.cell_centres()  # (96, 96) each
+        self.fitter = bezier.SurfaceFitter(self.cell_x.ravel(), self.cell_y.ravel())
+
+    def surface_points(self, snap: WorldSnapshot) -> tuple[np.ndarray, np.ndarray]:
+        """World plan positions ``(96, 96, 2)`` [m] and ego Z ``(96, 96)`` [m] of the cells."""
+        return surface_under(snap, self.cell_x, self.cell_y)
+
+    def label(self, snap: WorldSnapshot, future: list[WorldSnapshot]) -> dict[str, np.ndarray]:
+        """Labels of the frame ``snap``, given the snapshots at t = 1..H_Z (``future``)."""
+        if len(future) != H_Z:
+            raise ValueError(f"future must hold {H_Z} snapshots, got {len(future)}")
+        xy, z = self.surface_points(snap)
+        ctrl = self.fitter.fit(z.ravel())
+        sem = np.empty((H_Z + 1, *z.shape), np.uint8)
+        town = snap.town
+        ground = np.where(town.raster.ground_at(xy) == GROUND_ROAD, ROAD, NONE).astype(np.uint8)
+        zone = town.raster.stop_zone_at(xy)
+        for t, s in enumerate([snap, *future]):
+            sem[t] = ground
+            if zone.any():
+                red = np.array([li.state != "green" for li in s.lights])
+                inside = zone > 0
+                sem[t][inside] = np.where(red[zone[inside] - 1], RED_LIGHT, GREEN_LIGHT)
+            sem[t][obstacle_mask(xy, s.actors)] = OBSTACLE
+        o, rot = snap.ego.position, snap.ego.rotation
+        waypoints = np.stack([rot.T @ (f.ego.position - o) for f in future])
+        return {
+            "surface_ctrl": ctrl.astype(np.float32),
+            "height": z.astype(np.float32),
+            "semantics": sem,
+            "waypoints": waypoints.astype(np.float32),
+        }
+
+
+def surface_under(
+    snap: WorldSnapshot, x: np.ndarray, y: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the ego-Z lines through ego-frame ``(x, y)`` [m] meet the terrain.
+
+    Returns the world plan positions ``(..., 2)`` [m] and the ego-frame Z ``(...)`` [m] of
+    those surface points (Newton's method on ``h(p(Z)) - p_z(Z) = 0``).
+    """
+    o, r = snap.ego.position, snap.ego.rotation
+    terrain = snap.terrain
+    base = o + x[..., None] * r[:, 0] + y[..., None] * r[:, 1]  # world point at Z = 0
+    zc = np.zeros_like(x, dtype=np.float64)
+    for _ in range(NEWTON_ITERATIONS):
+        p = base + zc[..., None] * r[:, 2]
+        h = terrain.height(p[..., 0], p[..., 1])
+        hx, hy = terrain.gradient(p[..., 0], p[..., 1])
+        f = p[..., 2] - h
+        df = r[2, 2] - hx * r[0, 2] - hy * r[1, 2]
+        zc = zc - f / df
+    p = base + zc[..., None] * r[:, 2]
+    return p[..., :2], zc
+
+
+def obstacle_mask(xy: np.ndarray, actors: tuple[ActorSnapshot, ...]) -> np.ndarray:
+    """Cells whose surface point's plan position ``xy`` ``(..., 2)`` lies in an actor's box."""
+    mask = np.zeros(xy.shape[:-1], bool)
+    lo, hi = xy.reshape(-1, 2).min(0), xy.reshape(-1, 2).max(0)
+    for a in actors:
+        c = a.position[:2]
+        reach = 0.5 * float(np.hypot(a.size[0], a.size[1]))
+        if np.any(c + reach < lo) or np.any(c - reach > hi):
+            continue
+        cos, sin = np.cos(a.yaw), np.sin(a.yaw)
+        rel = xy - c
+        along = rel[..., 0] * cos + rel[..., 1] * sin
+        across = -rel[..., 0] * sin + rel[..., 1] * cos
+        mask |= (np.abs(along) <= a.size[0] / 2) & (np.abs(across) <= a.size[1] / 2)
+    return mask

@@ -1,0 +1,186 @@
+"""Pedestrians: walkers pacing the sidewalks and jaywalkers that cross mid-block.
+
+A jaywalker waits on the sidewalk at a crossing point and steps onto the road when the ego comes
+within its trigger distance (CARLA's "pedestrian crossing" scenario) or when its own timer runs
+out, walks straight across at walking speed, and waits on the far side. Crossing points are put
+on the ego's route just past crests where possible (see :func:`crest_crossings`), where the
+cameras see the pedestrian late.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nmr_env.town import SIDEWALK_WIDTH, Town
+
+PEDESTRIAN_SIZE = (0.5, 0.6, 1.75)  # (length, width, height) [m]
+JAYWALK_COOLDOWN = (20.0, 50.0)  # range of waiting times between two crossings [s]
+TRIGGER_DISTANCE = (22.0, 34.0)  # range of ego distances that start a crossing [m]
+
+
+@dataclass
+class Pedestrian:
+    """One pedestrian moving along a polyline ``path`` ``(M, 2)`` [m].
+
+    Walkers go back and forth along a sidewalk; jaywalkers' paths are the two-point crossing
+    segment across a road.
+
+    Attributes:
+        actor_id: unique id among the episode's actors.
+        jaywalker: whether it crosses roads (else it keeps to the sidewalk).
+        path: ``(M, 2)`` plan polyline [m].
+        s: arc length along ``path`` [m].
+        direction: +1 or -1 along the path.
+        walk_speed: walking speed [m/s].
+        crossing: a jaywalker currently on the road.
+        wait_until: a waiting jaywalker crosses by itself at this time [s].
+        trigger_distance: a waiting jaywalker crosses when the ego is this close [m].
+        armed: whether the ego's approach can still trigger a crossing.
+    """
+
+    actor_id: int
+    jaywalker: bool
+    path: np.ndarray
+    s: float
+    direction: float
+    walk_speed: float
+    crossing: bool = False
+    wait_until: float = np.inf
+    trigger_distance: float = 0.0
+    armed: bool = True
+
+    def __post_init__(self) -> None:
+        seg = np.linalg.norm(np.diff(self.path, axis=0), axis=1)
+        self._s = np.concatenate([[0.0], np.cumsum(seg)])
+
+    @property
+    def length(self) -> float:
+        """Length of the path [m]."""
+        return float(self._s[-1])
+
+    def position(self) -> np.ndarray:
+        """Plan position ``(2,)`` [m]."""
+        return np.array([np.interp(self.s, self._s, self.path[:, k]) for k in (0, 1)])
+
+    def heading(self) -> float:
+        """Walking direction [rad]."""
+        i = int(np.clip(np.searchsorted(self._s, self.s) - 1, 0, len(self.path) - 2))
+        d = (self.path[i + 1] - self.path[i]) * self.direction
+        return float(np.arctan2(d[1], d[0]))
+
+    @property
+    def speed(self) -> float:
+        """Current speed [m/s]."""
+        return self.walk_speed if (self.crossing or not self.jaywalker) else 0.0
+
+
+def crest_crossings(town: Town, route_lanes: list, rng: np.random.Generator, count: int) -> list:
+    """Up to ``count`` crossing points ``(road_id, s_on_centreline)`` on the route's roads.
+
+    Points just past a crest (6-14 m beyond a local height maximum, in the direction of travel)
+    come first; the rest are random mid-block points of the route's roads.
+    """
+    picks: list[tuple[int, float]] = []
+    for key in route_lanes:
+        rid = town.road_of_lane.get(key)
+        if rid is None:
+            continue
+        road = town.roads[rid]
+        line = road.centreline
+        forward = key in road.forward
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+        z = town.terrain.height(line[:, 0], line[:, 1])
+        if not forward:
+            z = z[::-1]
+        # Local maxima over a +-15 m window, away from the junctions.
+        for i in range(15, len(z) - 15):
+            if z[i] >= z[i - 15 : i + 16].max() and z[i] > z[i - 15] + 0.05:
+                past = s[i] + rng.uniform(6.0, 14.0)
+                if past < s[-1] - 10.0:
+                    picks.append((rid, past if forward else s[-1] - past))
+                break
+    rng.shuffle(picks)
+    picks = picks[:count]
+    route_roads = [town.road_of_lane[k] for k in route_lanes if k in town.road_of_lane]
+    while len(picks) < count and route_roads:
+        rid = route_roads[rng.integers(len(route_roads))]
+        length = float(np.linalg.norm(np.diff(town.roads[rid].centreline, axis=0), axis=1).sum())
+        picks.append((rid, float(rng.uniform(12.0, max(13.0, length - 12.0)))))
+    return picks
+
+
+class Crowd:
+    """All pedestrians of an episode.
+
+    Args:
+        town: the town they walk in.
+        rng: randomness for placement and timing.
+        num_walkers: sidewalk walkers.
+        crossings: ``(road_id, s)`` crossing points of the jaywalkers.
+        first_id: actor id of the first pedestrian.
+    """
+
+    def __init__(
+        self,
+        town: Town,
+        rng: np.random.Generator,
+        num_walkers: int,
+        crossings: list[tuple[int, float]],
+        first_id: int,
+    ) -> None:
+        self.rng = rng
+        self.people: list[Pedestrian] = []
+        for _ in range(num_walkers):
+            path = town.sidewalks[rng.integers(len(town.sidewalks))]
+            p = Pedestrian(
+                first_id + len(self.people), False, path, 0.0, float(rng.choice([-1.0, 1.0])),
+                float(rng.uniform(0.9, 1.5)),
+            )
+            p.s = float(rng.uniform(0, p.length))
+            self.people.append(p)
+        half = town.config.road_half_width + SIDEWALK_WIDTH / 2
+        for rid, s in crossings:
+            line = town.roads[rid].centreline
+            cs = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+            c = np.array([np.interp(s, cs, line[:, 0]), np.interp(s, cs, line[:, 1])])
+            i = int(np.clip(np.searchsorted(cs, s), 1, len(line) - 1))
+            d = line[i] - line[i - 1]
+            left = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+            side = float(rng.choice([-1.0, 1.0]))
+            path = np.stack([c + side * half * left, c - side * half * left])
+            p = Pedestrian(
+                first_id + len(self.people), True, path, 0.0, 1.0, float(rng.uniform(1.2, 1.7)),
+                wait_until=float(rng.uniform(*JAYWALK_COOLDOWN)),
+                trigger_distance=float(rng.uniform(*TRIGGER_DISTANCE)),
+            )
+            self.people.append(p)
+
+    def step(self, dt: float, time: float, ego_xy: np.ndarray) -> None:
+        """Advance every pedestrian by ``dt`` [s]; ``ego_xy`` [m] triggers jaywalkers."""
+        for p in self.people:
+            if not p.jaywalker:
+                p.s += p.direction * p.walk_speed * dt
+                if p.s < 0 or p.s > p.length:
+                    p.direction *= -1.0
+                    p.s = float(np.clip(p.s, 0.0, p.length))
+                continue
+            if not p.crossing:
+                near = np.linalg.norm(p.position() - ego_xy) < p.trigger_distance
+                if time >= p.wait_until or (p.armed and near):
+                    p.crossing = True
+                continue
+            p.s += p.direction * p.walk_speed * dt
+            if p.s >= p.length or p.s <= 0.0:
+                p.s = float(np.clip(p.s, 0.0, p.length))
+                p.direction *= -1.0
+                p.crossing = False
+                p.wait_until = time + float(self.rng.uniform(*JAYWALK_COOLDOWN))
+                p.armed = False  # the ego triggers one crossing; later ones follow the timer
+
+    def positions(self) -> np.ndarray:
+        """Plan positions ``(N, 2)`` [m]."""
+        if not self.people:
+            return np.zeros((0, 2))
+        return np.stack([p.position() for p in self.people])

@@ -1,0 +1,304 @@
+"""The pybullet scene: bodies for the town and its actors, collision queries, the camera rig.
+
+pybullet here is the collision detector and the renderer; motion is integrated by
+:mod:`nmr_env.dynamics` (ego), :mod:`nmr_env.traffic` and :mod:`nmr_env.pedestrians`, and every
+body is placed on the terrain each step. The ego is the only dynamic body (mass > 0, never
+stepped), so ``performCollisionDetection`` reports exactly the contacts between the ego and the
+other (static) bodies. The ground is a textured pybullet heightfield of the analytic terrain,
+sampled every ``TERRAIN_MESH_STEP`` metres; TinyRenderer's cost grows with its triangle count.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pybullet as p
+
+from nmr_env.town import LANE_WIDTH, TEXTURE_RESOLUTION, Town, draw_ground
+
+TERRAIN_MESH_STEP = 5.0  # [m] between heightfield vertices (rendering only)
+BODY_CLEARANCE = 0.3  # [m] from the ground to the underside of vehicle boxes
+LIGHT_POLE_HEIGHT = 4.2  # [m]
+LAMP_SIZE = 0.32  # [m] edge of a lamp cube
+PALETTE = {  # BGR for cv2 (the texture is written as a PNG)
+    "grass": (60, 125, 70),
+    "road": (70, 70, 70),
+    "sidewalk": (165, 170, 172),
+    "white": (235, 235, 235),
+    "yellow": (40, 190, 225),
+}
+LAMP_ON = {0: (0.1, 1.0, 0.2, 1.0), 1: (1.0, 0.85, 0.0, 1.0), 2: (1.0, 0.05, 0.05, 1.0)}
+LAMP_OFF = (0.12, 0.12, 0.12, 1.0)
+SKY_CLEAR = (0.62, 0.75, 0.9)
+
+
+@dataclass(frozen=True)
+class CameraRig:
+    """Surround cameras mounted on the ego body.
+
+    Attributes:
+        yaws: mounting yaw of each camera about body Z [rad] (0 forward, +π/2 left).
+        width: image width [px].
+        height: image height [px].
+        fov: horizontal field of view [rad].
+        mount: ``(x, y, z)`` of the camera centre in the ego frame [m] (same for all; the
+            cameras share one optical centre above the car, as a compact surround rig).
+        tilt: downward pitch of every camera [rad].
+        near: near clip distance [m].
+        far: far clip distance [m].
+    """
+
+    yaws: tuple[float, ...]
+    width: int = 128
+    height: int = 96
+    fov: float = np.radians(100.0)
+    mount: tuple[float, float, float] = (0.4, 0.0, 1.6)
+    tilt: float = np.radians(6.0)
+    near: float = 0.3
+    far: float = 120.0
+
+    @staticmethod
+    def surround(count: int, width: int, height: int, fov: float) -> CameraRig:
+        """Front, left, right, rear for ``count <= 4``; evenly spaced yaws otherwise."""
+        table = {1: (0.0,), 2: (0.0, np.pi), 3: (0.0, np.pi / 2, -np.pi / 2),
+                 4: (0.0, np.pi / 2, -np.pi / 2, np.pi)}
+        yaws = table.get(count, tuple(2 * np.pi * k / count for k in range(count)))
+        return CameraRig(tuple(float(y) for y in yaws), width, height, fov)
+
+    @property
+    def vertical_fov(self) -> float:
+        """Vertical field of view [rad] for the image's aspect ratio."""
+        return 2 * np.arctan(np.tan(self.fov / 2) * self.height / self.width)
+
+    def intrinsics(self) -> np.ndarray:
+        """Pinhole matrix ``K`` (3×3) [px] of every camera of the rig."""
+        f = self.width / 2 / np.tan(self.fov / 2)
+        return np.array([[f, 0, self.width / 2], [0, f, self.height / 2], [0, 0, 1.0]])
+
+    def extrinsics(self) -> np.ndarray:
+        """``(S, 4, 4)`` camera → ego transforms; camera axes x right, y down, z forward."""
+        out = []
+        for yaw in self.yaws:
+            cy, sy, ct, st = np.cos(yaw), np.sin(yaw), np.cos(self.tilt), np.sin(self.tilt)
+            fwd = np.array([cy * ct, sy * ct, -st])
+            left = np.array([-sy, cy, 0.0])
+            up = np.cross(fwd, left)
+            m = np.eye(4)
+            m[:3, :3] = np.stack([-left, -up, fwd], axis=1)
+            m[:3, 3] = self.mount
+            out.append(m)
+        return np.stack(out)
+
+
+def rotation_to_quaternion(rot: np.ndarray) -> np.ndarray:
+    """``(N, 3, 3)`` rotation matrices → ``(N, 4)`` quaternions ``(x, y, z, w)``."""
+    rot = rot.reshape(-1, 3, 3)
+    w = np.sqrt(np.maximum(0.0, 1.0 + rot[:, 0, 0] + rot[:, 1, 1] + rot[:, 2, 2])) / 2
+    # Bodies are near upright, so w is far from zero and this branch is well conditioned.
+    x = (rot[:, 2, 1] - rot[:, 1, 2]) / (4 * w)
+    y = (rot[:, 0, 2] - rot[:, 2, 0]) / (4 * w)
+    z = (rot[:, 1, 0] - rot[:, 0, 1]) / (4 * w)
+    return np.stack([x, y, z, w], axis=1)
+
+
+class Scene:
+    """One pybullet client holding a town and its actors.
+
+    Args:
+        rig: the camera rig, or ``None`` for a state-only scene (no ground mesh, no texture).
+    """
+
+    def __init__(self, rig: CameraRig | None) -> None:
+        self.rig = rig
+        self.client = p.connect(p.DIRECT)
+        self._tmp = tempfile.TemporaryDirectory(prefix="nmr_scene_")
+        self._town_key: tuple | None = None
+        self.static_bodies: dict[int, int] = {}  # body id -> static actor id
+        self.actor_bodies: dict[int, int] = {}  # body id -> actor id
+        self._actor_body: dict[int, int] = {}  # actor id -> body id
+        self._lamps: list[tuple[int, int, int]] = []
+        self._lamp_state: np.ndarray | None = None
+        self.ego_body = -1
+        if rig is not None:
+            self._proj = p.computeProjectionMatrixFOV(
+                np.degrees(rig.vertical_fov), rig.width / rig.height, rig.near, rig.far,
+                physicsClientId=self.client,
+            )
+
+    # -- construction -------------------------------------------------------------------
+    def load_town(self, town: Town, static_ids: list[int]) -> None:
+        """Build the town's static bodies (once per town; kept across episodes)."""
+        key = (town.seed, town.config)
+        if key == self._town_key:
+            self._clear_actors()
+            return
+        p.resetSimulation(physicsClientId=self.client)
+        self._town_key = key
+        self.static_bodies, self.actor_bodies, self._actor_body = {}, {}, {}
+        self._lamps, self._lamp_state, self.ego_body = [], None, -1
+        if self.rig is not None:
+            self._build_ground(town)
+        ids = iter(static_ids)
+        terrain = town.terrain
+        for b in town.buildings:
+            z = float(terrain.height(b.centre[0], b.centre[1]))
+            body = self._box(b.size / 2, (*b.centre, z + b.size[2] / 2 - 1.0), b.yaw,
+                             (0.72, 0.62, 0.5, 1.0), collide=True, mass=0.0)
+            self.static_bodies[body] = next(ids)
+        for ap in town.approaches:
+            x, y = ap.light_position
+            z = float(terrain.height(x, y))
+            pole = self._box((0.12, 0.12, LIGHT_POLE_HEIGHT / 2), (x, y, z + LIGHT_POLE_HEIGHT / 2),
+                             ap.heading, (0.25, 0.25, 0.25, 1.0), collide=True, mass=0.0)
+            self.static_bodies[pole] = next(ids)
+            if self.rig is None:
+                continue
+            # Lamps face the incoming traffic (opposite the approach heading), red on top.
+            back = -np.array([np.cos(ap.heading), np.sin(ap.heading)])
+            lamps = []
+            for k, state in enumerate((2, 1, 0)):
+                cz = z + LIGHT_POLE_HEIGHT - 0.2 - k * (LAMP_SIZE + 0.05)
+                lp = (x + back[0] * 0.2, y + back[1] * 0.2, cz)
+                lamps.append(self._box((LAMP_SIZE / 2,) * 3, lp, ap.heading, LAMP_OFF,
+                                       collide=False, mass=0.0))
+            self._lamps.append(tuple(lamps))
+
+    def _build_ground(self, town: Town) -> None:
+        x0, y0, x1, y1 = town.bounds
+        nx = int(np.ceil((x1 - x0) / TERRAIN_MESH_STEP)) + 1
+        ny = int(np.ceil((y1 - y0) / TERRAIN_MESH_STEP)) + 1
+        xs = x0 + TERRAIN_MESH_STEP * np.arange(nx)
+        ys = y0 + TERRAIN_MESH_STEP * np.arange(ny)
+        gx, gy = np.meshgrid(xs, ys, indexing="xy")  # (ny, nx): pybullet's row-major layout
+        z = town.terrain.height(gx, gy)
+        shape = p.createCollisionShape(
+            p.GEOM_HEIGHTFIELD, meshScale=[TERRAIN_MESH_STEP, TERRAIN_MESH_STEP, 1.0],
+            heightfieldData=z.ravel().tolist(), numHeightfieldRows=nx, numHeightfieldColumns=ny,
+            physicsClientId=self.client,
+        )
+        centre = [(xs[0] + xs[-1]) / 2, (ys[0] + ys[-1]) / 2, (z.max() + z.min()) / 2]
+        self.ground_body = p.createMultiBody(0, shape, basePosition=centre, physicsClientId=self.client)
+        # Texture over exactly the mesh's extent; pybullet maps u to -x and v to +y.
+        res = TEXTURE_RESOLUTION
+        w = int(round((xs[-1] - xs[0]) / res))
+        h = int(round((ys[-1] - ys[0]) / res))
+        img = np.empty((h, w, 3), np.uint8)
+        img[:] = PALETTE["grass"]
+        draw_ground(img, np.array([xs[0], ys[0]]), res, town.config, town.junctions, town.roads,
+                    town.network, town.successors, palette=PALETTE)
+        path = os.path.join(self._tmp.name, f"ground_{town.seed}.png")
+        cv2.imwrite(path, img[:, ::-1])
+        tex = p.loadTexture(path, physicsClientId=self.client)
+        p.changeVisualShape(self.ground_body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1],
+                            physicsClientId=self.client)
+
+    def _box(self, half, pos, yaw, rgba, collide: bool, mass: float) -> int:
+        cid = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client) if collide else -1
+        vid = -1
+        if self.rig is not None:
+            vid = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=self.client)
+        orn = p.getQuaternionFromEuler([0, 0, yaw])
+        return p.createMultiBody(mass, cid, vid, basePosition=pos, baseOrientation=orn,
+                                 physicsClientId=self.client)
+
+    def _clear_actors(self) -> None:
+        for body in [*self.actor_bodies, self.ego_body]:
+            if body >= 0:
+                p.removeBody(body, physicsClientId=self.client)
+        self.actor_bodies, self._actor_body, self.ego_body = {}, {}, -1
+
+    def spawn(self, ego_size: tuple[float, float, float], actors: list[tuple[int, tuple, tuple]]) -> None:
+        """Create the ego's body and one body per moving actor ``(actor_id, size, rgba)``."""
+        self._clear_actors()
+        self.ego_body = self._actor_box(ego_size, (0.95, 0.95, 0.95, 1.0), mass=1.0)
+        for actor_id, size, rgba in actors:
+            body = self._actor_box(size, rgba, mass=0.0)
+            self.actor_bodies[body] = actor_id
+            self._actor_body[actor_id] = body
+        self._lamp_state = None
+
+    def _actor_box(self, size: tuple, rgba: tuple, mass: float) -> int:
+        clearance = BODY_CLEARANCE if size[2] > 1.0 and size[0] > 2.0 else 0.05
+        half = (size[0] / 2, size[1] / 2, (size[2] - clearance) / 2)
+        return self._box(half, (0, 0, -100), 0.0, rgba, collide=True, mass=mass)
+
+    # -- per step ----------------------------------------------------------------------
+    def place(self, body: int, origin: np.ndarray, rot: np.ndarray, size: tuple) -> None:
+        """Put a body's box on the ground point ``origin`` with body→world ``rot``."""
+        clearance = BODY_CLEARANCE if size[2] > 1.0 and size[0] > 2.0 else 0.05
+        centre = origin + rot[:, 2] * (clearance + (size[2] - clearance) / 2)
+        quat = rotation_to_quaternion(rot)[0]
+        p.resetBasePositionAndOrientation(body, centre.tolist(), quat.tolist(), physicsClientId=self.client)
+
+    def place_actors(self, ids: list[int], origins: np.ndarray, rots: np.ndarray, sizes: list) -> None:
+        """Place many actors' bodies (see :meth:`place`)."""
+        if not ids:
+            return
+        quats = rotation_to_quaternion(rots)
+        for actor_id, o, r, q, size in zip(ids, origins, rots, quats, sizes, strict=True):
+            clearance = BODY_CLEARANCE if size[2] > 1.0 and size[0] > 2.0 else 0.05
+            centre = o + r[:, 2] * (clearance + (size[2] - clearance) / 2)
+            p.resetBasePositionAndOrientation(self._actor_body[actor_id], centre.tolist(), q.tolist(),
+                                              physicsClientId=self.client)
+
+    def ego_contacts(self) -> list[tuple[str, int]]:
+        """``("actor" | "static", id)`` of every body in contact with the ego."""
+        p.performCollisionDetection(physicsClientId=self.client)
+        hits = []
+        for c in p.getContactPoints(bodyA=self.ego_body, physicsClientId=self.client):
+            other = c[2]
+            if other in self.actor_bodies:
+                hits.append(("actor", self.actor_bodies[other]))
+            elif other in self.static_bodies:
+                hits.append(("static", self.static_bodies[other]))
+        return sorted(set(hits))
+
+    def set_lights(self, states: np.ndarray) -> None:
+        """Light up the lamp of each approach's state (0 green, 1 yellow, 2 red)."""
+        if self.rig is None or not self._lamps:
+            return
+        old = self._lamp_state
+        for aid, lamps in enumerate(self._lamps):
+            if old is not None and old[aid] == states[aid]:
+                continue
+            for body, lamp_state in zip(lamps, (2, 1, 0), strict=True):
+                rgba = LAMP_ON[lamp_state] if lamp_state == states[aid] else LAMP_OFF
+                p.changeVisualShape(body, -1, rgbaColor=rgba, physicsClientId=self.client)
+        self._lamp_state = np.array(states, copy=True)
+
+    def render(self, origin: np.ndarray, rot: np.ndarray) -> np.ndarray:
+        """Images ``(S, H, W, 3)`` uint8 of the rig on a body at ``origin`` with ``rot``."""
+        rig = self.rig
+        if rig is None:
+            raise RuntimeError("this scene has no cameras (cameras=None)")
+        out = np.empty((len(rig.yaws), rig.height, rig.width, 3), np.uint8)
+        eye = origin + rot @ np.array(rig.mount)
+        for k, cam in enumerate(rig.extrinsics()):
+            fwd = rot @ cam[:3, 2]
+            up = -(rot @ cam[:3, 1])
+            view = p.computeViewMatrix(eye.tolist(), (eye + fwd).tolist(), up.tolist(),
+                                       physicsClientId=self.client)
+            _, _, rgba, _, _ = p.getCameraImage(
+                rig.width, rig.height, view, self._proj, renderer=p.ER_TINY_RENDERER,
+                flags=p.ER_NO_SEGMENTATION_MASK, shadow=0, lightDirection=[0.4, 0.3, 1.0],
+                physicsClientId=self.client,
+            )
+            out[k] = np.asarray(rgba, np.uint8).reshape(rig.height, rig.width, 4)[..., :3]
+        return out
+
+    def close(self) -> None:
+        """Disconnect the pybullet client and remove temporary files."""
+        if self.client >= 0:
+            try:
+                p.disconnect(physicsClientId=self.client)
+            except p.error:
+                pass
+            self.client = -1
+        self._tmp.cleanup()
+
+
+__all__ = ["CameraRig", "LANE_WIDTH", "Scene", "rotation_to_quaternion", "SKY_CLEAR"]
