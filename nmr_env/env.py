@@ -39,8 +39,8 @@ REWARD_INFRACTION = {
     "red_light": -30.0,
 }
 REWARD_OFF_ROAD = -1.0  # per metre driven off the road
-REPEAT_TIME = 5.0  # [s] before a collision with the same actor counts again
-REPEAT_DISTANCE = 3.0  # [m] the ego must move before it counts again sooner
+REPEAT_TIME = 5.0  # [s] a collision with the same actor within this time is the same one
+REPEAT_DISTANCE = 3.0  # [m] a collision this close to an earlier one is the same one
 OBS_LIMIT = 1000.0  # [m] bound of target_point coordinates in the observation space
 SPEED_LIMIT_OBS = 60.0  # [m/s] bound of the speed in the observation space
 
@@ -165,7 +165,8 @@ class NMRDrivingEnv(gym.Env):
         self.scene.spawn(self.config.vehicle.size, moving)
         self.tracker = RouteTracker(self.route)
         self.score = RouteScore(self.route.length)
-        self._contacts: dict[tuple[str, int], tuple[float, np.ndarray]] = {}
+        self._last_hit: dict[tuple[str, int], float] = {}
+        self._collision_sites: list[np.ndarray] = []
         self._blocked_time = 0.0
         self._timeout = route_timeout(self.route.length)
         self._ego_lane = locate_lane(town, start, self.ego.yaw)
@@ -280,12 +281,14 @@ class NMRDrivingEnv(gym.Env):
         here = np.array([before.x, before.y])
         new = []
         for c in sorted(contacts):
-            last = self._contacts.get(c)
-            # As the Leaderboard's CollisionTest: the same actor counts again only after
-            # REPEAT_TIME seconds or REPEAT_DISTANCE metres.
-            if last is None or self.time - last[0] > REPEAT_TIME or np.linalg.norm(here - last[1]) > REPEAT_DISTANCE:
+            # As the Leaderboard's CollisionTest: no new collision within REPEAT_DISTANCE of an
+            # earlier one, nor with the same actor within REPEAT_TIME seconds.
+            near_old = any(np.linalg.norm(here - q) <= REPEAT_DISTANCE for q in self._collision_sites)
+            same = c in self._last_hit and self.time - self._last_hit[c] < REPEAT_TIME
+            self._last_hit[c] = self.time
+            if not near_old and not same:
                 new.append(c)
-                self._contacts[c] = (self.time, here)
+                self._collision_sites.append(here)
         if contacts:
             # Obstacles are solid: the ego stays where it was and loses its speed.
             self.ego = EgoState(before.x, before.y, before.yaw, 0.0)

@@ -1,0 +1,66 @@
+import numpy as np
+import pytest
+import torch
+
+from nmr_env import bezier
+
+
+def _plane_fit(slope_x=0.0, slope_y=0.0):
+    gx, gy = bezier.cell_centres()
+    fitter = bezier.SurfaceFitter(gx.ravel(), gy.ravel())
+    return fitter.fit(slope_x * gx.ravel() + slope_y * gy.ravel())
+
+
+def test_fit_of_inclined_plane_is_exact():
+    ctrl = _plane_fit(np.tan(0.1), np.tan(-0.05))
+    rng = np.random.default_rng(0)
+    u, v = rng.uniform(0, 1, 50), rng.uniform(0, 1, 50)
+    pts = bezier.evaluate(ctrl, u, v)
+    np.testing.assert_allclose(pts[:, 0], bezier.X_MIN + v * (bezier.X_MAX - bezier.X_MIN), atol=1e-9)
+    np.testing.assert_allclose(pts[:, 1], bezier.Y_MIN + u * (bezier.Y_MAX - bezier.Y_MIN), atol=1e-9)
+    np.testing.assert_allclose(pts[:, 2], np.tan(0.1) * pts[:, 0] + np.tan(-0.05) * pts[:, 1], atol=1e-9)
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.06, 0.15])
+def test_arc_lengths_on_inclined_plane_equal_length_over_cos(theta):
+    ctrl = _plane_fit(np.tan(theta), 0.0)
+    u = np.array([0.5, 0.2, 0.9])
+    v = np.array([1.0, 0.0, 0.6])
+    s_u, s_v = bezier.arc_lengths(ctrl, u, v)
+    x = bezier.X_MIN + v * (bezier.X_MAX - bezier.X_MIN)
+    y = bezier.Y_MIN + u * (bezier.Y_MAX - bezier.Y_MIN)
+    np.testing.assert_allclose(s_v, x / np.cos(theta), rtol=1e-9)
+    np.testing.assert_allclose(s_u, y, rtol=1e-9, atol=1e-9)  # no slope across
+
+
+def test_cross_slope_stretches_s_u():
+    phi = 0.08
+    ctrl = _plane_fit(0.0, np.tan(phi))
+    s_u, s_v = bezier.arc_lengths(ctrl, np.array([1.0]), np.array([bezier.V_EGO]))
+    assert s_u[0] == pytest.approx(bezier.Y_MAX / np.cos(phi), rel=1e-9)
+    assert s_v[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_torch_matches_numpy_and_is_differentiable():
+    rng = np.random.default_rng(1)
+    ctrl = np.concatenate([bezier.regular_net_xy(), rng.normal(0, 0.5, (5, 7, 1))], -1)
+    u, v = rng.uniform(0, 1, 8), rng.uniform(0, 1, 8)
+    ref = bezier.arc_lengths(ctrl, u, v)
+    ct = torch.tensor(ctrl, requires_grad=True)
+    out = bezier.arc_lengths(ct, torch.tensor(u), torch.tensor(v))
+    for a, b in zip(ref, out, strict=True):
+        np.testing.assert_allclose(a, b.detach().numpy(), rtol=1e-10)
+    (out[0].sum() + out[1].sum()).backward()
+    assert torch.isfinite(ct.grad).all()
+    np.testing.assert_allclose(bezier.evaluate(ctrl, u, v), bezier.evaluate(ct, torch.tensor(u), torch.tensor(v)).detach().numpy())
+
+
+def test_partials_match_finite_differences():
+    rng = np.random.default_rng(2)
+    ctrl = np.concatenate([bezier.regular_net_xy(), rng.normal(0, 1, (5, 7, 1))], -1)
+    u, v, h = np.array([0.3]), np.array([0.7]), 1e-6
+    su, sv = bezier.partials(ctrl, u, v)
+    fd_u = (bezier.evaluate(ctrl, u + h, v) - bezier.evaluate(ctrl, u - h, v)) / (2 * h)
+    fd_v = (bezier.evaluate(ctrl, u, v + h) - bezier.evaluate(ctrl, u, v - h)) / (2 * h)
+    np.testing.assert_allclose(su, fd_u, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(sv, fd_v, rtol=1e-6, atol=1e-7)

@@ -1,0 +1,76 @@
+import math
+
+import numpy as np
+import pytest
+
+from nmr_env.dynamics import GRAVITY, EgoState, VehicleParams, step_ego
+from nmr_env.terrain import Terrain
+
+P = VehicleParams()
+DT = 0.02
+
+
+def _run(terrain, throttle, brake, seconds, steer=0.0, state=None):
+    state = state or EgoState(0.0, 0.0, 0.0, 0.0)
+    for _ in range(int(round(seconds / DT))):
+        state = step_ego(state, steer, throttle, brake, terrain, P, DT)
+    return state
+
+
+def test_constant_throttle_on_flat_road_matches_closed_form():
+    # Below P_max / F_max the engine force is constant: dv/dt = A - c v², v = sqrt(A/c) tanh(sqrt(Ac) t).
+    throttle, t = 0.5, 4.0
+    a = throttle * P.max_engine_force / P.mass - P.rolling_coeff * GRAVITY
+    c = P.drag_coeff / P.mass
+    expected = math.sqrt(a / c) * math.tanh(math.sqrt(a * c) * t)
+    state = _run(Terrain.flat(), throttle, 0.0, t)
+    assert state.speed == pytest.approx(expected, rel=2e-3)
+    assert state.x == pytest.approx(math.log(math.cosh(math.sqrt(a * c) * t)) / c, rel=1e-2)  # semi-implicit Euler: O(v dt) drift
+    assert state.y == pytest.approx(0.0, abs=1e-9)
+
+
+def test_rolls_back_on_a_known_grade():
+    grade = 0.10
+    terrain = Terrain(np.array([grade, 0.0]), np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+    theta = math.atan(grade)
+    t = 2.0
+    state = _run(terrain, 0.0, 0.0, t)  # heading +x = uphill, no throttle
+    accel = -GRAVITY * (math.sin(theta) - P.rolling_coeff * math.cos(theta))
+    assert state.speed == pytest.approx(accel * t, rel=3e-3)
+    # The plan displacement is the along-slope one times cos(theta).
+    assert state.x == pytest.approx(0.5 * accel * t**2 * math.cos(theta), rel=2e-2)
+
+
+def test_brake_holds_the_car_on_a_grade():
+    terrain = Terrain(np.array([0.12, 0.0]), np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+    state = _run(terrain, 0.0, 1.0, 3.0)
+    assert state.speed == 0.0 and state.x == 0.0
+
+
+def test_uphill_needs_more_throttle_than_flat():
+    terrain = Terrain(np.array([0.08, 0.0]), np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+    flat = _run(Terrain.flat(), 0.4, 0.0, 3.0)
+    up = _run(terrain, 0.4, 0.0, 3.0)
+    assert up.speed < flat.speed - 1.5
+
+
+def test_braking_stops_within_the_closed_form_distance():
+    v0 = 10.0
+    state = _run(Terrain.flat(), 0.0, 1.0, 3.0, state=EgoState(0.0, 0.0, 0.0, v0))
+    assert state.speed == 0.0
+    decel = P.max_brake_decel + P.rolling_coeff * GRAVITY
+    assert state.x == pytest.approx(v0**2 / (2 * decel), rel=3e-2)
+
+
+def test_positive_steer_turns_left_on_the_bicycle_circle():
+    steer, v = 0.3, 5.0
+    params = VehicleParams(rolling_coeff=0.0, drag_coeff=0.0)  # coasting keeps the speed
+    state = EgoState(0.0, 0.0, 0.0, v)
+    delta = steer * P.max_steer
+    beta = math.atan(P.cg_to_rear * math.tan(delta) / P.wheelbase)
+    yaw_rate = v * math.cos(beta) * math.tan(delta) / P.wheelbase
+    for _ in range(50):
+        state = step_ego(state, steer, 0.0, 0.0, Terrain.flat(), params, DT)
+    assert state.speed == v
+    assert state.yaw == pytest.approx(yaw_rate * 50 * DT, rel=1e-9)
+    assert state.y > 0

@@ -1,0 +1,97 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import nmr_env  # noqa: F401
+from expert.route_follower import RouteFollower
+from nmr_env.scoring import PENALTIES, Infraction, RouteScore, suite_summary
+
+
+def _quiet_env(**kwargs):
+    return gym.make("NMR-Graded-v0", cameras=None, town_seed=3, num_walkers=0, num_jaywalkers=0, **kwargs)
+
+
+def test_scripted_collision_costs_0_60():
+    env = _quiet_env(traffic_density=0.3)
+    try:
+        env.reset(seed=0)
+        u = env.unwrapped
+        assert len(u.traffic.vehicles) >= 1
+        u.traffic.vehicles = u.traffic.vehicles[:1]
+        victim = u.traffic.vehicles[0]
+        lane, s, _ = u._ego_lane
+        victim.lane, victim.s, victim.plan, victim.lateral = lane, s + 15.0, [], 0.0
+        victim.frozen_until = 1e9
+        driver = RouteFollower()
+        kinds = []
+        for _ in range(150):
+            *_, info = env.step(driver.act(u.snapshot()))
+            kinds += [i["kind"] for i in info["infractions"]]
+        assert kinds == ["collision_vehicle"]
+        assert info["score"]["infraction_penalty"] == pytest.approx(0.60)
+    finally:
+        env.close()
+
+
+class _AlwaysRed:
+    def __init__(self, n):
+        self.n = n
+
+    def states(self, time):
+        return np.full(self.n, 2), np.full(self.n, 99.0)
+
+
+class _LightBlind(RouteFollower):
+    @staticmethod
+    def _distance_to_red_stop_line(snap):
+        return None
+
+
+def test_running_a_red_light_costs_0_70():
+    env = _quiet_env(traffic_density=0.0)
+    try:
+        env.reset(seed=0)
+        u = env.unwrapped
+        u.signals = _AlwaysRed(len(u.town.approaches))
+        driver = _LightBlind()
+        kinds = []
+        for _ in range(400):
+            *_, info = env.step(driver.act(u.snapshot()))
+            kinds += [i["kind"] for i in info["infractions"]]
+            if kinds:
+                break
+        assert kinds == ["red_light"]
+        assert info["score"]["infraction_penalty"] == pytest.approx(0.70)
+    finally:
+        env.close()
+
+
+def test_route_score_arithmetic():
+    score = RouteScore(route_length=200.0, progress=100.0)
+    score.infractions += [Infraction("collision_vehicle", 1, (0, 0, 0), 1.0),
+                          Infraction("red_light", 2, (0, 0, 0), 2.0)]
+    score.off_road_distance = 20.0
+    assert score.route_completion == pytest.approx(50.0)
+    assert score.infraction_penalty == pytest.approx(0.6 * 0.7 * 0.9)
+    assert score.driving_score == pytest.approx(50.0 * 0.6 * 0.7 * 0.9)
+    perfect = RouteScore(route_length=100.0, completed=True)
+    summary = suite_summary([score, perfect])
+    assert summary["driving_score"] == pytest.approx((score.driving_score + 100.0) / 2)
+    assert summary["route_completion"] == pytest.approx(75.0)
+    assert set(PENALTIES) == {"collision_pedestrian", "collision_vehicle", "collision_static", "red_light"}
+
+
+def test_route_follower_completes_a_quiet_route():
+    env = _quiet_env(traffic_density=0.0)
+    try:
+        env.reset(seed=1)
+        driver = RouteFollower()
+        for _ in range(3000):
+            _, _, terminated, truncated, info = env.step(driver.act(env.unwrapped.snapshot()))
+            if terminated or truncated:
+                break
+        assert info["end_reason"] == "completed"
+        assert info["score"]["route_completion"] == 100.0
+        assert info["score"]["infractions"]["red_light"] == 0
+    finally:
+        env.close()

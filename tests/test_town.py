@@ -1,0 +1,43 @@
+import numpy as np
+import pytest
+
+from nmr_env.terrain import Terrain
+from nmr_env.town import TownConfig, generate_town
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_every_lane_respects_max_grade(seed):
+    town = generate_town(seed, TownConfig(max_grade=0.12))
+    worst = 0.0
+    for key in town.successors:
+        lane = town.lane(key)
+        z = town.terrain.height(lane.points[:, 0], lane.points[:, 1])
+        worst = max(worst, float(np.max(np.abs(np.diff(z) / np.diff(lane.s)))))
+    assert worst <= 0.12
+    assert worst > 0.04  # and the roads are actually graded
+
+
+def test_town_has_3_and_4_way_junctions_and_no_dead_ends():
+    town = generate_town(4)
+    degrees = set(town.degree.values())
+    assert {3, 4} <= degrees
+    assert all(town.successors[k] for k in town.successors)
+    assert len(town.approaches) > 0 and len(town.sidewalks) == 2 * len(town.roads)
+
+
+def test_flat_pair_shares_layout():
+    graded = generate_town(6, TownConfig())
+    flat = generate_town(6, TownConfig(flat=True))
+    assert flat.terrain.is_flat and not graded.terrain.is_flat
+    assert graded.successors.keys() == flat.successors.keys()
+    for key in graded.successors:
+        np.testing.assert_array_equal(graded.lane(key).points, flat.lane(key).points)
+    np.testing.assert_array_equal(graded.raster.classes, flat.raster.classes)
+
+
+def test_terrain_scaling_bounds_gradient():
+    rng = np.random.default_rng(0)
+    t = Terrain.generate(rng, (0, 0, 300, 300), 0.08)
+    assert 0.07 < t.max_grade_on((0, 0, 300, 300)) <= 0.08
+    with pytest.raises(ValueError, match="max_grade"):
+        Terrain.generate(rng, (0, 0, 1, 1), -0.1)
