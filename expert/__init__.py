@@ -1,0 +1,1 @@
+"""The privileged expert driver and the data it records."""

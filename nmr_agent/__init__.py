@@ -1,0 +1,1 @@
+"""The NMR agent: model, training, closed-loop driving, benchmarks and the ``nmr`` CLI."""

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import typer
 
-app = typer.Typer(help="NMR: driving on the road-surface manifold.", no_args_is_help=True,
-                  add_completion=False)
+app = typer.Typer(
+    help="NMR: driving on the road-surface manifold.", no_args_is_help=True, add_completion=False
+)
 perf_app = typer.Typer(help="Throughput figures (--json FILE writes them).", no_args_is_help=True)
 app.add_typer(perf_app, name="perf")
 
@@ -61,8 +62,12 @@ def drive(
     flat: bool = typer.Option(False, "--flat/--graded", help="flat or graded town"),
     agent: str = typer.Option("scripted", help="driver: 'scripted' (privileged route follower)"),
     out: Path = typer.Option(Path("runs/drive.mp4"), help="MP4 video of the drive"),
-    max_steps: int = typer.Option(0, min=0, help="stop after this many steps (0: until the route ends)"),
-    json_path: Path = typer.Option(None, "--json", help="write the route's score to this JSON file"),
+    max_steps: int = typer.Option(
+        0, min=0, help="stop after this many steps (0: until the route ends)"
+    ),
+    json_path: Path = typer.Option(
+        None, "--json", help="write the route's score to this JSON file"
+    ),
 ) -> None:
     """Drive one graded route closed-loop, print its score, write a video."""
     import cv2
@@ -73,23 +78,30 @@ def drive(
     from expert.route_follower import RouteFollower
 
     if agent != "scripted":
-        raise typer.BadParameter(f"unknown agent {agent!r}; available: 'scripted'", param_hint="--agent")
-    env = gym.make("NMR-Flat-v0" if flat else "NMR-Graded-v0", render_mode="rgb_array",
-                   town_seed=town_seed)
+        raise typer.BadParameter(
+            f"unknown agent {agent!r}; available: 'scripted'", param_hint="--agent"
+        )
+    env = gym.make(
+        "NMR-Flat-v0" if flat else "NMR-Graded-v0", render_mode="rgb_array", town_seed=town_seed
+    )
     driver = RouteFollower(dt=env.unwrapped.config.policy_dt)
     out.parent.mkdir(parents=True, exist_ok=True)
     writer = None
     infractions = []
     try:
         env.reset(seed=seed)
-        bar = tqdm(desc="drive", unit="step")
+        bar = tqdm(desc="drive", unit="step", mininterval=0.5)
         step = 0
         while True:
             _, _, terminated, truncated, info = env.step(driver.act(env.unwrapped.snapshot()))
             frame = env.render()
             if writer is None:
-                writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"),
-                                         env.metadata["render_fps"], (frame.shape[1], frame.shape[0]))
+                writer = cv2.VideoWriter(
+                    str(out),
+                    cv2.VideoWriter_fourcc(*"mp4v"),
+                    env.metadata["render_fps"],
+                    (frame.shape[1], frame.shape[0]),
+                )
             writer.write(frame[..., ::-1])
             infractions += info["infractions"]
             step += 1
@@ -103,15 +115,29 @@ def drive(
             writer.release()
         env.close()
     score = info["score"]
-    typer.echo(f"route: town {town_seed} seed {seed} {'flat' if flat else 'graded'}, "
-               f"{info['route_length']:.0f} m, ended: {info['end_reason'] or 'step limit'}")
-    typer.echo(f"driving score {score['driving_score']:.1f}  route completion "
-               f"{score['route_completion']:.1f} %  infraction penalty {score['infraction_penalty']:.3f}")
+    typer.echo(
+        f"route: town {town_seed} seed {seed} {'flat' if flat else 'graded'}, "
+        f"{info['route_length']:.0f} m, ended: {info['end_reason'] or 'step limit'}"
+    )
+    typer.echo(
+        f"driving score {score['driving_score']:.1f}  route completion "
+        f"{score['route_completion']:.1f} %  infraction penalty {score['infraction_penalty']:.3f}"
+    )
     for i in infractions:
         typer.echo(f"  {i['time']:6.1f} s  {i['kind']:22s} actor {i['actor_id']}")
     typer.echo(f"video: {out}")
-    _write_json(json_path, {"agent": agent, "town_seed": town_seed, "seed": seed, "flat": flat,
-                            "end_reason": info["end_reason"], **score, "infraction_log": infractions})
+    _write_json(
+        json_path,
+        {
+            "agent": agent,
+            "town_seed": town_seed,
+            "seed": seed,
+            "flat": flat,
+            "end_reason": info["end_reason"],
+            **score,
+            "infraction_log": infractions,
+        },
+    )
 
 
 if __name__ == "__main__":

@@ -45,7 +45,9 @@ def _like(a: Any, values: np.ndarray) -> Any:
         import torch
 
         return torch.as_tensor(values, dtype=a.dtype, device=a.device)
-    return np.asarray(values, dtype=np.asarray(a).dtype if np.asarray(a).dtype.kind == "f" else float)
+    return np.asarray(
+        values, dtype=np.asarray(a).dtype if np.asarray(a).dtype.kind == "f" else float
+    )
 
 
 def _einsum(eq: str, *ops: Any) -> Any:
@@ -54,14 +56,6 @@ def _einsum(eq: str, *ops: Any) -> Any:
 
         return torch.einsum(eq, *ops)
     return np.einsum(eq, *ops)
-
-
-def _stack(xs: list, axis: int) -> Any:
-    if _is_torch(xs[0]):
-        import torch
-
-        return torch.stack(xs, dim=axis)
-    return np.stack(xs, axis=axis)
 
 
 def bernstein(n: int, t: Any) -> Any:
@@ -125,7 +119,9 @@ class SurfaceFitter:
 
     def __init__(self, x: np.ndarray, y: np.ndarray, e: int = NET_E, f: int = NET_F) -> None:
         u, v = xy_to_uv(np.asarray(x, float), np.asarray(y, float))
-        basis = np.einsum("ni,nj->nij", bernstein(e - 1, u), bernstein(f - 1, v)).reshape(len(u), -1)
+        basis = np.einsum("ni,nj->nij", bernstein(e - 1, u), bernstein(f - 1, v)).reshape(
+            len(u), -1
+        )
         self._pinv = np.linalg.pinv(basis)  # (E·F, N)
         self._xy = regular_net_xy(e, f)
         self.shape = (e, f)
@@ -171,9 +167,3 @@ def cell_centres() -> tuple[np.ndarray, np.ndarray]:
     y = Y_MIN + CELL * (np.arange(GRID_Y) + 0.5)
     gx, gy = np.meshgrid(x, y, indexing="ij")
     return gx, gy
-
-
-__all__ = [
-    "arc_lengths", "bernstein", "bernstein_derivative", "cell_centres", "evaluate", "partials",
-    "regular_net_xy", "SurfaceFitter", "xy_to_uv", "_stack",
-]

@@ -116,11 +116,15 @@ class NMRDrivingEnv(gym.Env):
                 cfg.cameras, cfg.camera_width, cfg.camera_height, np.radians(cfg.camera_fov_deg)
             )
         self.town_config = TownConfig(
-            grid=cfg.grid, lanes_per_direction=cfg.lanes_per_direction,
-            max_grade=cfg.max_grade, flat=cfg.flat,
+            grid=cfg.grid,
+            lanes_per_direction=cfg.lanes_per_direction,
+            max_grade=cfg.max_grade,
+            flat=cfg.flat,
         )
         self.action_space = spaces.Box(
-            np.array([-1.0, 0.0, 0.0], np.float32), np.array([1.0, 1.0, 1.0], np.float32), dtype=np.float32
+            np.array([-1.0, 0.0, 0.0], np.float32),
+            np.array([1.0, 1.0, 1.0], np.float32),
+            dtype=np.float32,
         )
         obs = {
             "speed": spaces.Box(-SPEED_LIMIT_OBS, SPEED_LIMIT_OBS, (1,), np.float32),
@@ -148,7 +152,9 @@ class NMRDrivingEnv(gym.Env):
             raise ValueError(f"town_seed must be >= 0, got {town_seed}")
         rng = self.np_random
         self.town = town = _town(int(town_seed), self.town_config)
-        self.route: Route = plan_route(town, rng, self.config.route_length, self.config.target_spacing)
+        self.route: Route = plan_route(
+            town, rng, self.config.route_length, self.config.target_spacing
+        )
         start = self.route.points[0]
         self.ego = EgoState(float(start[0]), float(start[1]), self.route.heading_at(0), 0.0)
         self.signals = SignalPlan.for_town(town, rng)
@@ -179,12 +185,28 @@ class NMRDrivingEnv(gym.Env):
         out = []
         for b in town.buildings:
             z = float(town.terrain.height(*b.centre))
-            out.append(ActorSnapshot(len(out), "static", frozen([*b.centre, z]), b.yaw,
-                                     frozen(np.zeros(3)), tuple(b.size)))
+            out.append(
+                ActorSnapshot(
+                    len(out),
+                    "static",
+                    frozen([*b.centre, z]),
+                    b.yaw,
+                    frozen(np.zeros(3)),
+                    tuple(b.size),
+                )
+            )
         for ap in town.approaches:
             z = float(town.terrain.height(*ap.light_position))
-            out.append(ActorSnapshot(len(out), "static", frozen([*ap.light_position, z]),
-                                     ap.heading, frozen(np.zeros(3)), (0.24, 0.24, 4.2)))
+            out.append(
+                ActorSnapshot(
+                    len(out),
+                    "static",
+                    frozen([*ap.light_position, z]),
+                    ap.heading,
+                    frozen(np.zeros(3)),
+                    (0.24, 0.24, 4.2),
+                )
+            )
         return out
 
     def step(self, action):
@@ -197,12 +219,15 @@ class NMRDrivingEnv(gym.Env):
         before = self.ego
         sub = dt / cfg.physics_substeps
         for _ in range(cfg.physics_substeps):
-            self.ego = step_ego(self.ego, steer, throttle, brake, self.town.terrain, cfg.vehicle, sub)
+            self.ego = step_ego(
+                self.ego, steer, throttle, brake, self.town.terrain, cfg.vehicle, sub
+            )
         self.time += dt
         self._light_state, self._light_ttc = self.signals.states(self.time)
         ego_xy = np.array([self.ego.x, self.ego.y])
-        self._ego_lane = locate_lane(self.town, ego_xy, self.ego.yaw,
-                                     self._ego_lane[0] if self._ego_lane else None)
+        self._ego_lane = locate_lane(
+            self.town, ego_xy, self.ego.yaw, self._ego_lane[0] if self._ego_lane else None
+        )
         occupant = lane = None
         if self._ego_lane is not None:
             lane, s_ego, _ = self._ego_lane
@@ -236,20 +261,33 @@ class NMRDrivingEnv(gym.Env):
         terminated = end_reason in ("completed", "route_deviation")
         truncated = end_reason in ("blocked", "timeout")
 
-        rewards = {"progress": REWARD_PROGRESS * gain, "off_road": REWARD_OFF_ROAD * moved * off_road}
+        rewards = {
+            "progress": REWARD_PROGRESS * gain,
+            "off_road": REWARD_OFF_ROAD * moved * off_road,
+        }
         for kind, weight in REWARD_INFRACTION.items():
             rewards[kind] = weight * sum(i.kind == kind for i in infractions)
         reward = float(sum(rewards.values()))
         self._images = None
-        return self._observation(), reward, terminated, truncated, self._info(infractions, rewards, end_reason)
+        return (
+            self._observation(),
+            reward,
+            terminated,
+            truncated,
+            self._info(infractions, rewards, end_reason),
+        )
 
     def _check_action(self, action) -> tuple[float, float, float]:
         try:
             a = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError) as err:
-            raise ValueError(f"action must be 3 numbers (steer, throttle, brake), got {action!r}") from err
+            raise ValueError(
+                f"action must be 3 numbers (steer, throttle, brake), got {action!r}"
+            ) from err
         if a.shape != (3,):
-            raise ValueError(f"action must have shape (3,) = (steer, throttle, brake), got shape {a.shape}")
+            raise ValueError(
+                f"action must have shape (3,) = (steer, throttle, brake), got shape {a.shape}"
+            )
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite, got {a.tolist()} (NaN or inf)")
         a = np.clip(a, self.action_space.low, self.action_space.high)
@@ -259,7 +297,9 @@ class NMRDrivingEnv(gym.Env):
     def _sync_scene(self) -> None:
         ego_o, ego_r = surface_frames(self.town.terrain, [[self.ego.x, self.ego.y]], [self.ego.yaw])
         self._ego_origin, self._ego_rot = ego_o[0], ego_r[0]
-        self.scene.place(self.scene.ego_body, self._ego_origin, self._ego_rot, self.config.vehicle.size)
+        self.scene.place(
+            self.scene.ego_body, self._ego_origin, self._ego_rot, self.config.vehicle.size
+        )
         vxy, vyaw, _ = self.traffic.poses()
         pxy = self.crowd.positions()
         pyaw = np.array([q.heading() for q in self.crowd.people])
@@ -269,8 +309,12 @@ class NMRDrivingEnv(gym.Env):
         if len(xy):
             origins, rots = surface_frames(self.town.terrain, xy, yaw)
             self._moving_origin, self._moving_rot = origins, rots
-            ids = [v.actor_id for v in self.traffic.vehicles] + [q.actor_id for q in self.crowd.people]
-            sizes = [v.size for v in self.traffic.vehicles] + [PEDESTRIAN_SIZE] * len(self.crowd.people)
+            ids = [v.actor_id for v in self.traffic.vehicles] + [
+                q.actor_id for q in self.crowd.people
+            ]
+            sizes = [v.size for v in self.traffic.vehicles] + [PEDESTRIAN_SIZE] * len(
+                self.crowd.people
+            )
             self.scene.place_actors(ids, origins, rots, sizes)
         else:
             self._moving_origin, self._moving_rot = np.zeros((0, 3)), np.zeros((0, 3, 3))
@@ -283,7 +327,9 @@ class NMRDrivingEnv(gym.Env):
         for c in sorted(contacts):
             # As the Leaderboard's CollisionTest: no new collision within REPEAT_DISTANCE of an
             # earlier one, nor with the same actor within REPEAT_TIME seconds.
-            near_old = any(np.linalg.norm(here - q) <= REPEAT_DISTANCE for q in self._collision_sites)
+            near_old = any(
+                np.linalg.norm(here - q) <= REPEAT_DISTANCE for q in self._collision_sites
+            )
             same = c in self._last_hit and self.time - self._last_hit[c] < REPEAT_TIME
             self._last_hit[c] = self.time
             if not near_old and not same:
@@ -304,7 +350,9 @@ class NMRDrivingEnv(gym.Env):
                 self.traffic.freeze(actor_id, self.time + FREEZE_AFTER_CRASH)
             else:
                 label = "collision_pedestrian"
-            out.append(Infraction(label, int(actor_id), tuple(map(float, self._ego_origin)), self.time))
+            out.append(
+                Infraction(label, int(actor_id), tuple(map(float, self._ego_origin)), self.time)
+            )
         return out
 
     def _red_lights(self, before: EgoState) -> list[Infraction]:
@@ -312,7 +360,9 @@ class NMRDrivingEnv(gym.Env):
         out = []
         half = self.config.vehicle.size[0] / 2
         p0 = np.array([before.x + half * np.cos(before.yaw), before.y + half * np.sin(before.yaw)])
-        p1 = np.array([self.ego.x + half * np.cos(self.ego.yaw), self.ego.y + half * np.sin(self.ego.yaw)])
+        p1 = np.array(
+            [self.ego.x + half * np.cos(self.ego.yaw), self.ego.y + half * np.sin(self.ego.yaw)]
+        )
         if np.allclose(p0, p1):
             return out
         for ap in self.town.approaches:
@@ -324,7 +374,11 @@ class NMRDrivingEnv(gym.Env):
             if np.cos(self.ego.yaw - ap.heading) < 0.3:
                 continue
             if _segments_cross(p0, p1, a, b):
-                out.append(Infraction("red_light", ap.approach_id, tuple(map(float, self._ego_origin)), self.time))
+                out.append(
+                    Infraction(
+                        "red_light", ap.approach_id, tuple(map(float, self._ego_origin)), self.time
+                    )
+                )
         return out
 
     # -- views ----------------------------------------------------------------------------
@@ -333,7 +387,9 @@ class NMRDrivingEnv(gym.Env):
         tz = float(self.town.terrain.height(tgt[0], tgt[1]))
         rel = self._ego_rot.T @ (np.array([tgt[0], tgt[1], tz]) - self._ego_origin)
         obs = {
-            "speed": np.array([np.clip(self.ego.speed, -SPEED_LIMIT_OBS, SPEED_LIMIT_OBS)], np.float32),
+            "speed": np.array(
+                [np.clip(self.ego.speed, -SPEED_LIMIT_OBS, SPEED_LIMIT_OBS)], np.float32
+            ),
             "target_point": np.clip(rel, -OBS_LIMIT, OBS_LIMIT).astype(np.float32),
         }
         if self.rig is not None:
@@ -366,8 +422,13 @@ class NMRDrivingEnv(gym.Env):
         pitch = float(np.arcsin(np.clip(ego_r[2, 0], -1, 1)))
         roll = float(np.arctan2(ego_r[2, 1], ego_r[2, 2]))
         ego = EgoSnapshot(
-            frozen(self._ego_origin), frozen(ego_r), float(self.ego.yaw), pitch, roll,
-            float(self.ego.speed), self.config.vehicle.size,
+            frozen(self._ego_origin),
+            frozen(ego_r),
+            float(self.ego.yaw),
+            pitch,
+            roll,
+            float(self.ego.speed),
+            self.config.vehicle.size,
             self._ego_lane[0] if self._ego_lane else None,
         )
         actors = list(self._statics)
@@ -376,17 +437,36 @@ class NMRDrivingEnv(gym.Env):
         sizes = [v.size for v in self.traffic.vehicles] + [PEDESTRIAN_SIZE] * len(self.crowd.people)
         n_veh = len(self.traffic.vehicles)
         for k, actor_id in enumerate(ids):
-            actors.append(ActorSnapshot(
-                actor_id, "vehicle" if k < n_veh else "pedestrian", frozen(self._moving_origin[k]),
-                float(self._moving_yaw[k]), frozen(self._moving_rot[k][:, 0] * speeds[k]), tuple(sizes[k]),
-            ))
+            actors.append(
+                ActorSnapshot(
+                    actor_id,
+                    "vehicle" if k < n_veh else "pedestrian",
+                    frozen(self._moving_origin[k]),
+                    float(self._moving_yaw[k]),
+                    frozen(self._moving_rot[k][:, 0] * speeds[k]),
+                    tuple(sizes[k]),
+                )
+            )
         lights = tuple(
-            LightSnapshot(ap.approach_id, ap.junction, LIGHT_STATES[int(self._light_state[ap.approach_id])],
-                          float(self._light_ttc[ap.approach_id]), frozen(ap.stop_line), ap.lane_keys)
+            LightSnapshot(
+                ap.approach_id,
+                ap.junction,
+                LIGHT_STATES[int(self._light_state[ap.approach_id])],
+                float(self._light_ttc[ap.approach_id]),
+                frozen(ap.stop_line),
+                ap.lane_keys,
+            )
             for ap in self.town.approaches
         )
-        return WorldSnapshot(float(self.time), ego, tuple(actors), lights, self.route,
-                             float(self.tracker.progress), self.town)
+        return WorldSnapshot(
+            float(self.time),
+            ego,
+            tuple(actors),
+            lights,
+            self.route,
+            float(self.tracker.progress),
+            self.town,
+        )
 
     def render(self):
         """The ``rgb_array`` mosaic: camera views beside a top-down map of the ego region."""
@@ -408,8 +488,10 @@ class NMRDrivingEnv(gym.Env):
 
 def _segments_cross(p0: np.ndarray, p1: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
     """Whether segment ``p0 p1`` crosses segment ``a b`` (plan) [m]."""
+
     def orient(o, q, r):
         return (q[0] - o[0]) * (r[1] - o[1]) - (q[1] - o[1]) * (r[0] - o[0])
+
     d1, d2 = orient(a, b, p0), orient(a, b, p1)
     d3, d4 = orient(p0, p1, a), orient(p0, p1, b)
     return d1 * d2 < 0 and d3 * d4 < 0

@@ -59,6 +59,8 @@ class SignalPlan:
         within = (tau - start) % self.cycle  # time since this approach's green began
         state = np.where(within < GREEN, 0, np.where(within < GREEN + YELLOW, 1, 2))
         to_change = np.where(
-            state == 0, GREEN - within, np.where(state == 1, GREEN + YELLOW - within, self.cycle - within)
+            state == 0,
+            GREEN - within,
+            np.where(state == 1, GREEN + YELLOW - within, self.cycle - within),
         )
         return state, to_change

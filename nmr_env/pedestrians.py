@@ -135,7 +135,11 @@ class Crowd:
         for _ in range(num_walkers):
             path = town.sidewalks[rng.integers(len(town.sidewalks))]
             p = Pedestrian(
-                first_id + len(self.people), False, path, 0.0, float(rng.choice([-1.0, 1.0])),
+                first_id + len(self.people),
+                False,
+                path,
+                0.0,
+                float(rng.choice([-1.0, 1.0])),
                 float(rng.uniform(0.9, 1.5)),
             )
             p.s = float(rng.uniform(0, p.length))
@@ -151,7 +155,12 @@ class Crowd:
             side = float(rng.choice([-1.0, 1.0]))
             path = np.stack([c + side * half * left, c - side * half * left])
             p = Pedestrian(
-                first_id + len(self.people), True, path, 0.0, 1.0, float(rng.uniform(1.2, 1.7)),
+                first_id + len(self.people),
+                True,
+                path,
+                0.0,
+                1.0,
+                float(rng.uniform(1.2, 1.7)),
                 wait_until=float(rng.uniform(*JAYWALK_COOLDOWN)),
                 trigger_distance=float(rng.uniform(*TRIGGER_DISTANCE)),
             )

@@ -67,6 +67,9 @@ def measure_env(
         "reset_s_same_town": float(np.mean(warm)),
         "steps": n,
         "steps_no_cameras": n_nc,
-        "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-                    "python": platform.python_version()},
+        "machine": {
+            "cpu": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(),
+            "python": platform.python_version(),
+        },
     }

@@ -72,14 +72,21 @@ def mosaic(snap: WorldSnapshot, images: np.ndarray | None, score: RouteScore) ->
     board = top_down(snap)
     h = board.shape[0]
     if images is not None and len(images):
-        views = [cv2.resize(im, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST) for im in images[:4]]
+        views = [
+            cv2.resize(im, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST) for im in images[:4]
+        ]
         while len(views) < 4:
             views.append(np.zeros_like(views[0]))
         grid = np.concatenate([np.concatenate(views[:2], 1), np.concatenate(views[2:], 1)], 0)
         grid = cv2.resize(grid, (int(grid.shape[1] * h / grid.shape[0]), h))[..., ::-1]  # to BGR
         board = np.concatenate([grid, board], 1)
-    text = (f"t {snap.time:5.1f}s  v {snap.ego.speed:4.1f} m/s  pitch {np.degrees(snap.ego.pitch):+4.1f} deg  "
-            f"RC {score.route_completion:5.1f}%  DS {score.driving_score:5.1f}")
+    text = (
+        f"t {snap.time:5.1f}s  v {snap.ego.speed:4.1f} m/s  "
+        f"pitch {np.degrees(snap.ego.pitch):+4.1f} deg  "
+        f"RC {score.route_completion:5.1f}%  DS {score.driving_score:5.1f}"
+    )
     cv2.putText(board, text, (8, h - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(board, text, (8, h - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(
+        board, text, (8, h - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA
+    )
     return np.ascontiguousarray(board[..., ::-1])

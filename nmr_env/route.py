@@ -50,9 +50,7 @@ class Route:
         return float(np.arctan2(d[1], d[0]))
 
 
-def plan_route(
-    town: Town, rng: np.random.Generator, length: float, target_spacing: float
-) -> Route:
+def plan_route(town: Town, rng: np.random.Generator, length: float, target_spacing: float) -> Route:
     """A random route of ``length`` [m] with targets every ``target_spacing`` [m]."""
     lanes_all = [k for k in town.edge_lanes if town.lane(k).length > 2 * START_OFFSET]
     key = lanes_all[rng.integers(len(lanes_all))]
@@ -62,9 +60,11 @@ def plan_route(
         options = town.successors[lanes[-1]]
         # Prefer not to revisit a road already on the route (keeps routes from looping).
         fresh = [
-            o for o in options
-            if town.successors[o][0] not in lanes and town.road_of_lane.get(town.successors[o][0]) not in
-            {town.road_of_lane.get(k) for k in lanes}
+            o
+            for o in options
+            if town.successors[o][0] not in lanes
+            and town.road_of_lane.get(town.successors[o][0])
+            not in {town.road_of_lane.get(k) for k in lanes}
         ]
         nxt = (fresh or options)[rng.integers(len(fresh or options))]
         lanes.append(nxt)

@@ -84,7 +84,11 @@ class RouteScore:
     @property
     def infraction_penalty(self) -> float:
         """P: product of penalty factors times ``1 - off_road_fraction``."""
-        p = float(np.prod([PENALTIES[i.kind] for i in self.infractions])) if self.infractions else 1.0
+        p = (
+            float(np.prod([PENALTIES[i.kind] for i in self.infractions]))
+            if self.infractions
+            else 1.0
+        )
         return p * (1.0 - self.off_road_fraction)
 
     @property

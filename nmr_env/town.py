@@ -221,10 +221,15 @@ class Town:
     def lane_boxes(self) -> tuple[list[LaneKey], np.ndarray]:
         """Every lane key and its plan bounding box ``(n, 4)`` widened by a lane width [m]."""
         keys = list(self.successors)
-        boxes = np.array([
-            [*(self.lane(k).points.min(0) - LANE_WIDTH), *(self.lane(k).points.max(0) + LANE_WIDTH)]
-            for k in keys
-        ])
+        boxes = np.array(
+            [
+                [
+                    *(self.lane(k).points.min(0) - LANE_WIDTH),
+                    *(self.lane(k).points.max(0) + LANE_WIDTH),
+                ]
+                for k in keys
+            ]
+        )
         return keys, boxes
 
     @property
@@ -236,8 +241,11 @@ class Town:
 def _drop_edges(
     rng: np.random.Generator, nodes: list[str], edges: list[tuple[str, str]], n_drop: int
 ) -> list[tuple[str, str]]:
-    """Remove up to ``n_drop`` edges keeping the graph connected, free of dead ends, and
-    keeping at least one 4-way and one 3-way junction."""
+    """Remove up to ``n_drop`` grid edges.
+
+    The graph stays connected and free of dead ends, with at least one 4-way and one 3-way
+    junction.
+    """
     edges = list(edges)
     for _ in range(n_drop):
         order = rng.permutation(len(edges))
@@ -334,9 +342,13 @@ def generate_town(seed: int, config: TownConfig | None = None) -> Town:
             off = (n_l - k - 0.5) * LANE_WIDTH  # lane k = 0 is the rightmost
             key_f = (f"{a}>{b}", f"{a}>{b}|", k)
             key_b = (f"{b}>{a}", f"{b}>{a}|", k)
-            network.add_lane(key_f[0], key_f[1], SampledLane(offset_polyline(centre, -off), LANE_WIDTH))
+            network.add_lane(
+                key_f[0], key_f[1], SampledLane(offset_polyline(centre, -off), LANE_WIDTH)
+            )
             rev = centre[::-1]
-            network.add_lane(key_b[0], key_b[1], SampledLane(offset_polyline(rev, -off), LANE_WIDTH))
+            network.add_lane(
+                key_b[0], key_b[1], SampledLane(offset_polyline(rev, -off), LANE_WIDTH)
+            )
             fwd.append(key_f)
             bwd.append(key_b)
             road_of_lane[key_f] = road_of_lane[key_b] = idx
@@ -381,7 +393,11 @@ def generate_town(seed: int, config: TownConfig | None = None) -> Town:
                 for ki, ko in pairs:
                     li, lo = in_lanes[ki], out_lanes[ko]
                     pts_c = _hermite(li.points[-1], h_in, lo.points[0], h_out)
-                    key_c = (in_keys[ki][1], out_keys[ko][0], len(network.graph.get(in_keys[ki][1], {}).get(out_keys[ko][0], [])))
+                    key_c = (
+                        in_keys[ki][1],
+                        out_keys[ko][0],
+                        len(network.graph.get(in_keys[ki][1], {}).get(out_keys[ko][0], [])),
+                    )
                     network.add_lane(key_c[0], key_c[1], SampledLane(pts_c, LANE_WIDTH))
                     successors.setdefault(in_keys[ki], []).append(key_c)
                     successors[key_c] = [out_keys[ko]]
@@ -394,7 +410,9 @@ def generate_town(seed: int, config: TownConfig | None = None) -> Town:
                 kerb_left = ends[-1] - right * LANE_WIDTH / 2
                 pole = ends[0] + right * (LANE_WIDTH / 2 + SIDEWALK_WIDTH / 2)
                 approaches.append(
-                    Approach(aid, jn, slot, tuple(in_keys), np.stack([kerb_right, kerb_left]), h_in, pole)
+                    Approach(
+                        aid, jn, slot, tuple(in_keys), np.stack([kerb_right, kerb_left]), h_in, pole
+                    )
                 )
                 for k in in_keys:
                     approach_of_lane[k] = aid
@@ -518,7 +536,10 @@ def draw_ground(
     for key, nxt in successors.items():
         if len(nxt) == 1 and key not in _edge_keys(roads):
             lane = network.get_lane(key)
-            fill(strip(lane.points, LANE_WIDTH / 2 + 0.3, -LANE_WIDTH / 2 - 0.3), colour("road", GROUND_ROAD))
+            fill(
+                strip(lane.points, LANE_WIDTH / 2 + 0.3, -LANE_WIDTH / 2 - 0.3),
+                colour("road", GROUND_ROAD),
+            )
     if palette is None:
         return
     px_w = max(1, round(0.15 / res))
@@ -542,8 +563,12 @@ def draw_ground(
             right = np.array([d[1], -d[0]])
             a, b = p - d * 0.3, p - d * 0.3 + right * half
             cv2.line(
-                image, tuple(_to_px(a, origin, res)), tuple(_to_px(b, origin, res)),
-                palette["white"], max(1, round(0.5 / res)), shift=2,
+                image,
+                tuple(_to_px(a, origin, res)),
+                tuple(_to_px(b, origin, res)),
+                palette["white"],
+                max(1, round(0.5 / res)),
+                shift=2,
             )
 
 
@@ -570,7 +595,10 @@ def _place_buildings(
         row, col, inside = raster.pixel(probe)
         if not inside.all() or not free[row, col].all():
             continue
-        if any(np.linalg.norm(b.centre - centre) < (b.size[:2].max() + size[:2].max()) / 2 + 2 for b in buildings):
+        if any(
+            np.linalg.norm(b.centre - centre) < (b.size[:2].max() + size[:2].max()) / 2 + 2
+            for b in buildings
+        ):
             continue
         mask = np.zeros_like(free)
         cv2.fillPoly(mask, [_to_px(corners + centre, raster.origin, raster.resolution)], 1, shift=2)

@@ -87,7 +87,8 @@ def idm_acceleration(speed: float, desired: float, gap: float, leader_speed: flo
     if not np.isfinite(gap):
         return IDM_ACC * free
     s_star = IDM_GAP + max(
-        0.0, speed * IDM_HEADWAY + speed * (speed - leader_speed) / (2 * np.sqrt(IDM_ACC * IDM_DECEL))
+        0.0,
+        speed * IDM_HEADWAY + speed * (speed - leader_speed) / (2 * np.sqrt(IDM_ACC * IDM_DECEL)),
     )
     acc = IDM_ACC * (free - (s_star / max(gap, 0.1)) ** 2)
     return max(acc, -MAX_DECEL)
@@ -123,8 +124,15 @@ class Traffic:
         lanes = town.edge_lanes
         lengths = np.array([town.lane(k).length for k in lanes])
         count = int(round(density * lengths.sum() / 1000.0))
-        palette = [(0.75, 0.1, 0.1), (0.1, 0.25, 0.7), (0.85, 0.85, 0.85), (0.15, 0.15, 0.15),
-                   (0.9, 0.7, 0.1), (0.2, 0.55, 0.25), (0.55, 0.55, 0.6)]
+        palette = [
+            (0.75, 0.1, 0.1),
+            (0.1, 0.25, 0.7),
+            (0.85, 0.85, 0.85),
+            (0.15, 0.15, 0.15),
+            (0.9, 0.7, 0.1),
+            (0.2, 0.55, 0.25),
+            (0.55, 0.55, 0.6),
+        ]
         for _ in range(count * 10):
             if len(self.vehicles) >= count:
                 break
@@ -142,9 +150,14 @@ class Traffic:
             colour = palette[rng.integers(len(palette))]
             length = float(rng.uniform(4.2, 5.0))
             v = TrafficVehicle(
-                actor_id=first_id + len(self.vehicles), lane=key, s=s, speed=0.7 * desired,
-                desired_speed=desired, size=(length, 1.9, float(rng.uniform(1.4, 1.8))),
-                colour=(*colour, 1.0), next_decision=float(rng.uniform(0, MOBIL_PERIOD)),
+                actor_id=first_id + len(self.vehicles),
+                lane=key,
+                s=s,
+                speed=0.7 * desired,
+                desired_speed=desired,
+                size=(length, 1.9, float(rng.uniform(1.4, 1.8))),
+                colour=(*colour, 1.0),
+                next_decision=float(rng.uniform(0, MOBIL_PERIOD)),
             )
             self._extend_plan(v)
             self.vehicles.append(v)

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 import pybullet as p
 
-from nmr_env.town import LANE_WIDTH, TEXTURE_RESOLUTION, Town, draw_ground
+from nmr_env.town import TEXTURE_RESOLUTION, Town, draw_ground
 
 TERRAIN_MESH_STEP = 5.0  # [m] between heightfield vertices (rendering only)
 BODY_CLEARANCE = 0.3  # [m] from the ground to the underside of vehicle boxes
@@ -33,7 +33,6 @@ PALETTE = {  # BGR for cv2 (the texture is written as a PNG)
 }
 LAMP_ON = {0: (0.1, 1.0, 0.2, 1.0), 1: (1.0, 0.85, 0.0, 1.0), 2: (1.0, 0.05, 0.05, 1.0)}
 LAMP_OFF = (0.12, 0.12, 0.12, 1.0)
-SKY_CLEAR = (0.62, 0.75, 0.9)
 
 
 @dataclass(frozen=True)
@@ -64,8 +63,12 @@ class CameraRig:
     @staticmethod
     def surround(count: int, width: int, height: int, fov: float) -> CameraRig:
         """Front, left, right, rear for ``count <= 4``; evenly spaced yaws otherwise."""
-        table = {1: (0.0,), 2: (0.0, np.pi), 3: (0.0, np.pi / 2, -np.pi / 2),
-                 4: (0.0, np.pi / 2, -np.pi / 2, np.pi)}
+        table = {
+            1: (0.0,),
+            2: (0.0, np.pi),
+            3: (0.0, np.pi / 2, -np.pi / 2),
+            4: (0.0, np.pi / 2, -np.pi / 2, np.pi),
+        }
         yaws = table.get(count, tuple(2 * np.pi * k / count for k in range(count)))
         return CameraRig(tuple(float(y) for y in yaws), width, height, fov)
 
@@ -125,7 +128,10 @@ class Scene:
         self.ego_body = -1
         if rig is not None:
             self._proj = p.computeProjectionMatrixFOV(
-                np.degrees(rig.vertical_fov), rig.width / rig.height, rig.near, rig.far,
+                np.degrees(rig.vertical_fov),
+                rig.width / rig.height,
+                rig.near,
+                rig.far,
                 physicsClientId=self.client,
             )
 
@@ -146,25 +152,40 @@ class Scene:
         terrain = town.terrain
         for b in town.buildings:
             z = float(terrain.height(b.centre[0], b.centre[1]))
-            body = self._box(b.size / 2, (*b.centre, z + b.size[2] / 2 - 1.0), b.yaw,
-                             (0.72, 0.62, 0.5, 1.0), collide=True, mass=0.0)
+            body = self._box(
+                b.size / 2,
+                (*b.centre, z + b.size[2] / 2 - 1.0),
+                b.yaw,
+                (0.72, 0.62, 0.5, 1.0),
+                collide=True,
+                mass=0.0,
+            )
             self.static_bodies[body] = next(ids)
         for ap in town.approaches:
             x, y = ap.light_position
             z = float(terrain.height(x, y))
-            pole = self._box((0.12, 0.12, LIGHT_POLE_HEIGHT / 2), (x, y, z + LIGHT_POLE_HEIGHT / 2),
-                             ap.heading, (0.25, 0.25, 0.25, 1.0), collide=True, mass=0.0)
+            pole = self._box(
+                (0.12, 0.12, LIGHT_POLE_HEIGHT / 2),
+                (x, y, z + LIGHT_POLE_HEIGHT / 2),
+                ap.heading,
+                (0.25, 0.25, 0.25, 1.0),
+                collide=True,
+                mass=0.0,
+            )
             self.static_bodies[pole] = next(ids)
             if self.rig is None:
                 continue
             # Lamps face the incoming traffic (opposite the approach heading), red on top.
             back = -np.array([np.cos(ap.heading), np.sin(ap.heading)])
             lamps = []
-            for k, state in enumerate((2, 1, 0)):
+            for k in range(3):  # red, yellow, green from the top
                 cz = z + LIGHT_POLE_HEIGHT - 0.2 - k * (LAMP_SIZE + 0.05)
                 lp = (x + back[0] * 0.2, y + back[1] * 0.2, cz)
-                lamps.append(self._box((LAMP_SIZE / 2,) * 3, lp, ap.heading, LAMP_OFF,
-                                       collide=False, mass=0.0))
+                lamps.append(
+                    self._box(
+                        (LAMP_SIZE / 2,) * 3, lp, ap.heading, LAMP_OFF, collide=False, mass=0.0
+                    )
+                )
             self._lamps.append(tuple(lamps))
 
     def _build_ground(self, town: Town) -> None:
@@ -176,34 +197,60 @@ class Scene:
         gx, gy = np.meshgrid(xs, ys, indexing="xy")  # (ny, nx): pybullet's row-major layout
         z = town.terrain.height(gx, gy)
         shape = p.createCollisionShape(
-            p.GEOM_HEIGHTFIELD, meshScale=[TERRAIN_MESH_STEP, TERRAIN_MESH_STEP, 1.0],
-            heightfieldData=z.ravel().tolist(), numHeightfieldRows=nx, numHeightfieldColumns=ny,
+            p.GEOM_HEIGHTFIELD,
+            meshScale=[TERRAIN_MESH_STEP, TERRAIN_MESH_STEP, 1.0],
+            heightfieldData=z.ravel().tolist(),
+            numHeightfieldRows=nx,
+            numHeightfieldColumns=ny,
             physicsClientId=self.client,
         )
         centre = [(xs[0] + xs[-1]) / 2, (ys[0] + ys[-1]) / 2, (z.max() + z.min()) / 2]
-        self.ground_body = p.createMultiBody(0, shape, basePosition=centre, physicsClientId=self.client)
+        self.ground_body = p.createMultiBody(
+            0, shape, basePosition=centre, physicsClientId=self.client
+        )
         # Texture over exactly the mesh's extent; pybullet maps u to -x and v to +y.
         res = TEXTURE_RESOLUTION
         w = int(round((xs[-1] - xs[0]) / res))
         h = int(round((ys[-1] - ys[0]) / res))
         img = np.empty((h, w, 3), np.uint8)
         img[:] = PALETTE["grass"]
-        draw_ground(img, np.array([xs[0], ys[0]]), res, town.config, town.junctions, town.roads,
-                    town.network, town.successors, palette=PALETTE)
+        draw_ground(
+            img,
+            np.array([xs[0], ys[0]]),
+            res,
+            town.config,
+            town.junctions,
+            town.roads,
+            town.network,
+            town.successors,
+            palette=PALETTE,
+        )
         path = os.path.join(self._tmp.name, f"ground_{town.seed}.png")
         cv2.imwrite(path, img[:, ::-1])
         tex = p.loadTexture(path, physicsClientId=self.client)
-        p.changeVisualShape(self.ground_body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1],
-                            physicsClientId=self.client)
+        p.changeVisualShape(
+            self.ground_body,
+            -1,
+            textureUniqueId=tex,
+            rgbaColor=[1, 1, 1, 1],
+            physicsClientId=self.client,
+        )
 
     def _box(self, half, pos, yaw, rgba, collide: bool, mass: float) -> int:
-        cid = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client) if collide else -1
+        cid = (
+            p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client)
+            if collide
+            else -1
+        )
         vid = -1
         if self.rig is not None:
-            vid = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=self.client)
+            vid = p.createVisualShape(
+                p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=self.client
+            )
         orn = p.getQuaternionFromEuler([0, 0, yaw])
-        return p.createMultiBody(mass, cid, vid, basePosition=pos, baseOrientation=orn,
-                                 physicsClientId=self.client)
+        return p.createMultiBody(
+            mass, cid, vid, basePosition=pos, baseOrientation=orn, physicsClientId=self.client
+        )
 
     def _clear_actors(self) -> None:
         for body in [*self.actor_bodies, self.ego_body]:
@@ -211,7 +258,9 @@ class Scene:
                 p.removeBody(body, physicsClientId=self.client)
         self.actor_bodies, self._actor_body, self.ego_body = {}, {}, -1
 
-    def spawn(self, ego_size: tuple[float, float, float], actors: list[tuple[int, tuple, tuple]]) -> None:
+    def spawn(
+        self, ego_size: tuple[float, float, float], actors: list[tuple[int, tuple, tuple]]
+    ) -> None:
         """Create the ego's body and one body per moving actor ``(actor_id, size, rgba)``."""
         self._clear_actors()
         self.ego_body = self._actor_box(ego_size, (0.95, 0.95, 0.95, 1.0), mass=1.0)
@@ -232,9 +281,13 @@ class Scene:
         clearance = BODY_CLEARANCE if size[2] > 1.0 and size[0] > 2.0 else 0.05
         centre = origin + rot[:, 2] * (clearance + (size[2] - clearance) / 2)
         quat = rotation_to_quaternion(rot)[0]
-        p.resetBasePositionAndOrientation(body, centre.tolist(), quat.tolist(), physicsClientId=self.client)
+        p.resetBasePositionAndOrientation(
+            body, centre.tolist(), quat.tolist(), physicsClientId=self.client
+        )
 
-    def place_actors(self, ids: list[int], origins: np.ndarray, rots: np.ndarray, sizes: list) -> None:
+    def place_actors(
+        self, ids: list[int], origins: np.ndarray, rots: np.ndarray, sizes: list
+    ) -> None:
         """Place many actors' bodies (see :meth:`place`)."""
         if not ids:
             return
@@ -242,8 +295,9 @@ class Scene:
         for actor_id, o, r, q, size in zip(ids, origins, rots, quats, sizes, strict=True):
             clearance = BODY_CLEARANCE if size[2] > 1.0 and size[0] > 2.0 else 0.05
             centre = o + r[:, 2] * (clearance + (size[2] - clearance) / 2)
-            p.resetBasePositionAndOrientation(self._actor_body[actor_id], centre.tolist(), q.tolist(),
-                                              physicsClientId=self.client)
+            p.resetBasePositionAndOrientation(
+                self._actor_body[actor_id], centre.tolist(), q.tolist(), physicsClientId=self.client
+            )
 
     def ego_contacts(self) -> list[tuple[str, int]]:
         """``("actor" | "static", id)`` of every body in contact with the ego."""
@@ -280,11 +334,18 @@ class Scene:
         for k, cam in enumerate(rig.extrinsics()):
             fwd = rot @ cam[:3, 2]
             up = -(rot @ cam[:3, 1])
-            view = p.computeViewMatrix(eye.tolist(), (eye + fwd).tolist(), up.tolist(),
-                                       physicsClientId=self.client)
+            view = p.computeViewMatrix(
+                eye.tolist(), (eye + fwd).tolist(), up.tolist(), physicsClientId=self.client
+            )
             _, _, rgba, _, _ = p.getCameraImage(
-                rig.width, rig.height, view, self._proj, renderer=p.ER_TINY_RENDERER,
-                flags=p.ER_NO_SEGMENTATION_MASK, shadow=0, lightDirection=[0.4, 0.3, 1.0],
+                rig.width,
+                rig.height,
+                view,
+                self._proj,
+                renderer=p.ER_TINY_RENDERER,
+                flags=p.ER_NO_SEGMENTATION_MASK,
+                shadow=0,
+                lightDirection=[0.4, 0.3, 1.0],
                 physicsClientId=self.client,
             )
             out[k] = np.asarray(rgba, np.uint8).reshape(rig.height, rig.width, 4)[..., :3]
@@ -299,6 +360,3 @@ class Scene:
                 pass
             self.client = -1
         self._tmp.cleanup()
-
-
-__all__ = ["CameraRig", "LANE_WIDTH", "Scene", "rotation_to_quaternion", "SKY_CLEAR"]

@@ -16,9 +16,15 @@ def test_fit_of_inclined_plane_is_exact():
     rng = np.random.default_rng(0)
     u, v = rng.uniform(0, 1, 50), rng.uniform(0, 1, 50)
     pts = bezier.evaluate(ctrl, u, v)
-    np.testing.assert_allclose(pts[:, 0], bezier.X_MIN + v * (bezier.X_MAX - bezier.X_MIN), atol=1e-9)
-    np.testing.assert_allclose(pts[:, 1], bezier.Y_MIN + u * (bezier.Y_MAX - bezier.Y_MIN), atol=1e-9)
-    np.testing.assert_allclose(pts[:, 2], np.tan(0.1) * pts[:, 0] + np.tan(-0.05) * pts[:, 1], atol=1e-9)
+    np.testing.assert_allclose(
+        pts[:, 0], bezier.X_MIN + v * (bezier.X_MAX - bezier.X_MIN), atol=1e-9
+    )
+    np.testing.assert_allclose(
+        pts[:, 1], bezier.Y_MIN + u * (bezier.Y_MAX - bezier.Y_MIN), atol=1e-9
+    )
+    np.testing.assert_allclose(
+        pts[:, 2], np.tan(0.1) * pts[:, 0] + np.tan(-0.05) * pts[:, 1], atol=1e-9
+    )
 
 
 @pytest.mark.parametrize("theta", [0.0, 0.06, 0.15])
@@ -52,7 +58,10 @@ def test_torch_matches_numpy_and_is_differentiable():
         np.testing.assert_allclose(a, b.detach().numpy(), rtol=1e-10)
     (out[0].sum() + out[1].sum()).backward()
     assert torch.isfinite(ct.grad).all()
-    np.testing.assert_allclose(bezier.evaluate(ctrl, u, v), bezier.evaluate(ct, torch.tensor(u), torch.tensor(v)).detach().numpy())
+    np.testing.assert_allclose(
+        bezier.evaluate(ctrl, u, v),
+        bezier.evaluate(ct, torch.tensor(u), torch.tensor(v)).detach().numpy(),
+    )
 
 
 def test_partials_match_finite_differences():

@@ -10,7 +10,9 @@ runner = CliRunner()
 
 def test_drive_writes_video_and_score(tmp_path):
     video, score = tmp_path / "drive.mp4", tmp_path / "score.json"
-    result = runner.invoke(app, ["drive", "--max-steps", "15", "--out", str(video), "--json", str(score)])
+    result = runner.invoke(
+        app, ["drive", "--max-steps", "15", "--out", str(video), "--json", str(score)]
+    )
     assert result.exit_code == 0, result.output
     assert "driving score" in result.output
     cap = cv2.VideoCapture(str(video))
@@ -30,7 +32,9 @@ def test_drive_rejects_unknown_agent(tmp_path):
 
 def test_perf_env_writes_figures(tmp_path):
     out = tmp_path / "perf.json"
-    result = runner.invoke(app, ["perf", "env", "--steps", "5", "--steps-no-cameras", "20", "--json", str(out)])
+    result = runner.invoke(
+        app, ["perf", "env", "--steps", "5", "--steps-no-cameras", "20", "--json", str(out)]
+    )
     assert result.exit_code == 0, result.output
     figures = json.loads(out.read_text())
     for key in ("steps_per_s", "steps_per_s_no_cameras", "reset_s"):

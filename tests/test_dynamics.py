@@ -18,14 +18,17 @@ def _run(terrain, throttle, brake, seconds, steer=0.0, state=None):
 
 
 def test_constant_throttle_on_flat_road_matches_closed_form():
-    # Below P_max / F_max the engine force is constant: dv/dt = A - c v², v = sqrt(A/c) tanh(sqrt(Ac) t).
+    # Below P_max / F_max the engine force is constant:
+    # dv/dt = A - c v², v = sqrt(A/c) tanh(sqrt(Ac) t).
     throttle, t = 0.5, 4.0
     a = throttle * P.max_engine_force / P.mass - P.rolling_coeff * GRAVITY
     c = P.drag_coeff / P.mass
     expected = math.sqrt(a / c) * math.tanh(math.sqrt(a * c) * t)
     state = _run(Terrain.flat(), throttle, 0.0, t)
     assert state.speed == pytest.approx(expected, rel=2e-3)
-    assert state.x == pytest.approx(math.log(math.cosh(math.sqrt(a * c) * t)) / c, rel=1e-2)  # semi-implicit Euler: O(v dt) drift
+    assert state.x == pytest.approx(
+        math.log(math.cosh(math.sqrt(a * c) * t)) / c, rel=1e-2
+    )  # semi-implicit Euler: O(v dt) drift
     assert state.y == pytest.approx(0.0, abs=1e-9)
 
 

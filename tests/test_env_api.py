@@ -30,7 +30,9 @@ def _rollout(seed, steps, **kwargs):
         trace = [obs]
         driver = RouteFollower()
         for _ in range(steps):
-            obs, reward, terminated, truncated, info = env.step(driver.act(env.unwrapped.snapshot()))
+            obs, reward, terminated, truncated, info = env.step(
+                driver.act(env.unwrapped.snapshot())
+            )
             trace.append((obs, reward, terminated, truncated, info))
             if terminated or truncated:
                 break
@@ -72,7 +74,9 @@ def test_async_vector_env():
     try:
         obs, _ = envs.reset(seed=[0, 1])
         assert obs["images"].shape == (2, 4, 24, 32, 3)
-        obs, reward, term, trunc, info = envs.step(np.tile([0.0, 0.5, 0.0], (2, 1)).astype(np.float32))
+        obs, reward, term, trunc, info = envs.step(
+            np.tile([0.0, 0.5, 0.0], (2, 1)).astype(np.float32)
+        )
         assert reward.shape == (2,) and obs["speed"].shape == (2, 1)
     finally:
         envs.close()

@@ -25,16 +25,21 @@ def _future(env, steps_per_label=5):
 
 
 def test_car_at_known_pose_fills_exactly_its_footprint(labeller):
-    env = gym.make("NMR-Flat-v0", cameras=None, town_seed=2, traffic_density=0, num_walkers=0,
-                   num_jaywalkers=0)
+    env = gym.make(
+        "NMR-Flat-v0", cameras=None, town_seed=2, traffic_density=0, num_walkers=0, num_jaywalkers=0
+    )
     try:
         env.reset(seed=0)
         snap = env.unwrapped.snapshot()
         ego = snap.ego
         # A 4 m x 2 m car centred at ego (X, Y) = (10, 2), aligned with the ego.
         centre = ego.position + ego.rotation @ np.array([10.0, 2.0, 0.0])
-        car = ActorSnapshot(999, "vehicle", frozen(centre), ego.yaw, frozen(np.zeros(3)), (4.0, 2.0, 1.5))
-        statics = tuple(a for a in snap.actors if np.linalg.norm(a.position[:2] - ego.position[:2]) > 80)
+        car = ActorSnapshot(
+            999, "vehicle", frozen(centre), ego.yaw, frozen(np.zeros(3)), (4.0, 2.0, 1.5)
+        )
+        statics = tuple(
+            a for a in snap.actors if np.linalg.norm(a.position[:2] - ego.position[:2]) > 80
+        )
         snap = dataclasses.replace(snap, actors=(*statics, car))
         labels = labeller.label(snap, [snap] * 4)
         gx, gy = bezier.cell_centres()
@@ -79,7 +84,9 @@ def test_graded_labels_fit_the_terrain(labeller):
         world = snap.ego.position + np.einsum(
             "ij,...j->...i", snap.ego.rotation, np.stack([gx, gy, z], -1)
         )
-        np.testing.assert_allclose(world[..., 2], snap.terrain.height(xy[..., 0], xy[..., 1]), atol=1e-6)
+        np.testing.assert_allclose(
+            world[..., 2], snap.terrain.height(xy[..., 0], xy[..., 1]), atol=1e-6
+        )
         labels = labeller.label(snap, [snap] * 4)
         u, v = bezier.xy_to_uv(gx.ravel(), gy.ravel())
         fit = bezier.evaluate(labels["surface_ctrl"].astype(float), u, v)

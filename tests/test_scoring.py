@@ -8,7 +8,9 @@ from nmr_env.scoring import PENALTIES, Infraction, RouteScore, suite_summary
 
 
 def _quiet_env(**kwargs):
-    return gym.make("NMR-Graded-v0", cameras=None, town_seed=3, num_walkers=0, num_jaywalkers=0, **kwargs)
+    return gym.make(
+        "NMR-Graded-v0", cameras=None, town_seed=3, num_walkers=0, num_jaywalkers=0, **kwargs
+    )
 
 
 def test_scripted_collision_costs_0_60():
@@ -68,8 +70,10 @@ def test_running_a_red_light_costs_0_70():
 
 def test_route_score_arithmetic():
     score = RouteScore(route_length=200.0, progress=100.0)
-    score.infractions += [Infraction("collision_vehicle", 1, (0, 0, 0), 1.0),
-                          Infraction("red_light", 2, (0, 0, 0), 2.0)]
+    score.infractions += [
+        Infraction("collision_vehicle", 1, (0, 0, 0), 1.0),
+        Infraction("red_light", 2, (0, 0, 0), 2.0),
+    ]
     score.off_road_distance = 20.0
     assert score.route_completion == pytest.approx(50.0)
     assert score.infraction_penalty == pytest.approx(0.6 * 0.7 * 0.9)
@@ -78,7 +82,12 @@ def test_route_score_arithmetic():
     summary = suite_summary([score, perfect])
     assert summary["driving_score"] == pytest.approx((score.driving_score + 100.0) / 2)
     assert summary["route_completion"] == pytest.approx(75.0)
-    assert set(PENALTIES) == {"collision_pedestrian", "collision_vehicle", "collision_static", "red_light"}
+    assert set(PENALTIES) == {
+        "collision_pedestrian",
+        "collision_vehicle",
+        "collision_static",
+        "red_light",
+    }
 
 
 def test_route_follower_completes_a_quiet_route():
