@@ -243,7 +243,7 @@ class Scene:
             else -1
         )
         vid = -1
-        if self.rig is not None:
+        if self.rig is not None and rgba is not None:
             vid = p.createVisualShape(
                 p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=self.client
             )
@@ -263,7 +263,9 @@ class Scene:
     ) -> None:
         """Create the ego's body and one body per moving actor ``(actor_id, size, rgba)``."""
         self._clear_actors()
-        self.ego_body = self._actor_box(ego_size, (0.95, 0.95, 0.95, 1.0), mass=1.0)
+        # No visual shape; TinyRenderer would still draw its collision box, so render() moves
+        # it out of view (the cameras sit just above its roof).
+        self.ego_body = self._actor_box(ego_size, None, mass=1.0)
         for actor_id, size, rgba in actors:
             body = self._actor_box(size, rgba, mass=0.0)
             self.actor_bodies[body] = actor_id
@@ -331,6 +333,11 @@ class Scene:
             raise RuntimeError("this scene has no cameras (cameras=None)")
         out = np.empty((len(rig.yaws), rig.height, rig.width, 3), np.uint8)
         eye = origin + rot @ np.array(rig.mount)
+        if self.ego_body >= 0:
+            ego_pose = p.getBasePositionAndOrientation(self.ego_body, physicsClientId=self.client)
+            p.resetBasePositionAndOrientation(
+                self.ego_body, [0, 0, -1000.0], ego_pose[1], physicsClientId=self.client
+            )
         for k, cam in enumerate(rig.extrinsics()):
             fwd = rot @ cam[:3, 2]
             up = -(rot @ cam[:3, 1])
@@ -346,9 +353,17 @@ class Scene:
                 flags=p.ER_NO_SEGMENTATION_MASK,
                 shadow=0,
                 lightDirection=[0.4, 0.3, 1.0],
+                # No specular term: at a camera's grazing angle it washes the road out to white.
+                lightSpecularCoeff=0.0,
+                lightAmbientCoeff=0.6,
+                lightDiffuseCoeff=0.4,
                 physicsClientId=self.client,
             )
             out[k] = np.asarray(rgba, np.uint8).reshape(rig.height, rig.width, 4)[..., :3]
+        if self.ego_body >= 0:
+            p.resetBasePositionAndOrientation(
+                self.ego_body, ego_pose[0], ego_pose[1], physicsClientId=self.client
+            )
         return out
 
     def close(self) -> None:

@@ -1,0 +1,51 @@
+import numpy as np
+import pytest
+
+from nmr_env.town import generate_town
+from nmr_env.traffic import IDM_GAP, STOP_LINE_MARGIN, Traffic, idm_acceleration
+
+
+@pytest.fixture(scope="module")
+def town():
+    return generate_town(3)
+
+
+def _single_vehicle(town, lane_key, s):
+    traffic = Traffic(town, np.random.default_rng(0), 0.3, (np.zeros(2), 0.0), first_id=0)
+    traffic.vehicles = traffic.vehicles[:1]
+    v = traffic.vehicles[0]
+    v.lane, v.s, v.plan, v.speed, v.lateral = lane_key, s, [], 8.0, 0.0
+    v.next_decision = 1e9  # no lane changes in these tests
+    traffic._extend_plan(v)
+    return traffic, v
+
+
+def test_vehicle_stops_at_red_light(town):
+    ap = town.approaches[0]
+    key = ap.lane_keys[0]
+    length = town.lane(key).length
+    traffic, v = _single_vehicle(town, key, max(5.0, length - 45.0))
+    red = np.full(len(town.approaches), 2)
+    for k in range(300):
+        traffic.step(0.1, 0.1 * k, red, np.zeros((0, 2)))
+    assert v.lane == key and v.speed < 0.05
+    front = v.s + v.length / 2
+    assert length - STOP_LINE_MARGIN - IDM_GAP - 1.0 < front <= length - STOP_LINE_MARGIN + 0.1
+
+
+def test_vehicle_stops_for_pedestrian_in_path(town):
+    key = town.roads[0].forward[0]
+    lane = town.lane(key)
+    traffic, v = _single_vehicle(town, key, 5.0)
+    ped = lane.position(40.0, 0.0)[None, :]
+    green = np.zeros(len(town.approaches), int)
+    for k in range(200):
+        traffic.step(0.1, 0.1 * k, green, ped)
+    assert v.speed < 0.05
+    assert 40.0 - v.s > v.length / 2  # stopped short of the pedestrian
+
+
+def test_idm_free_road_and_standstill():
+    assert idm_acceleration(0.0, 10.0, np.inf, 0.0) == pytest.approx(2.0)
+    assert idm_acceleration(10.0, 10.0, np.inf, 0.0) == pytest.approx(0.0)
+    assert idm_acceleration(5.0, 10.0, 3.0, 0.0) < -3.0  # closing fast on a stopped leader
