@@ -309,16 +309,16 @@ class NMRDrivingEnv(gym.Env):
         if len(xy):
             origins, rots = surface_frames(self.town.terrain, xy, yaw)
             self._moving_origin, self._moving_rot = origins, rots
-            ids = [v.actor_id for v in self.traffic.vehicles] + [
-                q.actor_id for q in self.crowd.people
-            ]
-            sizes = [v.size for v in self.traffic.vehicles] + [PEDESTRIAN_SIZE] * len(
-                self.crowd.people
-            )
-            self.scene.place_actors(ids, origins, rots, sizes)
+            self.scene.place_actors(*self._moving_actors(), origins, rots)
         else:
             self._moving_origin, self._moving_rot = np.zeros((0, 3)), np.zeros((0, 3, 3))
         self.scene.set_lights(self._light_state)
+
+    def _moving_actors(self) -> tuple[list[int], list[tuple[float, float, float]]]:
+        """Ids and box sizes of vehicles then pedestrians, in the order of their poses."""
+        ids = [v.actor_id for v in self.traffic.vehicles] + [q.actor_id for q in self.crowd.people]
+        sizes = [v.size for v in self.traffic.vehicles] + [PEDESTRIAN_SIZE] * len(self.crowd.people)
+        return ids, sizes
 
     def _collisions(self, before: EgoState) -> list[Infraction]:
         contacts = set(self.scene.ego_contacts())
@@ -433,8 +433,7 @@ class NMRDrivingEnv(gym.Env):
         )
         actors = list(self._statics)
         speeds = [v.speed for v in self.traffic.vehicles] + [q.speed for q in self.crowd.people]
-        ids = [v.actor_id for v in self.traffic.vehicles] + [q.actor_id for q in self.crowd.people]
-        sizes = [v.size for v in self.traffic.vehicles] + [PEDESTRIAN_SIZE] * len(self.crowd.people)
+        ids, sizes = self._moving_actors()
         n_veh = len(self.traffic.vehicles)
         for k, actor_id in enumerate(ids):
             actors.append(

@@ -533,8 +533,9 @@ def draw_ground(
         fill(strip(r.centreline, half, -half), colour("road", GROUND_ROAD))
     for jn in nodes:
         fill(_junction_polygon(jn, nodes, roads, half), colour("road", GROUND_ROAD))
+    edge_keys = {k for r in roads for k in (*r.forward, *r.backward)}
     for key, nxt in successors.items():
-        if len(nxt) == 1 and key not in _edge_keys(roads):
+        if len(nxt) == 1 and key not in edge_keys:
             lane = network.get_lane(key)
             fill(
                 strip(lane.points, LANE_WIDTH / 2 + 0.3, -LANE_WIDTH / 2 - 0.3),
@@ -570,10 +571,6 @@ def draw_ground(
                 max(1, round(0.5 / res)),
                 shift=2,
             )
-
-
-def _edge_keys(roads: list[Road]) -> set[LaneKey]:
-    return {k for r in roads for k in (*r.forward, *r.backward)}
 
 
 def _place_buildings(

@@ -97,6 +97,11 @@ class CameraRig:
         return np.stack(out)
 
 
+def _clearance(size: tuple) -> float:
+    """Gap [m] between the ground and a box's underside: cars ride high, pedestrians stand."""
+    return BODY_CLEARANCE if size[2] > 1.0 and size[0] > 2.0 else 0.05
+
+
 def rotation_to_quaternion(rot: np.ndarray) -> np.ndarray:
     """``(N, 3, 3)`` rotation matrices → ``(N, 4)`` quaternions ``(x, y, z, w)``."""
     rot = rot.reshape(-1, 3, 3)
@@ -272,33 +277,31 @@ class Scene:
             self._actor_body[actor_id] = body
         self._lamp_state = None
 
-    def _actor_box(self, size: tuple, rgba: tuple, mass: float) -> int:
-        clearance = BODY_CLEARANCE if size[2] > 1.0 and size[0] > 2.0 else 0.05
-        half = (size[0] / 2, size[1] / 2, (size[2] - clearance) / 2)
+    def _actor_box(self, size: tuple, rgba: tuple | None, mass: float) -> int:
+        half = (size[0] / 2, size[1] / 2, (size[2] - _clearance(size)) / 2)
         return self._box(half, (0, 0, -100), 0.0, rgba, collide=True, mass=mass)
 
     # -- per step ----------------------------------------------------------------------
     def place(self, body: int, origin: np.ndarray, rot: np.ndarray, size: tuple) -> None:
-        """Put a body's box on the ground point ``origin`` with body→world ``rot``."""
-        clearance = BODY_CLEARANCE if size[2] > 1.0 and size[0] > 2.0 else 0.05
-        centre = origin + rot[:, 2] * (clearance + (size[2] - clearance) / 2)
-        quat = rotation_to_quaternion(rot)[0]
-        p.resetBasePositionAndOrientation(
-            body, centre.tolist(), quat.tolist(), physicsClientId=self.client
-        )
+        """Put a body's box on the ground point ``origin`` [m] with body→world ``rot``."""
+        self._place_bodies([body], origin[None], rot[None], [size])
 
     def place_actors(
-        self, ids: list[int], origins: np.ndarray, rots: np.ndarray, sizes: list
+        self, ids: list[int], sizes: list, origins: np.ndarray, rots: np.ndarray
     ) -> None:
-        """Place many actors' bodies (see :meth:`place`)."""
-        if not ids:
+        """Place actors' bodies on ``(N, 3)`` ground points [m] with ``(N, 3, 3)`` rotations."""
+        self._place_bodies([self._actor_body[i] for i in ids], origins, rots, sizes)
+
+    def _place_bodies(
+        self, bodies: list[int], origins: np.ndarray, rots: np.ndarray, sizes: list
+    ) -> None:
+        if not bodies:
             return
         quats = rotation_to_quaternion(rots)
-        for actor_id, o, r, q, size in zip(ids, origins, rots, quats, sizes, strict=True):
-            clearance = BODY_CLEARANCE if size[2] > 1.0 and size[0] > 2.0 else 0.05
-            centre = o + r[:, 2] * (clearance + (size[2] - clearance) / 2)
+        for body, o, r, q, size in zip(bodies, origins, rots, quats, sizes, strict=True):
+            lift = _clearance(size) + (size[2] - _clearance(size)) / 2
             p.resetBasePositionAndOrientation(
-                self._actor_body[actor_id], centre.tolist(), q.tolist(), physicsClientId=self.client
+                body, (o + r[:, 2] * lift).tolist(), q.tolist(), physicsClientId=self.client
             )
 
     def ego_contacts(self) -> list[tuple[str, int]]:
