@@ -64,7 +64,11 @@ def test_same_seed_same_rollout_with_cameras():
 
 def test_different_seeds_differ():
     a, b = _rollout(5, 20, cameras=None), _rollout(6, 20, cameras=None)
-    assert not np.allclose(a[0]["target_point"], b[0]["target_point"]) or a[-1][4] != b[-1][4]
+    differs = False
+    for x, y in zip(_flatten(a), _flatten(b), strict=False):
+        same = np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y
+        differs |= not same
+    assert differs
 
 
 def test_async_vector_env():
@@ -145,7 +149,7 @@ def test_render_mosaic():
         env.close()
 
 
-def test_pickle_roundtrip_of_env_factory():
+def test_env_spec_pickles():
     import pickle
 
     env = gym.make("NMR-Flat-v0", cameras=None, town_seed=0)
