@@ -26,7 +26,14 @@ from nmr_env.scoring import (
 )
 from nmr_env.snapshot import ActorSnapshot, EgoSnapshot, LightSnapshot, WorldSnapshot, frozen
 from nmr_env.terrain import surface_frames
-from nmr_env.town import GROUND_ROAD, Town, TownConfig, generate_town, locate_lane
+from nmr_env.town import (
+    GROUND_ROAD,
+    LIGHT_POLE_SIZE,
+    Town,
+    TownConfig,
+    generate_town,
+    locate_lane,
+)
 from nmr_env.traffic import FREEZE_AFTER_CRASH, LaneOccupant, Traffic
 from nmr_env.world import CameraRig, Scene
 
@@ -182,32 +189,16 @@ class NMRDrivingEnv(gym.Env):
         return self._observation(), self._info([], {}, None)
 
     def _static_actors(self, town: Town) -> list[ActorSnapshot]:
-        out = []
-        for b in town.buildings:
-            z = float(town.terrain.height(*b.centre))
-            out.append(
-                ActorSnapshot(
-                    len(out),
-                    "static",
-                    frozen([*b.centre, z]),
-                    b.yaw,
-                    frozen(np.zeros(3)),
-                    tuple(b.size),
-                )
+        """Buildings and light poles as static actors, ids 0..n-1."""
+        boxes = [(b.centre, b.yaw, tuple(b.size)) for b in town.buildings]
+        boxes += [(ap.light_position, ap.heading, LIGHT_POLE_SIZE) for ap in town.approaches]
+        zeros = frozen(np.zeros(3))
+        return [
+            ActorSnapshot(
+                k, "static", frozen([*xy, float(town.terrain.height(*xy))]), yaw, zeros, size
             )
-        for ap in town.approaches:
-            z = float(town.terrain.height(*ap.light_position))
-            out.append(
-                ActorSnapshot(
-                    len(out),
-                    "static",
-                    frozen([*ap.light_position, z]),
-                    ap.heading,
-                    frozen(np.zeros(3)),
-                    (0.24, 0.24, 4.2),
-                )
-            )
-        return out
+            for k, (xy, yaw, size) in enumerate(boxes)
+        ]
 
     def step(self, action):
         """Advance ``policy_dt`` seconds under ``(steer, throttle, brake)``."""

@@ -18,11 +18,12 @@ import cv2
 import numpy as np
 import pybullet as p
 
-from nmr_env.town import TEXTURE_RESOLUTION, Town, draw_ground
+from nmr_env.town import LIGHT_POLE_SIZE, TEXTURE_RESOLUTION, Town, draw_ground
+
+LIGHT_POLE_HEIGHT = LIGHT_POLE_SIZE[2]  # [m]
 
 TERRAIN_MESH_STEP = 5.0  # [m] between heightfield vertices (rendering only)
 BODY_CLEARANCE = 0.3  # [m] from the ground to the underside of vehicle boxes
-LIGHT_POLE_HEIGHT = 4.2  # [m]
 LAMP_SIZE = 0.32  # [m] edge of a lamp cube
 PALETTE = {  # BGR for cv2 (the texture is written as a PNG)
     "grass": (60, 125, 70),
@@ -170,7 +171,7 @@ class Scene:
             x, y = ap.light_position
             z = float(terrain.height(x, y))
             pole = self._box(
-                (0.12, 0.12, LIGHT_POLE_HEIGHT / 2),
+                (LIGHT_POLE_SIZE[0] / 2, LIGHT_POLE_SIZE[1] / 2, LIGHT_POLE_HEIGHT / 2),
                 (x, y, z + LIGHT_POLE_HEIGHT / 2),
                 ap.heading,
                 (0.25, 0.25, 0.25, 1.0),
