@@ -55,13 +55,19 @@ def perf_env(
     _write_json(json_path, figures)
 
 
+def _agent_option(default: str):
+    return typer.Option(default, help="driver: expert (privileged autopilot)")
+
+
 @app.command()
 def drive(
     seed: int = typer.Option(0, help="episode seed (route, traffic, lights)"),
-    town_seed: int = typer.Option(7, help="town seed"),
+    town_seed: int = typer.Option(907, help="town seed (default: one of the test towns)"),
     flat: bool = typer.Option(False, "--flat/--graded", help="flat or graded town"),
-    agent: str = typer.Option("scripted", help="driver: 'scripted' (privileged route follower)"),
+    agent: str = _agent_option("expert"),
+    ckpt: Path = typer.Option(None, help="checkpoint of a learned agent"),
     out: Path = typer.Option(Path("runs/drive.mp4"), help="MP4 video of the drive"),
+    route_length: float = typer.Option(300.0, min=20.0, help="route length [m]"),
     max_steps: int = typer.Option(
         0, min=0, help="stop after this many steps (0: until the route ends)"
     ),
@@ -70,74 +76,72 @@ def drive(
     ),
 ) -> None:
     """Drive one graded route closed-loop, print its score, write a video."""
-    import cv2
-    import gymnasium as gym
-    from tqdm import tqdm
+    from nmr_agent.bench import RouteSpec, run_route
 
-    import nmr_env  # noqa: F401
-    from expert.route_follower import RouteFollower
-
-    if agent != "scripted":
-        raise typer.BadParameter(
-            f"unknown agent {agent!r}; available: 'scripted'", param_hint="--agent"
-        )
-    env = gym.make(
-        "NMR-Flat-v0" if flat else "NMR-Graded-v0", render_mode="rgb_array", town_seed=town_seed
-    )
-    driver = RouteFollower(dt=env.unwrapped.config.policy_dt)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    writer = None
-    infractions = []
-    try:
-        env.reset(seed=seed)
-        bar = tqdm(desc="drive", unit="step", mininterval=0.5)
-        step = 0
-        while True:
-            _, _, terminated, truncated, info = env.step(driver.act(env.unwrapped.snapshot()))
-            frame = env.render()
-            if writer is None:
-                writer = cv2.VideoWriter(
-                    str(out),
-                    cv2.VideoWriter_fourcc(*"mp4v"),
-                    env.metadata["render_fps"],
-                    (frame.shape[1], frame.shape[0]),
-                )
-            writer.write(frame[..., ::-1])
-            infractions += info["infractions"]
-            step += 1
-            bar.update()
-            bar.set_postfix(progress=f"{info['route_progress']:.0f}/{info['route_length']:.0f} m")
-            if terminated or truncated or (max_steps and step >= max_steps):
-                break
-        bar.close()
-    finally:
-        if writer is not None:
-            writer.release()
-        env.close()
-    score = info["score"]
+    _check_agent(agent, ckpt)
+    spec = RouteSpec(0, town_seed, seed, route_length, 0.12, flat)
+    r = run_route(spec, agent, str(ckpt) if ckpt else None, str(out), max_steps, progress=True)
     typer.echo(
         f"route: town {town_seed} seed {seed} {'flat' if flat else 'graded'}, "
-        f"{info['route_length']:.0f} m, ended: {info['end_reason'] or 'step limit'}"
+        f"{r['length']:.0f} m, ended: {r['end_reason'] or 'step limit'}"
     )
     typer.echo(
-        f"driving score {score['driving_score']:.1f}  route completion "
-        f"{score['route_completion']:.1f} %  infraction penalty {score['infraction_penalty']:.3f}"
+        f"driving score {r['driving_score']:.1f}  route completion "
+        f"{r['route_completion']:.1f} %  infraction penalty {r['infraction_penalty']:.3f}"
     )
-    for i in infractions:
+    for i in r["infraction_log"]:
         typer.echo(f"  {i['time']:6.1f} s  {i['kind']:22s} actor {i['actor_id']}")
     typer.echo(f"video: {out}")
-    _write_json(
-        json_path,
-        {
-            "agent": agent,
-            "town_seed": town_seed,
-            "seed": seed,
-            "flat": flat,
-            "end_reason": info["end_reason"],
-            **score,
-            "infraction_log": infractions,
-        },
-    )
+    _write_json(json_path, {"agent": agent, **r})
+
+
+def _check_agent(agent: str, ckpt: Path | None) -> None:
+    from nmr_agent.agents import AGENTS
+
+    if agent not in AGENTS:
+        raise typer.BadParameter(
+            f"unknown agent {agent!r}; available: {', '.join(AGENTS)}", param_hint="--agent"
+        )
+    if ckpt is not None and not ckpt.is_file():
+        raise typer.BadParameter(f"checkpoint {ckpt} does not exist", param_hint="--ckpt")
+
+
+@app.command()
+def bench(
+    agent: str = _agent_option("expert"),
+    ckpt: Path = typer.Option(None, help="checkpoint of a learned agent"),
+    suite: str = typer.Option("graded", help="graded | flat | steep"),
+    routes: int = typer.Option(20, min=1, help="routes in the suite"),
+    seed: int = typer.Option(0, help="draws the suite's towns and episode seeds"),
+    max_grade: float = typer.Option(None, help="override the suite's max_grade [m/m]"),
+    route_length: float = typer.Option(300.0, min=20.0, help="route length [m]"),
+    workers: int = typer.Option(0, min=0, help="worker processes (0: all cores)"),
+    video: Path = typer.Option(None, help="write videos of chosen routes into this folder"),
+    video_routes: str = typer.Option("0", help="comma-separated route indices for --video"),
+    json_path: Path = typer.Option(None, "--json", help="write the results to this JSON file"),
+) -> None:
+    """Closed-loop benchmark of an agent on a route suite, scored like the CARLA Leaderboard."""
+    from nmr_agent.bench import SUITES, Suite, format_table, run_suite
+
+    _check_agent(agent, ckpt)
+    if suite not in SUITES:
+        raise typer.BadParameter(
+            f"unknown suite {suite!r}; available: {', '.join(SUITES)}", param_hint="--suite"
+        )
+    try:
+        chosen = tuple(int(v) for v in video_routes.split(",") if v.strip())
+    except ValueError:
+        raise typer.BadParameter(
+            f"expected comma-separated integers, got {video_routes!r}", param_hint="--video-routes"
+        ) from None
+    try:
+        s = Suite(suite, routes, seed, route_length, max_grade)
+        s.specs()
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from None
+    result = run_suite(s, agent, str(ckpt) if ckpt else None, workers or None, video, chosen)
+    typer.echo(format_table(result))
+    _write_json(json_path, result)
 
 
 if __name__ == "__main__":

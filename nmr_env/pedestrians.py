@@ -2,9 +2,10 @@
 
 A jaywalker waits on the sidewalk at a crossing point and steps onto the road when the ego comes
 within its trigger distance (CARLA's "pedestrian crossing" scenario) or when its own timer runs
-out, walks straight across at walking speed, and waits on the far side. Crossing points are put
-on the ego's route just past crests where possible (see :func:`crest_crossings`), where the
-cameras see the pedestrian late.
+out and the ego is not within ``LOOK_DISTANCE`` (it looks before it steps out), walks straight
+across at walking speed, and waits on the far side. Crossing points are put on the ego's route
+just past crests where possible (see :func:`crest_crossings`), where the cameras see the
+pedestrian late.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from nmr_env.town import SIDEWALK_WIDTH, Town
 PEDESTRIAN_SIZE = (0.5, 0.6, 1.75)  # (length, width, height) [m]
 JAYWALK_COOLDOWN = (20.0, 50.0)  # range of waiting times between two crossings [s]
 TRIGGER_DISTANCE = (22.0, 34.0)  # range of ego distances that start a crossing [m]
+LOOK_DISTANCE = 18.0  # a timer-started crossing waits while the ego is closer than this [m]
 
 
 @dataclass
@@ -176,8 +178,9 @@ class Crowd:
                     p.s = float(np.clip(p.s, 0.0, p.length))
                 continue
             if not p.crossing:
-                near = np.linalg.norm(p.position() - ego_xy) < p.trigger_distance
-                if time >= p.wait_until or (p.armed and near):
+                gap = np.linalg.norm(p.position() - ego_xy)
+                timer = time >= p.wait_until and gap > LOOK_DISTANCE
+                if timer or (p.armed and gap < p.trigger_distance):
                     p.crossing = True
                 continue
             p.s += p.direction * p.walk_speed * dt

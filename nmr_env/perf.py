@@ -1,6 +1,6 @@
 """Throughput of the environment (``nmr perf env``): steps/s with and without cameras, reset time.
 
-Steps are driven by the scripted route follower so the measured world is a realistic one
+Steps are driven by the expert autopilot so the measured world is a realistic one
 (moving ego, traffic reacting to it); only the time inside ``env.step`` / ``env.reset`` counts.
 """
 
@@ -15,13 +15,13 @@ import numpy as np
 
 
 def _drive(env: gym.Env, steps: int, seed: int) -> tuple[float, int]:
-    from expert.route_follower import RouteFollower
+    from expert.autopilot import Autopilot
 
-    driver = RouteFollower(dt=env.unwrapped.config.policy_dt)
+    driver = Autopilot(dt=env.unwrapped.config.policy_dt)
     env.reset(seed=seed)
     spent, done = 0.0, 0
     while done < steps:
-        action = driver.act(env.unwrapped.snapshot())
+        action = driver.control(env.unwrapped.snapshot())
         t0 = time.perf_counter()
         _, _, terminated, truncated, _ = env.step(action)
         spent += time.perf_counter() - t0

@@ -111,12 +111,16 @@ class RouteScore:
         }
 
 
-def suite_summary(scores: list[RouteScore]) -> dict[str, float]:
-    """Leaderboard aggregates over routes: DS, RC, IS (means)."""
+def suite_summary(scores: list[RouteScore] | list[dict]) -> dict[str, float]:
+    """Leaderboard aggregates over routes: DS, RC, IS (means).
+
+    ``scores`` are :class:`RouteScore` objects or their :meth:`RouteScore.summary` dicts.
+    """
+    rows = [s.summary() if isinstance(s, RouteScore) else s for s in scores]
     return {
-        "driving_score": float(np.mean([s.driving_score for s in scores])),
-        "route_completion": float(np.mean([s.route_completion for s in scores])),
-        "infraction_score": float(np.mean([s.infraction_penalty for s in scores])),
+        "driving_score": float(np.mean([r["driving_score"] for r in rows])),
+        "route_completion": float(np.mean([r["route_completion"] for r in rows])),
+        "infraction_score": float(np.mean([r["infraction_penalty"] for r in rows])),
     }
 
 

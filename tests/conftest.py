@@ -12,3 +12,25 @@ def state_env():
         yield env
     finally:
         env.close()
+
+
+@pytest.fixture
+def blind_driver():
+    """A route follower that ignores actors and lights: pure pursuit, fixed throttle."""
+    import numpy as np
+
+    from expert.controllers import lookahead_distance, pure_pursuit_steer
+    from nmr_env.dynamics import VehicleParams
+
+    params = VehicleParams()
+
+    def act(snap, throttle=0.45):
+        ego, route = snap.ego, snap.route
+        s_aim = min(snap.route_progress + lookahead_distance(ego.speed), route.length)
+        aim = np.array([np.interp(s_aim, route.s, route.points[:, k]) for k in (0, 1)])
+        rel = aim - ego.position[:2]
+        c, s = np.cos(ego.yaw), np.sin(ego.yaw)
+        steer = pure_pursuit_steer(params, c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1])
+        return np.array([steer, throttle if ego.speed < 8 else 0.0, 0.0], np.float32)
+
+    return act

@@ -9,7 +9,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import nmr_env  # noqa: F401
-from expert.route_follower import RouteFollower
+from expert.autopilot import Autopilot
 
 
 @pytest.mark.parametrize("env_id", ["NMR-Graded-v0", "NMR-Flat-v0"])
@@ -28,10 +28,10 @@ def _rollout(seed, steps, **kwargs):
     try:
         obs, _ = env.reset(seed=seed)
         trace = [obs]
-        driver = RouteFollower()
+        driver = Autopilot()
         for _ in range(steps):
             obs, reward, terminated, truncated, info = env.step(
-                driver.act(env.unwrapped.snapshot())
+                driver.control(env.unwrapped.snapshot())
             )
             trace.append((obs, reward, terminated, truncated, info))
             if terminated or truncated:

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 import nmr_env  # noqa: F401
-from expert.route_follower import RouteFollower
+from expert.autopilot import Autopilot
 from nmr_env.scoring import PENALTIES, Infraction, RouteScore, suite_summary
 
 
@@ -13,7 +13,7 @@ def _quiet_env(**kwargs):
     )
 
 
-def test_scripted_collision_costs_0_60():
+def test_scripted_collision_costs_0_60(blind_driver):
     env = _quiet_env(traffic_density=0.3)
     try:
         env.reset(seed=0)
@@ -24,10 +24,9 @@ def test_scripted_collision_costs_0_60():
         lane, s, _ = u._ego_lane
         victim.lane, victim.s, victim.plan, victim.lateral = lane, s + 15.0, [], 0.0
         victim.frozen_until = 1e9
-        driver = RouteFollower()
         kinds = []
         for _ in range(150):
-            *_, info = env.step(driver.act(u.snapshot()))
+            *_, info = env.step(blind_driver(u.snapshot()))
             kinds += [i["kind"] for i in info["infractions"]]
         assert kinds == ["collision_vehicle"]
         assert info["score"]["infraction_penalty"] == pytest.approx(0.60)
@@ -43,22 +42,15 @@ class _AlwaysRed:
         return np.full(self.n, 2), np.full(self.n, 99.0)
 
 
-class _LightBlind(RouteFollower):
-    @staticmethod
-    def _distance_to_red_stop_line(snap):
-        return None
-
-
-def test_running_a_red_light_costs_0_70():
+def test_running_a_red_light_costs_0_70(blind_driver):
     env = _quiet_env(traffic_density=0.0)
     try:
         env.reset(seed=0)
         u = env.unwrapped
         u.signals = _AlwaysRed(len(u.town.approaches))
-        driver = _LightBlind()
         kinds = []
         for _ in range(400):
-            *_, info = env.step(driver.act(u.snapshot()))
+            *_, info = env.step(blind_driver(u.snapshot()))
             kinds += [i["kind"] for i in info["infractions"]]
             if kinds:
                 break
@@ -90,13 +82,13 @@ def test_route_score_arithmetic():
     }
 
 
-def test_route_follower_completes_a_quiet_route():
+def test_expert_completes_a_quiet_route():
     env = _quiet_env(traffic_density=0.0)
     try:
         env.reset(seed=1)
-        driver = RouteFollower()
+        driver = Autopilot()
         for _ in range(3000):
-            _, _, terminated, truncated, info = env.step(driver.act(env.unwrapped.snapshot()))
+            _, _, terminated, truncated, info = env.step(driver.control(env.unwrapped.snapshot()))
             if terminated or truncated:
                 break
         assert info["end_reason"] == "completed"

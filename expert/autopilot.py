@@ -1,0 +1,145 @@
+"""The privileged expert autopilot: route following, car following, lights, pedestrians, grades.
+
+It reads the privileged :class:`~nmr_env.snapshot.WorldSnapshot`, never the pixels:
+
+* **lateral**: pure pursuit on the dense route polyline (lane centres, junction connectors);
+* **target speed**: a cruise speed under the town's limit, lowered ahead of curves so the lateral
+  acceleration stays below :data:`LATERAL_ACCEL`;
+* **hazards** (:mod:`expert.hazards`): the nearest of a lead vehicle, a pedestrian in or entering
+  the path (seen through crests: the snapshot is privileged) and a stop line it must stop at
+  becomes the leader of an Intelligent Driver Model, which gives the desired acceleration;
+* **grade**: the speed loop feeds forward gravity on a pitch blended from the current pitch and
+  the road's pitch :data:`GRADE_PREVIEW` seconds ahead, so it throttles before a climb and brakes
+  before a descent, and neither stalls uphill nor overshoots a stop line downhill.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from expert.controllers import SpeedController, lookahead_distance, pure_pursuit_steer
+from expert.hazards import Hazard, RouteWindow, actor_hazards, light_hazard
+from nmr_env.dynamics import VehicleParams, pitch_on
+from nmr_env.snapshot import WorldSnapshot
+from nmr_env.town import SPEED_LIMIT
+
+CRUISE_SPEED = 9.0  # [m/s], under SPEED_LIMIT
+LATERAL_ACCEL = 2.0  # comfortable lateral acceleration in curves [m/s²]
+CURVE_DECEL = 2.0  # deceleration used to slow down ahead of a curve [m/s²]
+GRADE_PREVIEW = 0.6  # [s] of look-ahead for the grade feed-forward
+IDM_ACCEL = 2.0  # IDM maximum acceleration a [m/s²]
+IDM_DECEL = 2.5  # IDM comfortable deceleration b [m/s²]
+IDM_HEADWAY = 1.2  # IDM time headway T [s]
+STANDSTILL_GAP = {"vehicle": 3.0, "pedestrian": 4.0, "red_light": 1.5}  # IDM s0 per hazard [m]
+MAX_DECEL = 7.5  # hardest braking the expert commands [m/s²]
+
+
+def idm_accel(speed: float, desired: float, hazard: Hazard | None) -> float:
+    """Intelligent Driver Model acceleration [m/s²] behind ``hazard`` (free road if ``None``)."""
+    free = IDM_ACCEL * (1.0 - (max(speed, 0.0) / max(desired, 0.1)) ** 4)
+    if hazard is None:
+        return free
+    closing = speed - hazard.speed
+    s_star = STANDSTILL_GAP[hazard.kind] + max(
+        0.0, speed * IDM_HEADWAY + speed * closing / (2 * math.sqrt(IDM_ACCEL * IDM_DECEL))
+    )
+    return free - IDM_ACCEL * (s_star / max(hazard.distance, 0.1)) ** 2
+
+
+class Autopilot:
+    """Drives a :class:`~nmr_env.snapshot.WorldSnapshot` along its route.
+
+    Args:
+        params: the ego's physical parameters (the steering geometry and the model the speed
+            loop inverts).
+        dt: control period [s].
+        cruise_speed: speed on a free, straight road [m/s].
+    """
+
+    privileged = True
+    needs_images = False
+
+    def __init__(
+        self,
+        params: VehicleParams | None = None,
+        dt: float = 0.1,
+        cruise_speed: float = CRUISE_SPEED,
+    ) -> None:
+        if not 0 < cruise_speed <= SPEED_LIMIT:
+            raise ValueError(f"cruise_speed must be in (0, {SPEED_LIMIT}] m/s, got {cruise_speed}")
+        self.params = params or VehicleParams()
+        self.dt = dt
+        self.cruise_speed = cruise_speed
+        self.speed = SpeedController(self.params, dt)
+        self.last_hazard: Hazard | None = None
+
+    def reset(self) -> None:
+        """Start a new route."""
+        self.speed.reset()
+        self.last_hazard = None
+
+    def act(self, obs: dict | None, snapshot: WorldSnapshot | None) -> np.ndarray:
+        """The agent interface (:class:`nmr_agent.agents.Agent`): drives from the snapshot."""
+        if snapshot is None:
+            raise ValueError("the expert is privileged: act() needs the world snapshot")
+        return self.control(snapshot)
+
+    def control(self, snap: WorldSnapshot) -> np.ndarray:
+        """``(steer, throttle, brake)`` for the state ``snap``."""
+        ego = snap.ego
+        steer = self._steer(snap)
+        window = RouteWindow(snap)
+        target = min(self.cruise_speed, self._curve_speed(snap))
+        hazards = actor_hazards(snap, window)
+        light = light_hazard(snap, ego.speed)
+        if light is not None:
+            hazards.append(light)
+        accel = self.speed.track(ego.speed, target)
+        self.last_hazard = None
+        for h in hazards:
+            a = idm_accel(ego.speed, target, h)
+            if a < accel:
+                accel, self.last_hazard = a, h
+        accel = max(accel, -MAX_DECEL)
+        throttle, brake = self.speed.command(ego.speed, accel, self._preview_pitch(snap))
+        return np.array([steer, throttle, brake], np.float32)
+
+    def _steer(self, snap: WorldSnapshot) -> float:
+        ego, route = snap.ego, snap.route
+        s_aim = min(snap.route_progress + lookahead_distance(ego.speed), route.length)
+        aim = np.array([np.interp(s_aim, route.s, route.points[:, k]) for k in (0, 1)])
+        rel = aim - ego.position[:2]
+        c, s = math.cos(ego.yaw), math.sin(ego.yaw)
+        return pure_pursuit_steer(self.params, c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1])
+
+    def _curve_speed(self, snap: WorldSnapshot) -> float:
+        """Highest speed [m/s] from which every curve of the next stretch is taken comfortably."""
+        route = snap.route
+        lo = int(np.searchsorted(route.s, snap.route_progress))
+        hi = int(np.searchsorted(route.s, snap.route_progress + 40.0))
+        pts = route.points[max(lo - 1, 0) : hi + 2]
+        if len(pts) < 3:
+            return self.cruise_speed
+        d = np.diff(pts, axis=0)
+        head = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+        ds = np.maximum(np.linalg.norm(d, axis=1)[1:], 1e-3)
+        kappa = np.abs(np.diff(head)) / ds
+        # smooth over ~3 m so single-segment kinks of the polyline do not dominate
+        kappa = np.convolve(kappa, np.ones(3) / 3, mode="same")
+        v_curve = np.sqrt(LATERAL_ACCEL / np.maximum(kappa, 1e-4))
+        dist = np.maximum(
+            route.s[max(lo - 1, 0) + 1 : max(lo - 1, 0) + 1 + len(kappa)] - snap.route_progress, 0.0
+        )
+        return float(np.min(np.sqrt(v_curve**2 + 2 * CURVE_DECEL * dist)))
+
+    def _preview_pitch(self, snap: WorldSnapshot) -> float:
+        """Pitch [rad] for the feed-forward: now blended with the road ``GRADE_PREVIEW`` s ahead."""
+        ego, route = snap.ego, snap.route
+        s_ahead = min(snap.route_progress + max(ego.speed, 0.0) * GRADE_PREVIEW, route.length)
+        x, y = (float(np.interp(s_ahead, route.s, route.points[:, k])) for k in (0, 1))
+        i = min(int(np.searchsorted(route.s, s_ahead)), len(route.points) - 2)
+        d = route.points[i + 1] - route.points[i]
+        ahead = pitch_on(snap.terrain, x, y, math.atan2(d[1], d[0]))
+        return 0.5 * (ego.pitch + ahead)
