@@ -144,5 +144,88 @@ def bench(
     _write_json(json_path, result)
 
 
+@app.command()
+def collect(
+    out: Path = typer.Option(..., help="dataset directory (a Minari dataset; its name is the id)"),
+    episodes: int = typer.Option(20, min=1, help="episodes to record"),
+    town_seeds: str = typer.Option("train", help="split (train, val, test), range A-B or list"),
+    flat_fraction: float = typer.Option(0.25, min=0.0, max=1.0, help="share of flat towns"),
+    perturb_fraction: float = typer.Option(
+        0.3, min=0.0, max=1.0, help="share of episodes with perturbation spells"
+    ),
+    seed: int = typer.Option(0, help="draws the plan (towns, episode seeds, flat, perturbed)"),
+    route_length: float = typer.Option(300.0, min=20.0, help="route length [m]"),
+    max_grade: float = typer.Option(0.12, min=0.0, max=0.5, help="graded towns' max grade"),
+    cameras: int = typer.Option(4, min=0, help="surround cameras (0: state only)"),
+    max_steps: int = typer.Option(0, min=0, help="cap on steps per episode (0: none)"),
+    workers: int = typer.Option(0, min=0, help="worker processes (0: all cores)"),
+    json_path: Path = typer.Option(None, "--json", help="write this run's summary here"),
+) -> None:
+    """Record expert episodes into a Minari dataset; rerun the same command to resume."""
+    from expert.collect import CollectConfig
+    from expert.collect import collect as run
+    from expert.verify import verify_dataset
+
+    try:
+        cfg = CollectConfig(
+            episodes,
+            town_seeds,
+            flat_fraction,
+            perturb_fraction,
+            seed,
+            route_length,
+            max_grade,
+            cameras,
+            max_steps,
+        )
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from None
+    try:
+        summary = run(out, cfg, workers or None)
+    except KeyboardInterrupt:
+        typer.echo("interrupted: finished episodes are kept; rerun the same command to resume")
+        raise typer.Exit(130) from None
+    except ValueError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    report = verify_dataset(out)
+    summary["verified_episodes"] = report.episodes
+    summary["verify_ok"] = report.ok
+    typer.echo(
+        f"{summary['episodes_recorded']} episodes recorded ({summary['episodes_skipped']} "
+        f"already there), {summary['frames_recorded']} frames, "
+        f"{summary['frames_per_s']:.1f} frames/s, {summary['workers']} workers; "
+        f"verified {report.episodes} episodes: {'ok' if report.ok else 'PROBLEMS'}"
+    )
+    _print_report(report)
+    _write_json(json_path, summary)
+    if not report.ok:
+        raise typer.Exit(1)
+
+
+def _print_report(report) -> None:
+    for path, message in report.problems:
+        typer.echo(f"BAD  {path}: {message}")
+    for path, message in report.notes:
+        typer.echo(f"note {path}: {message}")
+
+
+@app.command()
+def verify(
+    root: Path = typer.Argument(..., help="dataset directory"),
+    no_images: bool = typer.Option(False, "--no-images", help="skip decoding every image"),
+) -> None:
+    """Check a dataset; names every bad episode and file (exit status 1 if any)."""
+    from expert.verify import verify_dataset
+
+    report = verify_dataset(root, check_images=not no_images)
+    _print_report(report)
+    typer.echo(
+        f"{report.episodes} episodes, {report.frames} frames ok; {len(report.problems)} problems"
+    )
+    if not report.ok:
+        raise typer.Exit(1)
+
+
 if __name__ == "__main__":
     app()

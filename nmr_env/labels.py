@@ -25,7 +25,8 @@ CLASSES = ("none", "road", "obstacle", "red_light", "green_light")
 NONE, ROAD, OBSTACLE, RED_LIGHT, GREEN_LIGHT = range(5)
 H_Z = 4  # future label times
 LABEL_DT = 0.5  # [s] between label times
-NEWTON_ITERATIONS = 4
+NEWTON_ITERATIONS = 3
+CULL_BLOCK = 8  # cells per side of the blocks used to cull actors in obstacle_mask
 
 
 class Labeller:
@@ -80,8 +81,7 @@ def surface_under(
     zc = np.zeros_like(x, dtype=np.float64)
     for _ in range(NEWTON_ITERATIONS):
         p = base + zc[..., None] * r[:, 2]
-        h = terrain.height(p[..., 0], p[..., 1])
-        hx, hy = terrain.gradient(p[..., 0], p[..., 1])
+        h, hx, hy = terrain.height_and_gradient(p[..., 0], p[..., 1])
         f = p[..., 2] - h
         df = r[2, 2] - hx * r[0, 2] - hy * r[1, 2]
         zc = zc - f / df
@@ -90,17 +90,30 @@ def surface_under(
 
 
 def obstacle_mask(xy: np.ndarray, actors: tuple[ActorSnapshot, ...]) -> np.ndarray:
-    """Cells whose surface point's plan position ``xy`` ``(..., 2)`` lies in an actor's box."""
+    """Cells whose surface point's plan position ``xy`` ``(nx, ny, 2)`` lies in an actor's box.
+
+    Each actor is first culled against a coarse subsample of the cells (every
+    :data:`CULL_BLOCK`-th one), then tested exactly on the window of cells near it only.
+    """
     mask = np.zeros(xy.shape[:-1], bool)
-    lo, hi = xy.reshape(-1, 2).min(0), xy.reshape(-1, 2).max(0)
-    for a in actors:
-        c = a.position[:2]
-        reach = 0.5 * float(np.hypot(a.size[0], a.size[1]))
-        if np.any(c + reach < lo) or np.any(c - reach > hi):
-            continue
+    if not actors:
+        return mask
+    b = CULL_BLOCK
+    coarse = xy[::b, ::b]  # (mx, my, 2)
+    step = float(np.max(np.abs(np.diff(coarse, axis=0)))) if coarse.shape[0] > 1 else 0.0
+    centres = np.array([a.position[:2] for a in actors])
+    reach = np.array([0.5 * float(np.hypot(a.size[0], a.size[1])) for a in actors])
+    cheb = np.abs(coarse[None] - centres[:, None, None]).max(-1)  # (A, mx, my)
+    near = cheb <= (reach + 1.5 * step + 1.0)[:, None, None]
+    for k in np.nonzero(near.any(axis=(1, 2)))[0]:
+        rows = np.nonzero(near[k].any(1))[0]
+        cols = np.nonzero(near[k].any(0))[0]
+        i0, i1 = max(rows[0] - 1, 0) * b, (rows[-1] + 2) * b
+        j0, j1 = max(cols[0] - 1, 0) * b, (cols[-1] + 2) * b
+        a = actors[k]
         cos, sin = np.cos(a.yaw), np.sin(a.yaw)
-        rel = xy - c
+        rel = xy[i0:i1, j0:j1] - centres[k]
         along = rel[..., 0] * cos + rel[..., 1] * sin
         across = -rel[..., 0] * sin + rel[..., 1] * cos
-        mask |= (np.abs(along) <= a.size[0] / 2) & (np.abs(across) <= a.size[1] / 2)
+        mask[i0:i1, j0:j1] |= (np.abs(along) <= a.size[0] / 2) & (np.abs(across) <= a.size[1] / 2)
     return mask

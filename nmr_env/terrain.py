@@ -115,6 +115,24 @@ class Terrain:
             hy = hy + s @ self.wave_vectors[:, 1]
         return hx, hy
 
+    def height_and_gradient(
+        self, x: np.ndarray | float, y: np.ndarray | float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(h, ∂h/∂x, ∂h/∂y)`` at world plan positions [m], evaluating the waves once."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        h = self.tilt[0] * x + self.tilt[1] * y
+        hx = np.full(h.shape, self.tilt[0])
+        hy = np.full(h.shape, self.tilt[1])
+        if self.amplitudes.size:
+            arg = x[..., None] * self.wave_vectors[:, 0] + y[..., None] * self.wave_vectors[:, 1]
+            arg += self.phases
+            h = h + np.cos(arg) @ self.amplitudes
+            s = -np.sin(arg) * self.amplitudes
+            hx = hx + s @ self.wave_vectors[:, 0]
+            hy = hy + s @ self.wave_vectors[:, 1]
+        return h, hx, hy
+
     def max_grade_on(self, bounds: tuple[float, float, float, float]) -> float:
         """Largest ``|∇h|`` [m/m] on a dense grid over ``bounds = (x0, y0, x1, y1)`` [m]."""
         x0, y0, x1, y1 = bounds

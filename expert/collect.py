@@ -1,0 +1,408 @@
+"""``nmr collect``: record expert episodes, label them, write them as a Minari dataset.
+
+A collection is a deterministic *plan*: episode ``k`` gets a town seed from the chosen split, an
+episode seed, flat or graded terrain and whether it is perturbed, all drawn from ``--seed``.
+Worker processes record episodes of the plan; each episode is labelled after it is recorded
+(the labels of t = 1..4 need its future) and written atomically (:mod:`expert.dataset`).
+Rerunning the same command skips finished episodes, so an interrupted collection resumes.
+
+**Perturbations** (the CARLA data-collection trick for a robust clone): in a perturbed episode,
+spells of :data:`SPELL_DURATION` seconds start at random (mean gap :data:`SPELL_GAP`) in which a
+steering offset or a throttle/brake override is *executed*, while the recorded action stays the
+expert's own, which is the correction back to the route.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from expert import dataset as ds
+from nmr_env.labels import H_Z, LABEL_DT, Labeller
+from nmr_env.splits import split_seeds
+
+SPELL_GAP = 5.0  # mean time between perturbation spells [s]
+SPELL_DURATION = (0.5, 1.2)  # range of spell lengths [s]
+STEER_OFFSET = (0.06, 0.2)  # range of |steer| offsets [normalised]
+SPEED_SHARE = 0.3  # share of spells that perturb speed instead of steering
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """What to collect (everything that decides the dataset's content; not where or how fast).
+
+    Attributes:
+        episodes: episodes in the plan.
+        town_seeds: a split name (``train``, ``val``, ``test``), a range ``A-B`` (B exclusive)
+            or a comma-separated list.
+        flat_fraction: share of episodes in flat towns (the rest graded).
+        perturb_fraction: share of episodes with perturbation spells.
+        seed: draws the plan.
+        route_length: [m].
+        max_grade: terrain gradient bound of the graded towns [m/m].
+        cameras: surround cameras (0: a state-only dataset).
+        max_steps: cap on an episode's steps (0: until the route ends).
+    """
+
+    episodes: int = 20
+    town_seeds: str = "train"
+    flat_fraction: float = 0.25
+    perturb_fraction: float = 0.3
+    seed: int = 0
+    route_length: float = 300.0
+    max_grade: float = 0.12
+    cameras: int = 4
+    max_steps: int = 0
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        for name in ("flat_fraction", "perturb_fraction"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {v}")
+        if self.cameras < 0:
+            raise ValueError(f"cameras must be >= 0, got {self.cameras}")
+        self.town_seed_list()  # validates
+
+    def town_seed_list(self) -> list[int]:
+        """The town seeds episodes are drawn from."""
+        spec = self.town_seeds.strip()
+        try:
+            if spec.isalpha():
+                return list(split_seeds(spec))
+            if "-" in spec and "," not in spec:
+                a, b = (int(v) for v in spec.split("-"))
+                if b <= a:
+                    raise ValueError
+                return list(range(a, b))
+            seeds = [int(v) for v in spec.split(",") if v.strip()]
+        except ValueError:
+            raise ValueError(
+                f"town_seeds must be a split (train, val, test), a range A-B or a list: {spec!r}"
+            ) from None
+        if not seeds or min(seeds) < 0:
+            raise ValueError(f"town_seeds must name non-negative seeds, got {spec!r}")
+        return seeds
+
+
+@dataclass(frozen=True)
+class EpisodePlan:
+    """One planned episode."""
+
+    episode_id: int
+    town_seed: int
+    seed: int
+    flat: bool
+    perturbed: bool
+
+
+def make_plan(cfg: CollectConfig) -> list[EpisodePlan]:
+    """The deterministic list of episodes of ``cfg``."""
+    rng = np.random.default_rng(cfg.seed)
+    towns = cfg.town_seed_list()
+    picks = rng.choice(towns, cfg.episodes, replace=cfg.episodes > len(towns))
+    seeds = rng.integers(0, 2**31 - 1, cfg.episodes)
+    flat = rng.random(cfg.episodes) < cfg.flat_fraction
+    perturbed = rng.random(cfg.episodes) < cfg.perturb_fraction
+    return [
+        EpisodePlan(k, int(picks[k]), int(seeds[k]), bool(flat[k]), bool(perturbed[k]))
+        for k in range(cfg.episodes)
+    ]
+
+
+class Perturber:
+    """Random spells of steering or speed perturbation on the executed action.
+
+    Args:
+        rng: source of randomness.
+        dt: control period [s].
+    """
+
+    def __init__(self, rng: np.random.Generator, dt: float) -> None:
+        self.rng = rng
+        self.dt = dt
+        self.remaining = 0.0  # [s] left in the current spell
+        self.kind = "steer"
+        self.offset = 0.0
+
+    def apply(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The executed action for the expert's ``action``, and whether a spell acts on it."""
+        if self.remaining <= 0.0 and self.rng.random() < self.dt / SPELL_GAP:
+            self.remaining = float(self.rng.uniform(*SPELL_DURATION))
+            self.kind = "speed" if self.rng.random() < SPEED_SHARE else "steer"
+            sign = 1.0 if self.rng.random() < 0.5 else -1.0
+            self.offset = sign * float(self.rng.uniform(*STEER_OFFSET))
+        if self.remaining <= 0.0:
+            return action, False
+        self.remaining -= self.dt
+        out = np.array(action, np.float32)
+        if self.kind == "steer":
+            out[0] = np.clip(out[0] + self.offset, -1.0, 1.0)
+        elif self.offset > 0:  # speed: coast on the throttle (never past a hazard: brake kept)
+            out[1] = min(1.0, out[1] + 0.5)
+        else:
+            out[1], out[2] = 0.0, max(out[2], 0.4)
+        return out, True
+
+
+_ENVS: dict[tuple, gym.Env] = {}
+
+
+def _env(cfg: CollectConfig, flat: bool) -> gym.Env:
+    """This process's environment for the terrain ``flat`` (made once, reused)."""
+    import nmr_env  # noqa: F401  (registers the ids)
+
+    key = (flat, cfg.max_grade, cfg.route_length, cfg.cameras)
+    if key not in _ENVS:
+        _ENVS[key] = gym.make(
+            "NMR-Graded-v0",
+            flat=flat,
+            max_grade=cfg.max_grade,
+            route_length=cfg.route_length,
+            cameras=cfg.cameras or None,
+        )
+    return _ENVS[key]
+
+
+def drive_episode(
+    cfg: CollectConfig, plan: EpisodePlan, record: bool = True
+) -> tuple[dict, dict | None]:
+    """Drive ``plan`` with the expert; with ``record``, keep everything a dataset row needs.
+
+    Returns ``(summary, recording)``; the recording holds the observations, actions and the
+    snapshots (for the labeller), ``None`` without ``record``.
+    """
+    from expert.autopilot import Autopilot
+
+    env = _env(cfg, plan.flat)
+    dt = env.unwrapped.config.policy_dt
+    obs, info = env.reset(seed=plan.seed, options={"town_seed": plan.town_seed})
+    expert = Autopilot(env.unwrapped.config.vehicle, dt)
+    perturber = Perturber(np.random.default_rng([plan.seed, 1]), dt) if plan.perturbed else None
+    rec = {k: [] for k in ("images", "speed", "target_point", "snaps")}
+    rec.update({k: [] for k in ("actions", "executed", "perturbed", "rewards", "term", "trunc")})
+    steps = 0
+    t0 = time.perf_counter()
+    while True:
+        snap = env.unwrapped.snapshot()
+        if record:
+            rec["snaps"].append(snap)
+            rec["speed"].append(obs["speed"])
+            rec["target_point"].append(obs["target_point"])
+            if "images" in obs:
+                rec["images"].append(obs["images"])
+        action = expert.control(snap)
+        executed, spell = perturber.apply(action) if perturber else (action, False)
+        obs, reward, terminated, truncated, info = env.step(executed)
+        steps += 1
+        if record:
+            for key, value in zip(
+                ("actions", "executed", "perturbed", "rewards", "term", "trunc"),
+                (action, executed, spell, reward, terminated, truncated),
+                strict=True,
+            ):
+                rec[key].append(value)
+        if terminated or truncated or (cfg.max_steps and steps >= cfg.max_steps):
+            break
+    if record:
+        rec["snaps"].append(env.unwrapped.snapshot())
+        rec["speed"].append(obs["speed"])
+        rec["target_point"].append(obs["target_point"])
+        if "images" in obs:
+            rec["images"].append(obs["images"])
+    route = env.unwrapped.route
+    pitches = np.array([s.ego.pitch for s in rec["snaps"]]) if record else np.zeros(1)
+    summary = {
+        "episode_id": plan.episode_id,
+        "steps": steps,
+        "drive_s": time.perf_counter() - t0,
+        "town_seed": plan.town_seed,
+        "seed": plan.seed,
+        "flat": plan.flat,
+        "perturbed": plan.perturbed,
+        "max_grade": 0.0 if plan.flat else cfg.max_grade,
+        "route": {
+            "lanes": ["|".join(map(str, k)) for k in route.lanes],
+            "length": route.length,
+            "targets": route.targets.round(3).tolist(),
+        },
+        "grades": {
+            "mean_abs_pitch": float(np.mean(np.abs(pitches))),
+            "max_abs_pitch": float(np.max(np.abs(pitches))),
+        },
+        "score": info["score"],
+        "end_reason": info["end_reason"] or "step_limit",
+    }
+    return summary, (rec if record else None)
+
+
+def label_recording(rec: dict, dt: float, labeller: Labeller) -> dict[str, np.ndarray]:
+    """Labels of every row of a recording (future labels of the last 2 s marked invalid)."""
+    snaps = rec["snaps"]
+    rows = len(snaps)
+    stride = int(round(LABEL_DT / dt))
+    perturbed = np.array(rec["perturbed"] + [False], bool)
+    out = {
+        name: np.zeros((rows, *shape), dtype) for name, (dtype, shape) in ds.LABEL_FIELDS.items()
+    }
+    for i, snap in enumerate(snaps):
+        idx = [i + stride * k for k in range(1, H_Z + 1)]
+        valid = [j < rows for j in idx]
+        future = [snaps[min(j, rows - 1)] for j in idx]
+        lab = labeller.label(snap, future)
+        for name in ("surface_ctrl", "height", "semantics", "waypoints"):
+            out[name][i] = lab[name]
+        out["label_valid"][i] = [1, *valid]
+        out["clean_future"][i] = not perturbed[i : i + stride * H_Z + 1].any()
+        out["time"][i] = snap.time
+        out["pitch"][i] = snap.ego.pitch
+        out["roll"][i] = snap.ego.roll
+    out["executed_action"][:-1] = np.array(rec["executed"], np.float32)
+    out["perturbed"][:-1] = perturbed[:-1]
+    return out
+
+
+_LABELLER: Labeller | None = None
+
+
+def record_episode(cfg: CollectConfig, plan: EpisodePlan, data_dir: str) -> dict:
+    """Record, label and write one episode of the plan (runs in a worker); its summary."""
+    global _LABELLER
+    if _LABELLER is None:
+        _LABELLER = Labeller()
+    t0 = time.perf_counter()
+    summary, rec = drive_episode(cfg, plan)
+    dt = _env(cfg, plan.flat).unwrapped.config.policy_dt
+    labels = label_recording(rec, dt, _LABELLER)
+    batch = ds.episode_batch(
+        np.stack(rec["images"]) if rec["images"] else None,
+        np.stack(rec["speed"]),
+        np.stack(rec["target_point"]),
+        np.stack(rec["actions"]),
+        np.array(rec["rewards"]),
+        np.array(rec["term"]),
+        np.array(rec["trunc"]),
+        labels,
+    )
+    meta = {
+        "seed": plan.seed,
+        "options": {"town_seed": plan.town_seed},
+        **{k: v for k, v in summary.items() if k not in ("episode_id", "steps", "drive_s")},
+    }
+    ds.write_episode(Path(data_dir), plan.episode_id, batch, meta)
+    summary["wall_s"] = time.perf_counter() - t0
+    summary["frames"] = batch.num_rows - 1
+    return summary
+
+
+def _worker_init() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def dataset_id_of(out: Path) -> str:
+    """Minari dataset id of a collection directory: its name, with ``-v0`` if it has no version."""
+    import re
+
+    name = out.name
+    return name if re.fullmatch(r".+-v\d+", name) else f"{name}-v0"
+
+
+def prepare(out: Path, cfg: CollectConfig) -> tuple[Path, list[EpisodePlan], dict[int, dict]]:
+    """Create or reopen the dataset at ``out``; the data dir, the plan and finished episodes.
+
+    Reopening checks that the stored plan is the one of ``cfg`` (a resumed collection must be
+    the same collection) and removes what killed writers left behind.
+    """
+    data_dir = out / "data"
+    plan = make_plan(cfg)
+    wanted = asdict(cfg)
+    if (data_dir / ds.METADATA).is_file():
+        stored = ds.read_metadata(data_dir).get("nmr", {}).get("plan")
+        if stored != wanted:
+            diff = sorted(k for k in wanted if stored is None or stored.get(k) != wanted[k])
+            raise ValueError(
+                f"{out} holds a collection with other options ({', '.join(diff) or 'format'}); "
+                "rerun with the same options to resume, or choose another --out"
+            )
+    else:
+        if out.exists() and any(out.iterdir()) and not data_dir.exists():
+            raise ValueError(f"{out} exists and is not an NMR dataset; choose another --out")
+        probe = _env(cfg, False)
+        ds.create_metadata(data_dir, dataset_id_of(out), probe, wanted)
+    ds.remove_temporaries(data_dir)
+    done = ds.finished_episodes(data_dir)
+    ds.refresh_metadata(data_dir)
+    return data_dir, plan, done
+
+
+def collect(
+    out: Path,
+    cfg: CollectConfig,
+    workers: int | None = None,
+    progress: bool = True,
+) -> dict:
+    """Run (or resume) the collection ``cfg`` into ``out``; returns a summary of this run."""
+    from tqdm import tqdm
+
+    data_dir, plan, done = prepare(out, cfg)
+    todo = [p for p in plan if p.episode_id not in done]
+    workers = max(1, min(workers or os.cpu_count() or 1, max(len(todo), 1)))
+    bar = tqdm(
+        total=len(plan),
+        initial=len(plan) - len(todo),
+        desc="collect",
+        unit="ep",
+        disable=not progress,
+    )
+    frames, summaries, t0 = 0, [], time.perf_counter()
+
+    def finished(summary: dict) -> None:
+        nonlocal frames
+        frames += summary["frames"]
+        summaries.append(summary)
+        ds.refresh_metadata(data_dir)
+        bar.update()
+        bar.set_postfix(frames=frames, fps=f"{frames / (time.perf_counter() - t0):.1f}")
+
+    try:
+        if workers == 1:
+            for p in todo:
+                finished(record_episode(cfg, p, str(data_dir)))
+        else:
+            ctx = get_context("spawn")
+            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init) as pool:
+                pending = {pool.submit(record_episode, cfg, p, str(data_dir)) for p in todo}
+                try:
+                    while pending:
+                        complete, pending = wait(pending, return_when=FIRST_COMPLETED)
+                        for f in complete:
+                            finished(f.result())
+                except BaseException:
+                    for f in pending:
+                        f.cancel()
+                    raise
+    finally:
+        bar.close()
+        ds.refresh_metadata(data_dir)
+    wall = time.perf_counter() - t0
+    return {
+        "out": str(out),
+        "episodes_planned": len(plan),
+        "episodes_recorded": len(summaries),
+        "episodes_skipped": len(plan) - len(todo),
+        "frames_recorded": frames,
+        "frames_per_s": frames / wall if wall > 0 else 0.0,
+        "wall_s": wall,
+        "workers": workers,
+        "expert_driving_score": float(
+            np.mean([s["score"]["driving_score"] for s in summaries]) if summaries else np.nan
+        ),
+    }

@@ -1,0 +1,487 @@
+"""The NMR dataset on disk: Minari's ``arrow`` format, written atomically, read by index.
+
+Layout (``DIR`` is a Minari dataset directory; ``minari.load_dataset(DIR.name)`` reads it with
+``MINARI_DATASETS_PATH=DIR.parent``)::
+
+    DIR/data/metadata.json        Minari's dataset metadata (+ the collection plan under "nmr")
+    DIR/data/<id>/part-0.arrow    one episode: one Arrow IPC record batch of N + 1 rows
+    DIR/data/<id>/metadata.json   Minari's episode metadata (+ town, route, grades, score, sha256)
+
+Each row is one observation; ``actions``, ``rewards``, ``terminations`` and ``truncations`` are
+padded by one row at the end, as Minari's arrow storage does. The dataset's observation space
+stores every camera as its own ``(H, W, 3)`` image so it is PNG-encoded (lossless; Minari decodes
+it with PIL); ``images`` of the environment is their stack in :data:`CAMERA_NAMES` order. The
+labels of DESIGN.md are per-row ``infos``:
+
+==================  ================  ========================================================
+``surface_ctrl``    float32 (5, 7, 3) Bézier control points of the road surface, ego frame [m]
+``height``          float32 (96, 96)  terrain ego-frame Z at each cell centre [m]
+``semantics``       uint8 (5, 96, 96) class per cell at t = 0..4 (0 none … 4 green light)
+``waypoints``       float32 (4, 3)    the expert's positions at t = 1..4, ego frame [m]
+``label_valid``     uint8 (5,)        1 where label time t lies inside the episode
+``clean_future``    uint8             1 if no perturbation acts on the next 2 s (waypoints are
+                                      the expert's own driving)
+``executed_action`` float32 (3,)      what was applied (differs from ``actions`` in spells)
+``perturbed``       uint8             1 while a perturbation spell acts on the executed action
+``time``            float32           simulation time [s]
+``pitch``, ``roll`` float32           the ego's attitude [rad]
+==================  ================  ========================================================
+
+An episode becomes visible only by the atomic rename of its finished temporary directory, so a
+killed writer never leaves a half episode where a reader looks; ``metadata.json`` counts only the
+contiguous run of finished episodes from id 0, so Minari and the reader always see a valid
+dataset. Nothing is ever unpickled.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import gymnasium as gym
+import numpy as np
+import pyarrow as pa
+from gymnasium import spaces
+
+from nmr_env import bezier
+from nmr_env.labels import CLASSES, H_Z
+
+FORMAT_VERSION = 1
+EPISODE_FILE = "part-0.arrow"
+METADATA = "metadata.json"
+CAMERA_NAMES = ("front", "left", "right", "rear")
+PNG_LEVEL = 1  # zlib level of the PNG images: fast, and the rendered views compress well
+READER_OPEN_FILES = 64  # episode files the reader keeps memory-mapped at once
+
+#: Per-row label fields: name → (dtype, shape).
+LABEL_FIELDS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
+    "surface_ctrl": (np.dtype(np.float32), (bezier.NET_E, bezier.NET_F, 3)),
+    "height": (np.dtype(np.float32), (bezier.GRID_X, bezier.GRID_Y)),
+    "semantics": (np.dtype(np.uint8), (1 + H_Z, bezier.GRID_X, bezier.GRID_Y)),
+    "waypoints": (np.dtype(np.float32), (H_Z, 3)),
+    "label_valid": (np.dtype(np.uint8), (1 + H_Z,)),
+    "clean_future": (np.dtype(np.uint8), ()),
+    "executed_action": (np.dtype(np.float32), (3,)),
+    "perturbed": (np.dtype(np.uint8), ()),
+    "time": (np.dtype(np.float32), ()),
+    "pitch": (np.dtype(np.float32), ()),
+    "roll": (np.dtype(np.float32), ()),
+}
+
+
+class DatasetError(ValueError):
+    """A dataset file is missing, truncated or inconsistent; the message names the file."""
+
+
+def camera_names(count: int) -> tuple[str, ...]:
+    """Names of ``count`` surround cameras (front, left, right, rear for four)."""
+    return (
+        CAMERA_NAMES[:count]
+        if count <= len(CAMERA_NAMES)
+        else tuple(f"cam{k}" for k in range(count))
+    )
+
+
+def dataset_observation_space(env_space: spaces.Dict) -> spaces.Dict:
+    """The dataset's observation space: the env's, with one image space per camera."""
+    out = OrderedDict()
+    for key, space in env_space.spaces.items():
+        if key == "images":
+            s, h, w, c = space.shape
+            out[key] = spaces.Dict(
+                {name: spaces.Box(0, 255, (h, w, c), np.uint8) for name in camera_names(s)}
+            )
+        else:
+            out[key] = space
+    return spaces.Dict(out)
+
+
+# -- writing ------------------------------------------------------------------------------------
+def _fixed_list(values: np.ndarray) -> pa.FixedSizeListArray:
+    values = np.ascontiguousarray(values)
+    flat = values.reshape(len(values), -1)
+    dtype = pa.list_(pa.from_numpy_dtype(values.dtype), list_size=flat.shape[1])
+    return pa.FixedSizeListArray.from_arrays(pa.array(flat.reshape(-1)), type=dtype)
+
+
+def _png(image: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", image[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def episode_batch(
+    images: np.ndarray | None,
+    speed: np.ndarray,
+    target_point: np.ndarray,
+    actions: np.ndarray,
+    rewards: np.ndarray,
+    terminations: np.ndarray,
+    truncations: np.ndarray,
+    labels: dict[str, np.ndarray],
+) -> pa.RecordBatch:
+    """One episode as the record batch Minari's arrow storage reads.
+
+    Args:
+        images: ``(N+1, S, H, W, 3)`` uint8, or ``None`` for a state-only dataset.
+        speed: ``(N+1, 1)`` [m/s].
+        target_point: ``(N+1, 3)`` ego frame [m].
+        actions: ``(N, 3)`` the expert's actions.
+        rewards: ``(N,)``.
+        terminations: ``(N,)`` bool.
+        truncations: ``(N,)`` bool.
+        labels: every field of :data:`LABEL_FIELDS`, ``N+1`` rows each.
+    """
+    rows = len(speed)
+    if len(actions) != rows - 1:
+        raise ValueError(f"actions must have {rows - 1} rows, got {len(actions)}")
+    obs_arrays, obs_names = [], []
+    if images is not None:
+        cams = [
+            pa.array([_png(f[k]) for f in images], type=pa.binary()) for k in range(images.shape[1])
+        ]
+        obs_arrays.append(
+            pa.StructArray.from_arrays(cams, names=list(camera_names(images.shape[1])))
+        )
+        obs_names.append("images")
+    obs_arrays += [
+        _fixed_list(speed.astype(np.float32)),
+        _fixed_list(target_point.astype(np.float32)),
+    ]
+    obs_names += ["speed", "target_point"]
+    pad = lambda a: np.concatenate([a, np.zeros((1, *a.shape[1:]), a.dtype)])  # noqa: E731
+    fields, arrays = [], []
+    for name, (dtype, shape) in LABEL_FIELDS.items():
+        value = np.asarray(labels[name], dtype)
+        if value.shape != (rows, *shape):
+            raise ValueError(f"label {name!r} must have shape {(rows, *shape)}, got {value.shape}")
+        if shape:
+            arrays.append(_fixed_list(value))
+            meta = {"shape": ",".join(str(n) for n in shape)}
+            fields.append(pa.field(name, arrays[-1].type, metadata=meta))
+        else:
+            arrays.append(pa.array(value))
+            fields.append(pa.field(name, arrays[-1].type))
+    return pa.RecordBatch.from_pydict(
+        {
+            "observations": pa.StructArray.from_arrays(obs_arrays, names=obs_names),
+            "actions": _fixed_list(pad(actions.astype(np.float32))),
+            "rewards": pa.array(pad(rewards.astype(np.float64))),
+            "terminations": pa.array(pad(terminations.astype(bool))),
+            "truncations": pa.array(pad(truncations.astype(bool))),
+            "infos": pa.StructArray.from_arrays(arrays, fields=fields),
+        }
+    )
+
+
+def sha256(path: Path) -> str:
+    """Hex SHA-256 of a file."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def write_json_atomic(path: Path, payload: dict) -> None:
+    """Write ``payload`` to ``path`` through a temporary file and an atomic rename."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w") as f:
+        json.dump(payload, f, indent=1, default=_json_default)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def write_episode(data_dir: Path, episode_id: int, batch: pa.RecordBatch, metadata: dict) -> Path:
+    """Write one episode so that it appears whole or not at all; returns its directory.
+
+    The batch and its metadata (with the file's SHA-256) go to a hidden temporary directory,
+    are flushed to disk, and the directory is renamed to ``data/<episode_id>`` in one step.
+    """
+    final = data_dir / str(episode_id)
+    tmp = data_dir / f".tmp-{episode_id}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    path = tmp / EPISODE_FILE
+    with pa.OSFile(str(path), "wb") as sink, pa.ipc.new_file(sink, batch.schema) as writer:
+        writer.write_batch(batch)
+    with open(path, "rb+") as f:
+        os.fsync(f.fileno())
+    meta = {
+        "id": episode_id,
+        "total_steps": batch.num_rows - 1,
+        **metadata,
+        "nmr_format": FORMAT_VERSION,
+        "sha256": sha256(path),
+        "bytes": path.stat().st_size,
+    }
+    write_json_atomic(tmp / METADATA, meta)
+    if final.exists():  # written by an earlier run that died before counting it
+        shutil.rmtree(tmp)
+        return final
+    os.rename(tmp, final)
+    return final
+
+
+def finished_episodes(data_dir: Path) -> dict[int, dict]:
+    """Episode id → metadata of every finished episode directory (temporary ones ignored)."""
+    out = {}
+    if not data_dir.is_dir():
+        return out
+    for child in data_dir.iterdir():
+        if not child.is_dir() or not child.name.isdigit():
+            continue
+        meta = child / METADATA
+        if not (child / EPISODE_FILE).is_file() or not meta.is_file():
+            continue
+        try:
+            out[int(child.name)] = json.loads(meta.read_text())
+        except (json.JSONDecodeError, OSError) as err:
+            raise DatasetError(f"{meta}: unreadable episode metadata ({err})") from None
+    return out
+
+
+def remove_temporaries(data_dir: Path) -> list[Path]:
+    """Delete the temporary directories a killed writer left behind; returns them."""
+    stale = [p for p in data_dir.glob(".tmp-*") if p.is_dir()] if data_dir.is_dir() else []
+    for p in stale:
+        shutil.rmtree(p, ignore_errors=True)
+    return stale
+
+
+def contiguous_prefix(ids) -> int:
+    """Number of ids ``0, 1, 2, …`` present without a gap."""
+    present, n = set(ids), 0
+    while n in present:
+        n += 1
+    return n
+
+
+def create_metadata(
+    data_dir: Path,
+    dataset_id: str,
+    env: gym.Env,
+    plan: dict,
+) -> None:
+    """Write Minari's dataset metadata for a new, empty dataset (``total_episodes`` = 0)."""
+    import minari
+    from minari.serialization import serialize_space
+
+    data_dir.mkdir(parents=True, exist_ok=True)
+    obs_space = dataset_observation_space(env.observation_space)
+    meta = {
+        "dataset_id": dataset_id,
+        "minari_version": minari.__version__,
+        "total_episodes": 0,
+        "total_steps": 0,
+        "data_format": "arrow",
+        "jpeg_encoding": True,  # Minari's flag for "image spaces are stored encoded" (here PNG)
+        "observation_space": serialize_space(obs_space),
+        "action_space": serialize_space(env.action_space),
+        "env_spec": env.spec.to_json() if env.spec is not None else None,
+        "algorithm_name": "nmr-expert-autopilot",
+        "author": ["NMR"],
+        "author_email": [],
+        "code_permalink": "",
+        "description": "Expert demonstrations in NMR graded towns with manifold labels.",
+        "requirements": [],
+        "dataset_size": 0.0,
+        "nmr": {"format": FORMAT_VERSION, "plan": plan, "classes": list(CLASSES)},
+    }
+    write_json_atomic(data_dir / METADATA, meta)
+
+
+def refresh_metadata(data_dir: Path) -> dict:
+    """Recount the finished contiguous episodes into ``metadata.json``; returns it."""
+    meta = read_metadata(data_dir)
+    done = finished_episodes(data_dir)
+    n = contiguous_prefix(done)
+    meta["total_episodes"] = n
+    meta["total_steps"] = int(sum(done[k]["total_steps"] for k in range(n)))
+    size = sum(done[k].get("bytes", 0) for k in range(n))
+    meta["dataset_size"] = round(size / 1e6, 3)  # [MB], as Minari reports it
+    write_json_atomic(data_dir / METADATA, meta)
+    return meta
+
+
+def read_metadata(data_dir: Path) -> dict:
+    """The dataset's ``metadata.json``; a clear error if it is missing or corrupt."""
+    path = data_dir / METADATA
+    if not path.is_file():
+        raise DatasetError(f"{path}: not found (not an NMR/Minari dataset directory)")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise DatasetError(f"{path}: corrupt JSON ({err})") from None
+
+
+def data_dir_of(root: Path) -> Path:
+    """``root/data`` for a dataset directory (``root`` itself if it already is the data dir)."""
+    root = Path(root)
+    return root if (root / METADATA).is_file() and root.name == "data" else root / "data"
+
+
+# -- reading ------------------------------------------------------------------------------------
+def open_episode(path: Path) -> pa.RecordBatch:
+    """Memory-map an episode file; its single record batch, without copying the data."""
+    try:
+        source = pa.memory_map(str(path), "r")
+        reader = pa.ipc.open_file(source)
+        if reader.num_record_batches != 1:
+            raise DatasetError(
+                f"{path}: expected 1 record batch, found {reader.num_record_batches}"
+            )
+        return reader.get_batch(0)
+    except (pa.ArrowInvalid, pa.ArrowIOError, OSError) as err:
+        raise DatasetError(f"{path}: truncated or not an Arrow IPC file ({err})") from None
+
+
+@dataclass
+class _Episode:
+    """Zero-copy numpy views of one memory-mapped episode."""
+
+    batch: pa.RecordBatch
+    cameras: list[tuple[np.ndarray, np.ndarray]]  # (offsets, bytes) per camera
+    speed: np.ndarray
+    target_point: np.ndarray
+    actions: np.ndarray
+    labels: dict[str, np.ndarray]
+
+
+def _views(batch: pa.RecordBatch, path: Path) -> _Episode:
+    try:
+        obs = batch.column("observations")
+        infos = batch.column("infos")
+        cams = []
+        if obs.type.get_field_index("images") >= 0:
+            images = obs.field("images")
+            for k in range(images.type.num_fields):
+                arr = images.field(k)
+                offsets = np.frombuffer(arr.buffers()[1], np.int32)[
+                    arr.offset : arr.offset + len(arr) + 1
+                ]
+                cams.append((offsets, np.frombuffer(arr.buffers()[2], np.uint8)))
+
+        def fixed(arr: pa.Array, dtype, shape) -> np.ndarray:
+            flat = arr.values.to_numpy(zero_copy_only=True) if shape else arr.to_numpy()
+            return flat.reshape(len(batch), *shape).astype(dtype, copy=False)
+
+        labels = {
+            name: fixed(infos.field(name), dtype, shape)
+            for name, (dtype, shape) in LABEL_FIELDS.items()
+        }
+        return _Episode(
+            batch,
+            cams,
+            fixed(obs.field("speed"), np.float32, (1,)),
+            fixed(obs.field("target_point"), np.float32, (3,)),
+            fixed(batch.column("actions"), np.float32, (3,)),
+            labels,
+        )
+    except (KeyError, ValueError, pa.ArrowInvalid) as err:
+        raise DatasetError(f"{path}: unexpected layout ({err})") from None
+
+
+class FrameReader:
+    """Random access to the frames of a dataset with their labels, without loading it.
+
+    Episode files are memory-mapped on first use (at most :data:`READER_OPEN_FILES` at a time)
+    and frames are decoded on demand: PNG images with OpenCV, labels as zero-copy views. The
+    final observation of each episode (which has no action) is not a frame. The reader pickles
+    without its open files, so DataLoader workers each map their own.
+
+    Args:
+        root: the dataset directory (``DIR`` or ``DIR/data``).
+        episodes: restrict to these episode ids (default: every counted episode).
+    """
+
+    def __init__(self, root: Path | str, episodes: list[int] | None = None) -> None:
+        self.data_dir = data_dir_of(Path(root))
+        self.metadata = read_metadata(self.data_dir)
+        done = finished_episodes(self.data_dir)
+        n = int(self.metadata.get("total_episodes", 0))
+        ids = list(range(n)) if episodes is None else list(episodes)
+        for k in ids:
+            if k not in done:
+                raise DatasetError(
+                    f"{self.data_dir / str(k)}: episode {k} is missing or unfinished"
+                )
+        self.episode_ids = ids
+        self.episode_metadata = {k: done[k] for k in ids}
+        steps = np.array([done[k]["total_steps"] for k in ids], np.int64)
+        self._starts = np.concatenate([[0], np.cumsum(steps)])
+        self._open: OrderedDict[int, _Episode] = OrderedDict()
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_open"] = OrderedDict()
+        return state
+
+    def locate(self, index: int) -> tuple[int, int]:
+        """``(episode_id, row)`` of frame ``index``."""
+        if not 0 <= index < len(self):
+            raise IndexError(f"frame index {index} out of range [0, {len(self)})")
+        e = int(np.searchsorted(self._starts, index, side="right")) - 1
+        return self.episode_ids[e], int(index - self._starts[e])
+
+    def _episode(self, episode_id: int) -> _Episode:
+        ep = self._open.get(episode_id)
+        if ep is None:
+            path = self.data_dir / str(episode_id) / EPISODE_FILE
+            ep = _views(open_episode(path), path)
+            self._open[episode_id] = ep
+            if len(self._open) > READER_OPEN_FILES:
+                self._open.popitem(last=False)
+        else:
+            self._open.move_to_end(episode_id)
+        return ep
+
+    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
+        """Frame ``index`` as a dict of arrays (copies, safe to modify).
+
+        Keys: ``images`` (S, H, W, 3) uint8 RGB, ``speed``, ``target_point``, ``action`` and
+        every label of :data:`LABEL_FIELDS`.
+        """
+        episode_id, row = self.locate(index)
+        ep = self._episode(episode_id)
+        out = {
+            "speed": ep.speed[row].copy(),
+            "target_point": ep.target_point[row].copy(),
+            "action": ep.actions[row].copy(),
+        }
+        if ep.cameras:
+            out["images"] = np.stack(
+                [self._decode(ep, k, row, episode_id) for k in range(len(ep.cameras))]
+            )
+        for name, arr in ep.labels.items():
+            out[name] = np.array(arr[row])
+        return out
+
+    def _decode(self, ep: _Episode, cam: int, row: int, episode_id: int) -> np.ndarray:
+        offsets, data = ep.cameras[cam]
+        png = data[offsets[row] : offsets[row + 1]]
+        image = cv2.imdecode(png, cv2.IMREAD_COLOR)
+        if image is None:
+            path = self.data_dir / str(episode_id) / EPISODE_FILE
+            raise DatasetError(f"{path}: image {cam} of row {row} does not decode")
+        return image[..., ::-1]

@@ -1,0 +1,132 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import minari
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from expert.collect import CollectConfig, Perturber, make_plan
+from expert.dataset import DatasetError, FrameReader
+from expert.verify import verify_dataset
+from nmr_agent.cli import app
+
+runner = CliRunner()
+TINY = ["--route-length", "40", "--max-steps", "25", "--workers", "1", "--town-seeds", "0-5"]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("data") / "nmr-tiny-v0"
+    result = runner.invoke(app, ["collect", "--out", str(out), "--episodes", "2", *TINY])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_minari_reads_the_dataset(tiny, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tiny.parent))
+    data = minari.load_dataset(tiny.name)
+    assert data.total_episodes == 2
+    ep = data[0]
+    assert ep.observations["images"]["front"].shape == (26, 96, 128, 3)
+    assert ep.actions.shape == (25, 3)
+    assert ep.infos["semantics"].shape == (26, 5, 96, 96)
+    assert ep.infos["surface_ctrl"].shape == (26, 5, 7, 3)
+    assert data.observation_space["images"]["rear"].shape == (96, 128, 3)
+
+
+def test_reader_matches_minari_and_the_label_format(tiny, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tiny.parent))
+    ep = minari.load_dataset(tiny.name)[1]
+    reader = FrameReader(tiny)
+    assert len(reader) == 50  # final observations carry no action and are not frames
+    frame = reader[25 + 7]
+    assert reader.locate(32) == (1, 7)
+    names = ["front", "left", "right", "rear"]
+    for k, name in enumerate(names):
+        assert np.array_equal(frame["images"][k], ep.observations["images"][name][7])
+    assert np.array_equal(frame["semantics"], ep.infos["semantics"][7])
+    assert np.allclose(frame["action"], ep.actions[7])
+    assert frame["semantics"].max() < 5 and frame["label_valid"][0] == 1
+    assert frame["height"].dtype == np.float32 and frame["waypoints"].shape == (4, 3)
+    # the last label times of the final frames lie past the episode's end
+    assert reader[24]["label_valid"].tolist() == [1, 0, 0, 0, 0]
+    with pytest.raises(IndexError):
+        reader[50]
+
+
+def test_verify_passes_and_names_a_truncated_file(tiny, tmp_path):
+    assert verify_dataset(tiny).ok
+    broken = tmp_path / "nmr-broken-v0"
+    subprocess.run(["cp", "-r", str(tiny), str(broken)], check=True)
+    victim = broken / "data" / "1" / "part-0.arrow"
+    victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
+    result = runner.invoke(app, ["verify", str(broken)])
+    assert result.exit_code == 1
+    assert str(victim) in result.output
+    reader = FrameReader(broken)
+    with pytest.raises(DatasetError, match=str(victim)):
+        reader[30]
+
+
+def test_rerun_skips_finished_episodes_and_rejects_other_options(tiny):
+    before = (tiny / "data" / "0" / "metadata.json").read_text()
+    result = runner.invoke(app, ["collect", "--out", str(tiny), "--episodes", "2", *TINY])
+    assert result.exit_code == 0 and "2 already there" in result.output
+    assert (tiny / "data" / "0" / "metadata.json").read_text() == before
+    result = runner.invoke(app, ["collect", "--out", str(tiny), "--episodes", "3", *TINY[:-2]])
+    assert result.exit_code != 0 and "episodes" in result.output
+
+
+def test_killed_collection_resumes_to_a_complete_dataset(tmp_path):
+    out = tmp_path / "nmr-killed-v0"
+    args = ["collect", "--out", str(out), "--episodes", "3", *TINY]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nmr_agent.cli", *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+        start_new_session=True,
+    )
+    deadline = time.time() + 120
+    while not (out / "data" / "0").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # mid-way through episode 1
+    proc.wait()
+    meta = json.loads((out / "data" / "metadata.json").read_text())
+    assert meta["total_episodes"] < 3
+    assert verify_dataset(out).ok  # what is there is whole
+    result = runner.invoke(app, ["collect", "--out", str(out), *args[3:]])
+    assert result.exit_code == 0, result.output
+    report = verify_dataset(out)
+    assert report.ok and report.episodes == 3 and not report.notes
+    assert len(FrameReader(out)) == 75
+
+
+def test_plan_is_deterministic_and_splits_are_disjoint():
+    a = make_plan(CollectConfig(episodes=10, seed=3))
+    assert a == make_plan(CollectConfig(episodes=10, seed=3))
+    assert all(p.town_seed < 800 for p in a)
+    val = make_plan(CollectConfig(episodes=10, town_seeds="val"))
+    assert all(800 <= p.town_seed < 900 for p in val)
+    with pytest.raises(ValueError, match="town_seeds"):
+        CollectConfig(town_seeds="nope!")
+    with pytest.raises(ValueError, match="flat_fraction"):
+        CollectConfig(flat_fraction=2.0)
+
+
+def test_perturber_changes_executed_action_only_in_spells():
+    p = Perturber(np.random.default_rng(0), 0.1)
+    action = np.array([0.1, 0.3, 0.0], np.float32)
+    flags = []
+    for _ in range(2000):
+        executed, spell = p.apply(action)
+        flags.append(spell)
+        assert spell or np.array_equal(executed, action)
+    share = np.mean(flags)
+    assert 0.05 < share < 0.3  # about mean spell length / (gap + length)
