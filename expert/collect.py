@@ -303,8 +303,43 @@ def record_episode(cfg: CollectConfig, plan: EpisodePlan, data_dir: str) -> dict
     return summary
 
 
+def _ray_episodes(cfg: CollectConfig, todo: list[EpisodePlan], data_dir: str, workers: int):
+    """Yield the summaries of ``todo`` recorded as Ray tasks, as they finish."""
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("--backend ray needs Ray: pip install 'nmr[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        address = os.environ.get("RAY_ADDRESS")
+        kwargs = {} if address else {"num_cpus": workers}
+        ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
+    task = ray.remote(num_cpus=1)(_ray_record)
+    pending = [task.remote(cfg, p, data_dir) for p in todo]
+    try:
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _ray_record(cfg: CollectConfig, plan: EpisodePlan, data_dir: str) -> dict:
+    _worker_init()
+    return record_episode(cfg, plan, data_dir)
+
+
 def _worker_init() -> None:
+    """One thread per worker process: the workers are the parallelism."""
+    import cv2
+
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    cv2.setNumThreads(1)
 
 
 def dataset_id_of(out: Path) -> str:
@@ -343,14 +378,26 @@ def prepare(out: Path, cfg: CollectConfig) -> tuple[Path, list[EpisodePlan], dic
     return data_dir, plan, done
 
 
+BACKENDS = ("processes", "ray")
+
+
 def collect(
     out: Path,
     cfg: CollectConfig,
     workers: int | None = None,
     progress: bool = True,
+    backend: str = "processes",
 ) -> dict:
-    """Run (or resume) the collection ``cfg`` into ``out``; returns a summary of this run."""
+    """Run (or resume) the collection ``cfg`` into ``out``; returns a summary of this run.
+
+    ``backend="processes"`` runs ``workers`` local processes; ``"ray"`` runs the same episode
+    tasks on a Ray cluster (``ray.init()``: the cluster of ``RAY_ADDRESS``, else a local one with
+    ``workers`` CPUs); ``out`` must then be on a filesystem every node sees.
+    """
     from tqdm import tqdm
+
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
 
     data_dir, plan, done = prepare(out, cfg)
     todo = [p for p in plan if p.episode_id not in done]
@@ -373,7 +420,10 @@ def collect(
         bar.set_postfix(frames=frames, fps=f"{frames / (time.perf_counter() - t0):.1f}")
 
     try:
-        if workers == 1:
+        if backend == "ray":
+            for summary in _ray_episodes(cfg, todo, str(data_dir), workers):
+                finished(summary)
+        elif workers == 1:
             for p in todo:
                 finished(record_episode(cfg, p, str(data_dir)))
         else:

@@ -59,6 +59,30 @@ def _agent_option(default: str):
     return typer.Option(default, help="driver: expert (privileged autopilot)")
 
 
+@perf_app.command("collect")
+def perf_collect(
+    json_path: Path = typer.Option(None, "--json", help="write the figures to this JSON file"),
+    episodes: int = typer.Option(4, min=1, help="episodes per measurement"),
+    route_length: float = typer.Option(200.0, min=20.0, help="route length [m]"),
+    work_dir: Path = typer.Option(Path("runs/perf_collect"), help="scratch directory (emptied)"),
+) -> None:
+    """Collector vs bare env steps/s, scaling to two workers, KB per frame, reader frames/s."""
+    from expert.perf import measure_collect
+
+    figures = measure_collect(work_dir, episodes, route_length)
+    for key in (
+        "env_steps_per_s",
+        "collect_steps_per_s_1_worker",
+        "collect_steps_per_s_2_workers",
+        "collect_vs_env_ratio",
+        "scaling_2_workers",
+        "kb_per_frame",
+        "reader_frames_per_s",
+    ):
+        typer.echo(f"{key:30s} {figures[key]:10.3f}")
+    _write_json(json_path, figures)
+
+
 @app.command()
 def drive(
     seed: int = typer.Option(0, help="episode seed (route, traffic, lights)"),
@@ -159,6 +183,7 @@ def collect(
     cameras: int = typer.Option(4, min=0, help="surround cameras (0: state only)"),
     max_steps: int = typer.Option(0, min=0, help="cap on steps per episode (0: none)"),
     workers: int = typer.Option(0, min=0, help="worker processes (0: all cores)"),
+    backend: str = typer.Option("processes", help="processes | ray (a Ray cluster)"),
     json_path: Path = typer.Option(None, "--json", help="write this run's summary here"),
 ) -> None:
     """Record expert episodes into a Minari dataset; rerun the same command to resume."""
@@ -181,7 +206,7 @@ def collect(
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
     try:
-        summary = run(out, cfg, workers or None)
+        summary = run(out, cfg, workers or None, backend=backend)
     except KeyboardInterrupt:
         typer.echo("interrupted: finished episodes are kept; rerun the same command to resume")
         raise typer.Exit(130) from None

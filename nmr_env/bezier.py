@@ -79,6 +79,22 @@ def bernstein_derivative(n: int, t: Any) -> Any:
     return n * (pad_left - pad_right)
 
 
+def bernstein_second_derivative(n: int, t: Any) -> Any:
+    """``d²/dt²`` of the Bernstein basis of degree ``n``: shape ``(..., n + 1)``."""
+    if n < 2:
+        return bernstein(n, t) * 0
+    low = bernstein(n - 2, t)  # (..., n - 1)
+    zero = low[..., :1] * 0
+    parts = [[zero, zero, low], [zero, low, zero], [low, zero, zero]]
+    if _is_torch(t):
+        import torch
+
+        shifted = [torch.cat(p, -1) for p in parts]
+    else:
+        shifted = [np.concatenate(p, -1) for p in parts]
+    return n * (n - 1) * (shifted[0] - 2 * shifted[1] + shifted[2])
+
+
 def evaluate(ctrl: Any, u: Any, v: Any) -> Any:
     """Surface points ``S(u, v)``: ctrl ``(..., E, F, 3)``, u, v ``(..., N)`` → ``(..., N, 3)``."""
     e, f = ctrl.shape[-3], ctrl.shape[-2]
@@ -93,6 +109,18 @@ def partials(ctrl: Any, u: Any, v: Any) -> tuple[Any, Any]:
     su = _einsum("...ni,...nj,...ijc->...nc", du, bv, ctrl)
     sv = _einsum("...ni,...nj,...ijc->...nc", bu, dv, ctrl)
     return su, sv
+
+
+def second_partials(ctrl: Any, u: Any, v: Any) -> tuple[Any, Any, Any]:
+    """``(∂²S/∂u², ∂²S/∂u∂v, ∂²S/∂v²)`` at ``(u, v)``, each ``(..., N, 3)``."""
+    e, f = ctrl.shape[-3], ctrl.shape[-2]
+    bu, bv = bernstein(e - 1, u), bernstein(f - 1, v)
+    du, dv = bernstein_derivative(e - 1, u), bernstein_derivative(f - 1, v)
+    ddu, ddv = bernstein_second_derivative(e - 1, u), bernstein_second_derivative(f - 1, v)
+    suu = _einsum("...ni,...nj,...ijc->...nc", ddu, bv, ctrl)
+    suv = _einsum("...ni,...nj,...ijc->...nc", du, dv, ctrl)
+    svv = _einsum("...ni,...nj,...ijc->...nc", bu, ddv, ctrl)
+    return suu, suv, svv
 
 
 def xy_to_uv(x: Any, y: Any) -> tuple[Any, Any]:

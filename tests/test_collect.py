@@ -130,3 +130,14 @@ def test_perturber_changes_executed_action_only_in_spells():
         assert spell or np.array_equal(executed, action)
     share = np.mean(flags)
     assert 0.05 < share < 0.3  # about mean spell length / (gap + length)
+
+
+def test_ray_backend_on_a_local_two_cpu_cluster(tmp_path, monkeypatch):
+    pytest.importorskip("ray")
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    out = tmp_path / "nmr-ray-v0"
+    args = ["collect", "--out", str(out), "--episodes", "2", *TINY[:-4], "--workers", "2"]
+    result = runner.invoke(app, [*args, "--backend", "ray", *TINY[-2:]])
+    assert result.exit_code == 0, result.output
+    report = verify_dataset(out)
+    assert report.ok and report.episodes == 2

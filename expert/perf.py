@@ -1,0 +1,75 @@
+"""``nmr perf collect``: the cost of recording and labelling, scaling, and reading speed.
+
+On the same episodes (same plan: towns, seeds), it measures
+
+* the bare environment: the expert driving with cameras, nothing recorded (one process);
+* the collector with one worker: driving, labelling, PNG encoding, writing;
+* the collector with two workers, in a fresh directory;
+* the training reader: random frames decoded with their labels, on one core.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from expert.collect import CollectConfig, collect, drive_episode, make_plan
+from expert.dataset import FrameReader
+
+
+def measure_collect(
+    work_dir: Path, episodes: int = 4, route_length: float = 200.0, reads: int = 2000
+) -> dict:
+    """Run the measurements in ``work_dir`` (emptied first); returns the figures."""
+    if work_dir.exists():
+        shutil.rmtree(work_dir)
+    work_dir.mkdir(parents=True)
+    cfg = CollectConfig(
+        episodes=episodes,
+        town_seeds="train",
+        seed=123,
+        route_length=route_length,
+        perturb_fraction=0.0,
+        flat_fraction=0.0,
+    )
+    steps, t0 = 0, time.perf_counter()
+    for plan in make_plan(cfg):
+        summary, _ = drive_episode(cfg, plan, record=False)
+        steps += summary["steps"]
+    env_rate = steps / (time.perf_counter() - t0)
+
+    one = collect(work_dir / "one-v0", cfg, workers=1, progress=False)
+    two = collect(work_dir / "two-v0", cfg, workers=2, progress=False)
+    data = work_dir / "one-v0" / "data"
+    size = sum(p.stat().st_size for p in data.rglob("part-0.arrow"))
+    import cv2
+
+    cv2.setNumThreads(1)  # the reader's figure is per core
+    reader = FrameReader(work_dir / "one-v0")
+    idx = np.random.default_rng(0).integers(0, len(reader), reads)
+    t0 = time.perf_counter()
+    for i in idx:
+        reader[int(i)]
+    read_rate = reads / (time.perf_counter() - t0)
+    return {
+        "env_steps_per_s": env_rate,
+        "collect_steps_per_s_1_worker": one["frames_per_s"],
+        "collect_steps_per_s_2_workers": two["frames_per_s"],
+        "collect_vs_env_ratio": one["frames_per_s"] / env_rate,
+        "scaling_2_workers": two["frames_per_s"] / one["frames_per_s"],
+        "kb_per_frame": size / 1024 / one["frames_recorded"],
+        "reader_frames_per_s": read_rate,
+        "frames": one["frames_recorded"],
+        "episodes": episodes,
+        "route_length": route_length,
+        "machine": {
+            "cpu": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(),
+            "python": platform.python_version(),
+        },
+    }

@@ -1,0 +1,125 @@
+"""Model configuration: one dataclass, two presets (``paper`` and the default ``cpu``)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from nmr_env.labels import CLASSES, H_Z
+
+MODELS = ("nmr", "planar")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Hyper-parameters of the NMR model and the planar-BEV baseline.
+
+    Attributes:
+        name: preset name, for the run name and checkpoints.
+        cameras: S, images per frame.
+        frames: T, observed frames (1: the present only).
+        image_height: input image height [px].
+        image_width: input image width [px].
+        resnet_layers: residual blocks per ResNet stage.
+        resnet_widths: channels per ResNet stage.
+        tokens_per_image: P, tokens each image contributes (a square number).
+        channels: C, token width.
+        transformer_layers: encoder depth.
+        transformer_heads: attention heads.
+        hidden: width of the attention-field and head MLPs.
+        iterations: N, attention-field iterations (shared weights).
+        fourier_bands: frequency bands of the query encodings.
+        net_e: E, control points across (u).
+        net_f: F, control points along (v).
+        classes: M, semantic classes.
+        horizon: H_z, future label times.
+        queries_per_class: K, sampled query points per class and frame in training.
+        coverage: share of each class's K points drawn uniformly over the region.
+        edge_scale: decay length of the edge-aware sampling weights [cells].
+        eta_pc: weight of the control-point L1 loss [1/m].
+        eta_off: weight of the waypoint-offset L1 loss [1/m].
+        eta_ce: weight of the semantic cross-entropy.
+        eta_arc: weight of the arc-length supervision [1/m].
+        newton_iterations: iterations of the declarative layer's forward solve.
+    """
+
+    name: str = "cpu"
+    cameras: int = 4
+    frames: int = 1
+    image_height: int = 96
+    image_width: int = 128
+    resnet_layers: tuple[int, ...] = (1, 1, 1, 1)
+    resnet_widths: tuple[int, ...] = (16, 32, 64, 96)
+    tokens_per_image: int = 16
+    channels: int = 96
+    transformer_layers: int = 2
+    transformer_heads: int = 4
+    hidden: int = 128
+    iterations: int = 2
+    fourier_bands: int = 6
+    net_e: int = 5
+    net_f: int = 7
+    classes: int = len(CLASSES)
+    horizon: int = H_Z
+    queries_per_class: int = 64
+    coverage: float = 0.25
+    edge_scale: float = 3.0
+    eta_pc: float = 1.0
+    eta_off: float = 0.5
+    eta_ce: float = 1.0
+    eta_arc: float = 0.2
+    newton_iterations: int = 8
+
+    def __post_init__(self) -> None:
+        side = int(round(self.tokens_per_image**0.5))
+        if side * side != self.tokens_per_image:
+            raise ValueError(f"tokens_per_image must be a square, got {self.tokens_per_image}")
+        if self.channels % self.transformer_heads:
+            raise ValueError("channels must be divisible by transformer_heads")
+        if len(self.resnet_layers) != len(self.resnet_widths):
+            raise ValueError("resnet_layers and resnet_widths must have the same length")
+        if self.iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+
+    @property
+    def tokens(self) -> int:
+        """S·T·P, the number of tokens the transformer mixes."""
+        return self.cameras * self.frames * self.tokens_per_image
+
+    def to_dict(self) -> dict:
+        """Plain-dict form (for checkpoints)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ModelConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown ModelConfig field(s): {unknown}")
+        d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        return cls(**d)
+
+
+PRESETS: dict[str, ModelConfig] = {
+    "cpu": ModelConfig(),
+    "paper": ModelConfig(
+        name="paper",
+        resnet_layers=(3, 4, 6, 3),  # ResNet-34
+        resnet_widths=(64, 128, 256, 512),
+        tokens_per_image=64,
+        channels=512,
+        transformer_layers=4,
+        transformer_heads=8,
+        hidden=256,
+        queries_per_class=128,
+    ),
+}
+
+
+def preset(name: str) -> ModelConfig:
+    """The preset called ``name``; ``ValueError`` naming the valid ones."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown preset {name!r}; valid: {', '.join(PRESETS)}") from None

@@ -1,0 +1,59 @@
+"""The encoder ``E: R^{S×T×H×W×3} × R → R^{(S·T·P)×C}``: ResNet tokens + speed + position, mixed.
+
+Every image goes through one shared ResNet; its feature map is pooled to ``P`` tokens and
+projected to ``C`` channels; a linear embedding of the speed and a learned positional embedding
+(one per camera, frame and token) are added; a transformer encoder mixes all ``S·T·P`` tokens.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from nmr_agent.config import ModelConfig
+from nmr_agent.resnet import ResNet
+
+#: ImageNet-style normalisation of the uint8 RGB input.
+PIXEL_MEAN = (0.485, 0.456, 0.406)
+PIXEL_STD = (0.229, 0.224, 0.225)
+SPEED_SCALE = 10.0  # [m/s] speeds are divided by this before the embedding
+
+
+class Encoder(nn.Module):
+    """Images and speed → tokens ``Z`` ``(B, S·T·P, C)``."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.backbone = ResNet(cfg.resnet_layers, cfg.resnet_widths)
+        self.side = int(round(cfg.tokens_per_image**0.5))
+        self.project = nn.Linear(self.backbone.out_channels, cfg.channels)
+        self.speed = nn.Linear(1, cfg.channels)
+        self.position = nn.Parameter(torch.zeros(1, cfg.tokens, cfg.channels))
+        nn.init.normal_(self.position, std=0.02)
+        layer = nn.TransformerEncoderLayer(
+            cfg.channels,
+            cfg.transformer_heads,
+            dim_feedforward=2 * cfg.channels,
+            dropout=0.0,
+            batch_first=True,
+            norm_first=True,
+        )
+        self.mixer = nn.TransformerEncoder(
+            layer, cfg.transformer_layers, enable_nested_tensor=False
+        )
+        self.register_buffer("mean", torch.tensor(PIXEL_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(PIXEL_STD).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, images: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
+        """``images`` uint8 ``(B, S·T, H, W, 3)`` or float in [0, 1]; ``speed`` ``(B, 1)`` [m/s]."""
+        b, n, h, w, _ = images.shape
+        x = images.reshape(b * n, h, w, 3).permute(0, 3, 1, 2)
+        x = x.float() / 255.0 if images.dtype == torch.uint8 else x.float()
+        x = (x - self.mean) / self.std
+        feat = F.adaptive_avg_pool2d(self.backbone(x), (self.side, self.side))  # (BN, C', s, s)
+        tokens = self.project(feat.flatten(2).transpose(1, 2))  # (BN, P, C)
+        tokens = tokens.reshape(b, n * tokens.shape[1], -1)
+        tokens = tokens + self.position + self.speed(speed / SPEED_SCALE)[:, None, :]
+        return self.mixer(tokens)
