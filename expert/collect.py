@@ -387,12 +387,14 @@ def collect(
     workers: int | None = None,
     progress: bool = True,
     backend: str = "processes",
+    pool: bool | None = None,
 ) -> dict:
     """Run (or resume) the collection ``cfg`` into ``out``; returns a summary of this run.
 
     ``backend="processes"`` runs ``workers`` local processes; ``"ray"`` runs the same episode
     tasks on a Ray cluster (``ray.init()``: the cluster of ``RAY_ADDRESS``, else a local one with
-    ``workers`` CPUs); ``out`` must then be on a filesystem every node sees.
+    ``workers`` CPUs); ``out`` must then be on a filesystem every node sees. ``pool`` forces
+    (or avoids) worker processes; by default one worker records in this process.
     """
     from tqdm import tqdm
 
@@ -423,7 +425,7 @@ def collect(
         if backend == "ray":
             for summary in _ray_episodes(cfg, todo, str(data_dir), workers):
                 finished(summary)
-        elif workers == 1:
+        elif workers == 1 and not pool:
             for p in todo:
                 finished(record_episode(cfg, p, str(data_dir)))
         else:

@@ -23,7 +23,7 @@ from expert.dataset import FrameReader
 
 
 def measure_collect(
-    work_dir: Path, episodes: int = 4, route_length: float = 200.0, reads: int = 2000
+    work_dir: Path, episodes: int = 8, route_length: float = 150.0, reads: int = 2000
 ) -> dict:
     """Run the measurements in ``work_dir`` (emptied first); returns the figures."""
     if work_dir.exists():
@@ -43,8 +43,9 @@ def measure_collect(
         steps += summary["steps"]
     env_rate = steps / (time.perf_counter() - t0)
 
-    one = collect(work_dir / "one-v0", cfg, workers=1, progress=False)
-    two = collect(work_dir / "two-v0", cfg, workers=2, progress=False)
+    # Both collector runs use worker processes, so both pay the same start-up.
+    one = collect(work_dir / "one-v0", cfg, workers=1, progress=False, pool=True)
+    two = collect(work_dir / "two-v0", cfg, workers=2, progress=False, pool=True)
     data = work_dir / "one-v0" / "data"
     size = sum(p.stat().st_size for p in data.rglob("part-0.arrow"))
     import cv2

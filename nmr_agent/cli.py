@@ -59,11 +59,31 @@ def _agent_option(default: str):
     return typer.Option(default, help="driver: expert (privileged autopilot)")
 
 
+@perf_app.command("model")
+def perf_model(
+    json_path: Path = typer.Option(None, "--json", help="write the figures to this JSON file"),
+    runs: int = typer.Option(50, min=1, help="timed steps per model (cpu preset)"),
+    runs_paper: int = typer.Option(10, min=1, help="timed steps per model (paper preset)"),
+) -> None:
+    """Latency of one closed-loop agent step (encode 4 cameras + queries), one CPU thread."""
+    from nmr_agent.perf import measure_model
+
+    _single_core()
+    figures = measure_model(runs, runs_paper)
+    for kind, presets in figures["models"].items():
+        for name, f in presets.items():
+            typer.echo(
+                f"{kind:7s} {name:6s} median {f['latency_ms']:8.2f} ms  "
+                f"p90 {f['latency_p90_ms']:8.2f} ms  params {f['params']:>10,d}"
+            )
+    _write_json(json_path, figures)
+
+
 @perf_app.command("collect")
 def perf_collect(
     json_path: Path = typer.Option(None, "--json", help="write the figures to this JSON file"),
-    episodes: int = typer.Option(4, min=1, help="episodes per measurement"),
-    route_length: float = typer.Option(200.0, min=20.0, help="route length [m]"),
+    episodes: int = typer.Option(8, min=1, help="episodes per measurement"),
+    route_length: float = typer.Option(150.0, min=20.0, help="route length [m]"),
     work_dir: Path = typer.Option(Path("runs/perf_collect"), help="scratch directory (emptied)"),
 ) -> None:
     """Collector vs bare env steps/s, scaling to two workers, KB per frame, reader frames/s."""

@@ -67,7 +67,7 @@ class ModelConfig:
     eta_pc: float = 1.0
     eta_off: float = 0.5
     eta_ce: float = 1.0
-    eta_arc: float = 0.2
+    eta_arc: float = 1.0
     newton_iterations: int = 8
 
     def __post_init__(self) -> None:

@@ -49,29 +49,51 @@ def _masked_solve(h: torch.Tensor, w: torch.Tensor, free: torch.Tensor) -> torch
     return torch.linalg.solve(hm, (w * f)[..., None])[..., 0] * f
 
 
+def _basis(n: int, t: torch.Tensor) -> torch.Tensor:
+    """Bernstein basis of degree ``n`` and its first two derivatives: ``(3, ..., n + 1)``."""
+    return torch.stack(
+        [
+            bezier.bernstein(n, t),
+            bezier.bernstein_derivative(n, t),
+            bezier.bernstein_second_derivative(n, t),
+        ]
+    )
+
+
+def _surface_jets(ctrl: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> tuple:
+    """``S, S_u, S_v, S_uu, S_uv, S_vv`` at ``(u, v)`` ``(B, Q)``, each ``(B, Q, 3)``.
+
+    One contraction over the ``v`` basis, then cheap sums over the ``u`` basis.
+    """
+    bu = _basis(ctrl.shape[-3] - 1, u)  # (3, B, Q, E)
+    bv = _basis(ctrl.shape[-2] - 1, v)  # (3, B, Q, F)
+    w = torch.einsum("kbqj,bijc->kbqic", bv, ctrl)  # (3, B, Q, E, 3)
+
+    def along(a: int, b: int) -> torch.Tensor:
+        return (bu[a][..., None] * w[b]).sum(-2)
+
+    return along(0, 0), along(1, 0), along(0, 1), along(2, 0), along(1, 1), along(0, 2)
+
+
 def solve(q: torch.Tensor, ctrl: torch.Tensor, iterations: int = ITERATIONS) -> torch.Tensor:
     """The constrained minimiser ``(u, v)`` ``(B, Q, 2)`` for queries ``q`` ``(B, Q, 3)``."""
     with torch.no_grad():
         u0, v0 = bezier.xy_to_uv(q[..., 0], q[..., 1])  # exact for a regular net, a start else
         uv = torch.stack([u0, v0], -1).clamp(0.0, 1.0)
+        eye = torch.eye(2, dtype=q.dtype, device=q.device)
         for _ in range(iterations):
-            u, v = uv[..., 0], uv[..., 1]
-            r = bezier.evaluate(ctrl, u, v) - q
-            su, sv = bezier.partials(ctrl, u, v)
-            suu, suv, svv = bezier.second_partials(ctrl, u, v)
+            s, su, sv, suu, suv, svv = _surface_jets(ctrl, uv[..., 0], uv[..., 1])
+            r = s - q
             g = torch.stack([(r * su).sum(-1), (r * sv).sum(-1)], -1)
-            guu, guv, gvv = (su * su).sum(-1), (su * sv).sum(-1), (sv * sv).sum(-1)
-            huu = guu + (r * suu).sum(-1)
-            huv = guv + (r * suv).sum(-1)
-            hvv = gvv + (r * svv).sum(-1)
-            convex = (huu > 0) & (huu * hvv - huv * huv > 0)
-            huu, huv, hvv = (
-                torch.where(convex, a, b) for a, b in ((huu, guu), (huv, guv), (hvv, gvv))
+            j = torch.stack([su, sv], -1)  # (B, Q, 3, 2)
+            gn = j.transpose(-1, -2) @ j  # Gauss-Newton JᵀJ
+            curv = torch.stack([(r * suu).sum(-1), (r * suv).sum(-1), (r * svv).sum(-1)], -1)
+            full = gn + torch.stack(
+                [curv[..., :2], torch.stack([curv[..., 1], curv[..., 2]], -1)], -2
             )
-            scale = DAMPING * (huu + hvv) + 1e-12
-            h = torch.stack(
-                [torch.stack([huu + scale, huv], -1), torch.stack([huv, hvv + scale], -1)], -2
-            )
+            convex = (full[..., 0, 0] > 0) & (torch.linalg.det(full) > 0)
+            h = torch.where(convex[..., None, None], full, gn)
+            h = h + eye * (DAMPING * h.diagonal(dim1=-2, dim2=-1).sum(-1) + 1e-12)[..., None, None]
             step = -_masked_solve(h, g, _free(uv, g))
             uv = (uv + step.clamp(-MAX_STEP, MAX_STEP)).clamp(0.0, 1.0)
     return uv

@@ -25,7 +25,7 @@ CLASSES = ("none", "road", "obstacle", "red_light", "green_light")
 NONE, ROAD, OBSTACLE, RED_LIGHT, GREEN_LIGHT = range(5)
 H_Z = 4  # future label times
 LABEL_DT = 0.5  # [s] between label times
-NEWTON_ITERATIONS = 3
+NEWTON_ITERATIONS = 2  # from Z = 0; the residual after two is ~1e-5 m on these terrains
 CULL_BLOCK = 8  # cells per side of the blocks used to cull actors in obstacle_mask
 
 
@@ -50,13 +50,16 @@ class Labeller:
         town = snap.town
         ground = np.where(town.raster.ground_at(xy) == GROUND_ROAD, ROAD, NONE).astype(np.uint8)
         zone = town.raster.stop_zone_at(xy)
+        # Static actors do not move: their cells are computed once for all label times.
+        static = obstacle_mask(xy, tuple(a for a in snap.actors if a.kind == "static"))
         for t, s in enumerate([snap, *future]):
             sem[t] = ground
             if zone.any():
                 red = np.array([li.state != "green" for li in s.lights])
                 inside = zone > 0
                 sem[t][inside] = np.where(red[zone[inside] - 1], RED_LIGHT, GREEN_LIGHT)
-            sem[t][obstacle_mask(xy, s.actors)] = OBSTACLE
+            moving = tuple(a for a in s.actors if a.kind != "static")
+            sem[t][static | obstacle_mask(xy, moving)] = OBSTACLE
         o, rot = snap.ego.position, snap.ego.rotation
         waypoints = np.stack([rot.T @ (f.ego.position - o) for f in future])
         return {

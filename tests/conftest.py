@@ -34,3 +34,23 @@ def blind_driver():
         return np.array([steer, throttle if ego.speed < 8 else 0.0, 0.0], np.float32)
 
     return act
+
+
+TINY_COLLECT = [
+    "--route-length", "40", "--max-steps", "25", "--workers", "1", "--town-seeds", "0-5",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """A 2-episode, 50-frame dataset made by ``nmr collect`` (shared by the tests)."""
+    from typer.testing import CliRunner
+
+    from nmr_agent.cli import app
+
+    out = tmp_path_factory.mktemp("data") / "nmr-tiny-v0"
+    result = CliRunner().invoke(
+        app, ["collect", "--out", str(out), "--episodes", "2", *TINY_COLLECT]
+    )
+    assert result.exit_code == 0, result.output
+    return out

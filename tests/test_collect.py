@@ -8,6 +8,7 @@ import time
 import minari
 import numpy as np
 import pytest
+from conftest import TINY_COLLECT
 from typer.testing import CliRunner
 
 from expert.collect import CollectConfig, Perturber, make_plan
@@ -16,14 +17,14 @@ from expert.verify import verify_dataset
 from nmr_agent.cli import app
 
 runner = CliRunner()
-TINY = ["--route-length", "40", "--max-steps", "25", "--workers", "1", "--town-seeds", "0-5"]
+TINY = TINY_COLLECT
 
 
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    out = tmp_path_factory.mktemp("data") / "nmr-tiny-v0"
-    result = runner.invoke(app, ["collect", "--out", str(out), "--episodes", "2", *TINY])
-    assert result.exit_code == 0, result.output
+@pytest.fixture
+def tiny(tiny_dataset, tmp_path):
+    """A private copy of the shared tiny dataset (these tests modify it)."""
+    out = tmp_path / tiny_dataset.name
+    subprocess.run(["cp", "-r", str(tiny_dataset), str(out)], check=True)
     return out
 
 

@@ -1,0 +1,73 @@
+"""``nmr perf model``: latency of one closed-loop agent step, on one CPU thread.
+
+One step = encoding the surround cameras and the speed, then querying the points of
+:func:`nmr_agent.queries.agent_queries` (waypoint priors and path checks; for NMR lifted onto
+the predicted surface and inverted by the declarative layer).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+
+import numpy as np
+import torch
+
+from nmr_agent.config import PRESETS, preset
+from nmr_agent.model import build_model
+from nmr_agent.queries import agent_queries, lift_to_surface
+
+
+def step_latency(kind: str, preset_name: str, runs: int, warmup: int = 3) -> dict:
+    """Median and spread of one agent step [ms] for a freshly initialised model."""
+    cfg = preset(preset_name)
+    torch.manual_seed(0)
+    model = build_model(kind, cfg).eval()
+    images = torch.randint(0, 256, (1, cfg.cameras, cfg.image_height, cfg.image_width, 3))
+    images = images.to(torch.uint8)
+    speed = torch.tensor([[6.0]])
+    target = torch.tensor([[25.0, 1.0, 0.5]])
+    points, t, _ = agent_queries(6.0, cfg.horizon)
+    times = []
+    with torch.inference_mode():
+        for k in range(warmup + runs):
+            t0 = time.perf_counter()
+            enc = model.encode(images, speed)
+            pts = points[None]
+            if kind == "nmr":
+                pts = lift_to_surface(pts, enc["ctrl"])
+            model.query(enc, target, pts, t[None])
+            if k >= warmup:
+                times.append(time.perf_counter() - t0)
+    ms = 1e3 * np.array(times)
+    return {
+        "latency_ms": float(np.median(ms)),
+        "latency_p90_ms": float(np.percentile(ms, 90)),
+        "params": model.parameter_count(),
+        "queries": int(points.shape[0]),
+        "runs": runs,
+    }
+
+
+def measure_model(runs: int = 50, runs_paper: int = 10) -> dict:
+    """Latency and parameters of both models in both presets."""
+    torch.set_num_threads(1)
+    models = {
+        kind: {p: step_latency(kind, p, runs if p == "cpu" else runs_paper) for p in PRESETS}
+        for kind in ("nmr", "planar")
+    }
+    return {
+        "latency_ms": models["nmr"]["cpu"]["latency_ms"],
+        "latency_ms_paper": models["nmr"]["paper"]["latency_ms"],
+        "planar_latency_ms": models["planar"]["cpu"]["latency_ms"],
+        "planar_latency_ms_paper": models["planar"]["paper"]["latency_ms"],
+        "models": models,
+        "threads": torch.get_num_threads(),
+        "machine": {
+            "cpu": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(),
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+        },
+    }

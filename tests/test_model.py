@@ -1,0 +1,141 @@
+import numpy as np
+import pytest
+import torch
+
+from nmr_agent.config import PRESETS, ModelConfig, preset
+from nmr_agent.losses import compute_losses
+from nmr_agent.model import build_model
+from nmr_agent.sampling import boundary_distance, sample_queries
+
+
+def _inputs(cfg, b=2, q=10):
+    torch.manual_seed(0)
+    images = torch.randint(0, 255, (b, cfg.cameras, cfg.image_height, cfg.image_width, 3))
+    points = torch.rand(b, q, 3) * torch.tensor([40.0, 40.0, 2.0]) + torch.tensor([-4, -20, -1])
+    return (
+        images.to(torch.uint8),
+        torch.rand(b, 1) * 8,
+        torch.tensor([[20.0, 2.0, 0.5]] * b),
+        points,
+        torch.randint(0, cfg.horizon + 1, (b, q)),
+    )
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+@pytest.mark.parametrize("kind", ["nmr", "planar"])
+def test_shapes_and_attention(kind, name):
+    cfg = preset(name)
+    model = build_model(kind, cfg).eval()
+    with torch.no_grad():
+        out = model(*_inputs(cfg))
+    n = cfg.iterations
+    assert out["logits"].shape == (n, 2, 10, cfg.classes)
+    assert out["offsets"].shape == (n, 2, 10, 2)
+    assert len(out["attention"]) == n
+    for att in out["attention"]:
+        assert att.shape == (2, 10, cfg.tokens)
+        assert torch.allclose(att.sum(-1), torch.ones(2, 10), atol=1e-5)
+    assert torch.allclose(out["attention"][0], torch.full_like(out["attention"][0], 1 / cfg.tokens))
+    assert not torch.allclose(out["attention"][1], out["attention"][0])
+    if kind == "nmr":
+        assert out["ctrl"].shape == (2, cfg.net_e, cfg.net_f, 3)
+        assert out["uv"].shape == (2, 10, 2) and out["s"].shape == (2, 10, 2)
+        assert torch.all((out["uv"] >= 0) & (out["uv"] <= 1))
+
+
+def test_config_round_trip_and_errors():
+    cfg = preset("paper")
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="bogus"):
+        ModelConfig.from_dict({**cfg.to_dict(), "bogus": 1})
+    with pytest.raises(ValueError, match="preset"):
+        preset("huge")
+    with pytest.raises(ValueError, match="tokens_per_image"):
+        ModelConfig(tokens_per_image=10)
+    with pytest.raises(ValueError, match="model"):
+        build_model("bev", cfg)
+
+
+def test_nmr_gradients_reach_the_surface_head_through_the_declarative_layer():
+    cfg = preset("cpu")
+    model = build_model("nmr", cfg)
+    out = model(*_inputs(cfg))
+    # only the class logits: their dependence on the surface goes through (u, v) -> (s_u, s_v)
+    out["logits"].sum().backward()
+    grad = model.ctrl_head[-1].weight.grad
+    assert grad is not None and grad.abs().sum() > 0
+
+
+def _grid_with_two_classes():
+    sem = np.zeros((5, 96, 96), np.uint8)
+    sem[:, 30:60, :] = 1  # a road band
+    sem[:, 40:44, 50:54] = 2  # an obstacle
+    return sem
+
+
+def test_boundary_distance_is_zero_on_edges():
+    sem = _grid_with_two_classes()[0]
+    d = boundary_distance(sem)
+    assert d[30, 10] == 0 and d[29, 10] == 0
+    assert d[45, 10] == pytest.approx(14.0, abs=0.5)
+
+
+def test_edge_aware_samples_concentrate_near_boundaries_and_cover_the_region():
+    sem = _grid_with_two_classes()
+    valid = np.ones(5, np.uint8)
+    rng = np.random.default_rng(0)
+    dist = boundary_distance(sem[0])
+    edge_d, uni_d, cover = [], [], np.zeros((12, 12), bool)
+    for _ in range(20):
+        ix, iy, t = sample_queries(sem, valid, 5, 128, rng, "edge")
+        road = sem[t, ix, iy] == 1
+        edge_d.append((dist[ix, iy][road] <= 3).mean())
+        cover[ix // 8, iy // 8] = True
+        ix, iy, t = sample_queries(sem, valid, 5, 128, rng, "uniform")
+        road = sem[t, ix, iy] == 1
+        uni_d.append((dist[ix, iy][road] <= 3).mean())
+    # share of road queries within 3 cells of a class boundary
+    assert np.mean(edge_d) > 1.6 * np.mean(uni_d)
+    assert cover.all()  # every 4 m block of the region got queries
+    ix, iy, t = sample_queries(sem, valid, 5, 128, rng, "uniform")
+    assert np.bincount(sem[t, ix, iy], minlength=5)[2] >= 128  # the obstacle class gets its K
+
+
+def test_losses_have_every_term():
+    cfg = preset("cpu")
+    for kind in ("nmr", "planar"):
+        model = build_model(kind, cfg)
+        images, speed, target, points, t = _inputs(cfg)
+        batch = {
+            "query_class": torch.randint(0, 5, (2, 10)),
+            "offset_target_nmr": torch.randn(2, 10, 2),
+            "offset_target_planar": torch.randn(2, 10, 2),
+            "offset_mask": torch.ones(2, 10, dtype=torch.bool),
+            "surface_ctrl": torch.zeros(2, 5, 7, 3),
+            "arc_uv": torch.rand(2, 8, 2),
+            "arc_s": torch.randn(2, 8, 2),
+        }
+        terms = compute_losses(model, model(images, speed, target, points, t), batch, cfg)
+        expected = {"ce", "off", "total"} | ({"pc", "arc"} if kind == "nmr" else set())
+        assert set(terms) == expected
+        assert torch.isfinite(terms["total"])
+
+
+@pytest.mark.parametrize("kind", ["nmr", "planar"])
+def test_overfits_one_small_batch_of_real_labels(kind, tiny_dataset):
+    from nmr_agent.data import TrainingFrames, model_inputs
+
+    torch.manual_seed(0)
+    cfg = preset("cpu")
+    frames = TrainingFrames(tiny_dataset, cfg)
+    batch = torch.utils.data.default_collate([frames[3], frames[30]])
+    model = build_model(kind, cfg)
+    opt = torch.optim.Adam(model.parameters(), 2e-3)
+    losses = []
+    for _ in range(150):
+        terms = compute_losses(model, model(*model_inputs(batch)), batch, cfg)
+        opt.zero_grad()
+        terms["total"].backward()
+        opt.step()
+        losses.append(terms["total"].item())
+    assert losses[-1] < 0.1 * losses[0]
