@@ -104,6 +104,91 @@ def perf_collect(
 
 
 @app.command()
+def train(
+    model: str = typer.Option("nmr", help="nmr | planar"),
+    preset: str = typer.Option("cpu", help="model preset: cpu | paper"),
+    data: Path = typer.Option(Path("data/nmr-train-v0"), help="training dataset"),
+    val: Path = typer.Option(Path("data/nmr-val-v0"), help="validation dataset ('' for none)"),
+    out: Path = typer.Option(Path("runs/train"), help="directory of run directories"),
+    run_name: str = typer.Option("", help="run directory name (default from the options)"),
+    epochs: int = typer.Option(8, min=1, help="epochs"),
+    batch_size: int = typer.Option(16, min=1, help="frames per step"),
+    lr: float = typer.Option(1e-3, min=0.0, help="peak learning rate"),
+    sampler: str = typer.Option("edge", help="query sampling: edge | uniform"),
+    seed: int = typer.Option(0, help="seed of initialisation, order and queries"),
+    workers: int = typer.Option(1, min=0, help="DataLoader workers"),
+    threads: int = typer.Option(2, min=1, help="torch threads per process"),
+    max_steps: int = typer.Option(0, min=0, help="stop after this many steps (0: all epochs)"),
+    val_frames: int = typer.Option(512, min=0, help="validation frames per epoch (0: all)"),
+    checkpoint_every: int = typer.Option(200, min=0, help="steps between checkpoints"),
+    resume: bool = typer.Option(False, "--resume", help="continue the run where it stopped"),
+) -> None:
+    """Behaviour cloning of NMR or the planar baseline (torchrun-ready)."""
+    from nmr_agent.checkpoint import CheckpointError
+    from nmr_agent.train import TrainConfig
+    from nmr_agent.train import train as run
+
+    val_path = str(val) if str(val) not in ("", ".") else None
+    try:
+        cfg = TrainConfig(
+            model=model,
+            preset=preset,
+            data=str(data),
+            val=val_path,
+            out=str(out),
+            run_name=run_name,
+            epochs=epochs,
+            batch_size=batch_size,
+            lr=lr,
+            sampler=sampler,
+            seed=seed,
+            workers=workers,
+            threads=threads,
+            max_steps=max_steps,
+            val_frames=val_frames,
+            checkpoint_every=checkpoint_every,
+        )
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from None
+    try:
+        metrics = run(cfg, resume=resume)
+    except KeyboardInterrupt:
+        typer.echo("interrupted: checkpoint kept; continue with the same command and --resume")
+        raise typer.Exit(130) from None
+    except (ValueError, CheckpointError) as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(
+        f"run {Path(cfg.out) / cfg.name}: "
+        + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if isinstance(v, (int, float)))
+    )
+
+
+@app.command("eval")
+def eval_(
+    ckpt: Path = typer.Option(..., help="checkpoint (model.pt or last.pt of a run)"),
+    data: Path = typer.Option(Path("data/nmr-val-v0"), help="dataset to evaluate on"),
+    frames: int = typer.Option(100, min=0, help="frames, spread over the dataset (0: all)"),
+    json_path: Path = typer.Option(None, "--json", help="write the metrics to this JSON file"),
+) -> None:
+    """Offline metrics: IoU per class and time, ADE/FDE, surface errors, red-light P/R."""
+    from expert.dataset import DatasetError
+    from nmr_agent.checkpoint import CheckpointError
+    from nmr_agent.evaluate import evaluate
+
+    try:
+        metrics = evaluate(ckpt, data, frames)
+    except (CheckpointError, DatasetError) as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    for k, v in metrics.items():
+        if "_t" in k and k.startswith(("iou_", "de_m")):
+            continue
+        typer.echo(f"{k:22s} {v:.4f}" if isinstance(v, float) else f"{k:22s} {v}")
+    _write_json(json_path, metrics)
+
+
+@app.command()
 def drive(
     seed: int = typer.Option(0, help="episode seed (route, traffic, lights)"),
     town_seed: int = typer.Option(907, help="town seed (default: one of the test towns)"),

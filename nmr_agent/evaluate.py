@@ -1,0 +1,148 @@
+"""``nmr eval``: offline metrics of a checkpoint on a dataset.
+
+On ``frames`` frames spread evenly over the dataset:
+
+* **semantic occupancy**: every cell of the 96 × 96 region at every label time is queried
+  (NMR: at the height of its *predicted* surface); IoU per class and time, pooled over frames;
+  ``miou`` is the mean over the classes present;
+* **waypoints** (frames whose next 2 s are inside the episode and unperturbed): the planner's
+  waypoints (:func:`nmr_agent.planner.plan`) against the expert's, 3-D Euclidean [m]: ``ade_m``
+  (mean over t = 1..4) and ``fde_m`` (t = 4, 2 s); ``ade_xy_m``/``fde_xy_m`` in the plan;
+* **surface** (NMR): ``ctrl_l1_m`` (control points), ``height_rmse_m`` (the predicted surface's
+  height at the cell centres; for planar, the ego plane ``z = 0``), ``arclen_err_m`` (the arc-length
+  MLP on the predicted surface against quadrature on the true surface, at the cells);
+* **red light ahead** (frame-level, t = 0): is a red-light stop zone in the corridor ahead
+  (X ∈ [0, 30] m, |Y| ≤ 2 m, at least :data:`RED_MIN_CELLS` cells)? ``red_light_precision``,
+  ``red_light_recall`` of the predicted grid against the label.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from expert.dataset import FrameReader
+from nmr_agent.checkpoint import model_from_checkpoint
+from nmr_agent.planner import plan
+from nmr_agent.queries import lift_to_surface
+from nmr_env import bezier
+from nmr_env.labels import CLASSES, RED_LIGHT
+
+RED_MIN_CELLS = 2
+CHUNK = 4608  # queries per model call
+
+
+def _corridor() -> np.ndarray:
+    x, y = bezier.cell_centres()
+    return (x >= 0) & (x <= 30) & (np.abs(y) <= 2.0)
+
+
+@torch.no_grad()
+def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -> dict:
+    """The metrics of the checkpoint ``ckpt`` on the dataset ``data``."""
+    from tqdm import tqdm
+
+    model, meta = model_from_checkpoint(ckpt)
+    cfg = model.cfg
+    reader = FrameReader(data)
+    n = min(frames, len(reader)) if frames else len(reader)
+    picks = np.linspace(0, len(reader) - 1, n).round().astype(int)
+    m, h = cfg.classes, cfg.horizon
+    inter = np.zeros((h + 1, m))
+    union = np.zeros((h + 1, m))
+    present = np.zeros(m, bool)
+    cx, cy = bezier.cell_centres()
+    cells = torch.tensor(
+        np.stack([cx.ravel(), cy.ravel(), np.zeros(cx.size)], -1), dtype=torch.float32
+    )
+    corridor = _corridor()
+    disp, disp_xy, ctrl_err, h_err, arc_err = [], [], [], [], []
+    tp = fp = fn = 0
+    for i in tqdm(picks, desc="eval", disable=not progress):
+        f = reader[int(i)]
+        images = torch.from_numpy(f["images"])[None]
+        speed = torch.from_numpy(f["speed"])[None]
+        target = torch.from_numpy(f["target_point"])[None]
+        enc = model.encode(images, speed)
+        pts = cells[None]
+        if model.kind == "nmr":
+            pts = lift_to_surface(pts, enc["ctrl"])
+        pred = np.zeros((h + 1, cx.size), np.int64)
+        for t in range(h + 1):
+            if not f["label_valid"][t]:
+                continue
+            for a in range(0, cx.size, CHUNK):
+                chunk = pts[:, a : a + CHUNK]
+                tt = torch.full(chunk.shape[:2], t)
+                out = model.query(enc, target, chunk, tt)
+                pred[t, a : a + CHUNK] = out["logits"][-1][0].argmax(-1).numpy()
+                if model.kind == "nmr" and t == 0:
+                    true_s = bezier.arc_lengths(
+                        torch.from_numpy(f["surface_ctrl"]).double()[None],
+                        *bezier.xy_to_uv(chunk[..., 0].double(), chunk[..., 1].double()),
+                    )
+                    arc_err.append(
+                        (out["s"][0].double() - torch.stack(true_s, -1)[0]).abs().mean(-1)
+                    )
+            label = f["semantics"][t].ravel()
+            for k in range(m):
+                p, q = pred[t] == k, label == k
+                inter[t, k] += np.sum(p & q)
+                union[t, k] += np.sum(p | q)
+                present[k] |= q.any()
+        # red light ahead, t = 0
+        truth = np.sum((f["semantics"][0] == RED_LIGHT) & corridor) >= RED_MIN_CELLS
+        guess = np.sum((pred[0].reshape(cx.shape) == RED_LIGHT) & corridor) >= RED_MIN_CELLS
+        tp += truth and guess
+        fp += guess and not truth
+        fn += truth and not guess
+        # surface
+        if model.kind == "nmr":
+            ctrl_err.append(
+                float((enc["ctrl"][0] - torch.from_numpy(f["surface_ctrl"])).abs().mean())
+            )
+            z = pts[0, :, 2].numpy().reshape(cx.shape)
+        else:
+            z = np.zeros(cx.shape)
+        h_err.append(float(np.mean((z - f["height"]) ** 2)))
+        # waypoints
+        if f["label_valid"].all() and f["clean_future"]:
+            w = plan(model, enc, target, float(f["speed"][0]))["waypoints"][0].numpy()
+            d = np.linalg.norm(w - f["waypoints"], axis=-1)
+            disp.append(d)
+            disp_xy.append(np.linalg.norm(w[:, :2] - f["waypoints"][:, :2], axis=-1))
+    iou = np.where(union > 0, inter / np.maximum(union, 1), np.nan)
+    pooled = inter.sum(0) / np.maximum(union.sum(0), 1)
+    out = {
+        "checkpoint": str(ckpt),
+        "model": model.kind,
+        "frames": int(n),
+        "miou": float(np.mean(pooled[present])),
+    }
+    for k, name in enumerate(CLASSES):
+        out[f"iou_{name}"] = float(pooled[k]) if present[k] else None
+        for t in range(h + 1):
+            out[f"iou_{name}_t{t}"] = None if np.isnan(iou[t, k]) else float(iou[t, k])
+    disp = np.array(disp) if disp else np.full((0, h), np.nan)
+    disp_xy = np.array(disp_xy) if disp_xy else np.full((0, h), np.nan)
+    out.update(
+        {
+            "ade_m": float(np.mean(disp)) if len(disp) else None,
+            "fde_m": float(np.mean(disp[:, -1])) if len(disp) else None,
+            "ade_xy_m": float(np.mean(disp_xy)) if len(disp_xy) else None,
+            "fde_xy_m": float(np.mean(disp_xy[:, -1])) if len(disp_xy) else None,
+            "waypoint_frames": int(len(disp)),
+            "ctrl_l1_m": float(np.mean(ctrl_err)) if ctrl_err else None,
+            "height_rmse_m": float(np.sqrt(np.mean(h_err))),
+            "arclen_err_m": float(torch.cat(arc_err).mean()) if arc_err else None,
+            "red_light_precision": float(tp / (tp + fp)) if tp + fp else None,
+            "red_light_recall": float(tp / (tp + fn)) if tp + fn else None,
+            "red_light_frames": int(tp + fn),
+        }
+    )
+    for t in range(h):
+        out[f"de_m_t{t + 1}"] = float(np.mean(disp[:, t])) if len(disp) else None
+    out["train_step"] = int(meta.get("step", 0))
+    return out
