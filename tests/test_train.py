@@ -1,0 +1,99 @@
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from nmr_agent.checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint
+from nmr_agent.cli import app
+from nmr_agent.train import TrainConfig, train
+
+runner = CliRunner()
+
+
+def _cfg(data, out, **kw):
+    base = dict(
+        model="nmr", data=str(data), val=str(data), out=str(out), batch_size=4, epochs=2,
+        workers=0, threads=1, val_frames=8, log_every=1, checkpoint_every=0, warmup_steps=2,
+    )  # fmt: skip
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_resume_gives_the_same_parameters_as_an_uninterrupted_run(tiny_dataset, tmp_path):
+    full = train(_cfg(tiny_dataset, tmp_path, run_name="full", max_steps=6), progress=False)
+    assert full["step"] == 6
+    cfg = _cfg(tiny_dataset, tmp_path, run_name="cut", max_steps=6)
+    assert train(cfg, progress=False, stop_after=4)["stopped"]
+    train(cfg, resume=True, progress=False)
+    a = load_checkpoint(tmp_path / "full" / "model.pt")["state_dict"]
+    b = load_checkpoint(tmp_path / "cut" / "model.pt")["state_dict"]
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    rows = (tmp_path / "cut" / "metrics.csv").read_text().splitlines()
+    assert sum(r.startswith("3,train/total") for r in rows) == 1  # no duplicate after resume
+    assert (tmp_path / "cut" / "tb").is_dir()
+
+
+def test_cli_train_then_eval_writes_every_key(tiny_dataset, tmp_path):
+    args = ["train", "--model", "planar", "--data", str(tiny_dataset), "--val", str(tiny_dataset)]
+    args += ["--out", str(tmp_path), "--batch-size", "4", "--max-steps", "3", "--workers", "0"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    ckpt = tmp_path / "planar-cpu-edge-s0" / "model.pt"
+    out = tmp_path / "eval.json"
+    result = runner.invoke(
+        app, ["eval", "--ckpt", str(ckpt), "--data", str(tiny_dataset), "--frames", "3",
+              "--json", str(out)]
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    metrics = json.loads(out.read_text())
+    keys = ["miou", "iou_none", "iou_road", "iou_obstacle", "iou_red_light", "iou_green_light",
+            "ade_m", "fde_m", "ctrl_l1_m", "height_rmse_m", "arclen_err_m",
+            "red_light_precision", "red_light_recall"]  # fmt: skip
+    assert set(keys) <= set(metrics)
+    assert 0.0 <= metrics["miou"] <= 1.0
+    # a rerun without --resume refuses to overwrite the run
+    result = runner.invoke(app, args)
+    assert result.exit_code != 0 and "--resume" in result.output
+
+
+def test_tampered_and_mismatched_checkpoints_fail_clearly(tiny_dataset, tmp_path):
+    train(_cfg(tiny_dataset, tmp_path, run_name="r", max_steps=1, val=None), progress=False)
+    good = tmp_path / "r" / "model.pt"
+    with pytest.raises(CheckpointError, match="expected 'planar'"):
+        load_checkpoint(good, "planar")
+    bad = tmp_path / "evil.pt"
+    torch.save({"format": "nmr-checkpoint", "payload": subprocess.Popen}, bad)  # a code object
+    with pytest.raises(CheckpointError, match="evil.pt"):
+        load_checkpoint(bad)
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(good.read_bytes()[:1000])
+    with pytest.raises(CheckpointError, match="broken.pt"):
+        load_checkpoint(broken)
+    ckpt = torch.load(good, weights_only=True)
+    ckpt["config"]["channels"] = 64  # weights no longer fit
+    wrong = tmp_path / "wrong.pt"
+    torch.save(ckpt, wrong)
+    with pytest.raises(CheckpointError, match="do not fit"):
+        model_from_checkpoint(wrong)
+    result = runner.invoke(app, ["eval", "--ckpt", str(bad), "--data", str(tiny_dataset)])
+    assert result.exit_code == 2 and "evil.pt" in result.output
+
+
+def test_two_process_ddp_smoke_run(tiny_dataset, tmp_path):
+    cmd = [
+        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+        "--master_port", "29517", "-m", "nmr_agent.cli", "train", "--data", str(tiny_dataset),
+        "--val", "", "--out", str(tmp_path), "--batch-size", "4", "--max-steps", "2",
+        "--workers", "0", "--threads", "1",
+    ]  # fmt: skip
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ckpt = load_checkpoint(tmp_path / "nmr-cpu-edge-s0" / "model.pt")
+    assert ckpt["step"] == 2
