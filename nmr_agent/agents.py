@@ -15,7 +15,7 @@ from nmr_env.dynamics import VehicleParams
 from nmr_env.snapshot import WorldSnapshot
 
 #: Agents ``make_agent`` knows; learned agents need a checkpoint.
-AGENTS = ("expert",)
+AGENTS = ("expert", "nmr", "planar")
 
 
 class Agent(Protocol):
@@ -47,4 +47,8 @@ def make_agent(
         if ckpt is not None:
             raise ValueError("--ckpt applies to learned agents, not to 'expert'")
         return Autopilot(params, dt)
+    if name in ("nmr", "planar"):
+        from nmr_agent.agent import LearnedAgent
+
+        return LearnedAgent(name, ckpt, dt)
     raise ValueError(f"unknown agent {name!r}; available: {', '.join(AGENTS)}")

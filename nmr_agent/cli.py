@@ -56,7 +56,9 @@ def perf_env(
 
 
 def _agent_option(default: str):
-    return typer.Option(default, help="driver: expert (privileged autopilot)")
+    return typer.Option(
+        default, help="driver: nmr | planar (shipped checkpoints by default) | expert"
+    )
 
 
 @perf_app.command("model")
@@ -76,6 +78,23 @@ def perf_model(
                 f"{kind:7s} {name:6s} median {f['latency_ms']:8.2f} ms  "
                 f"p90 {f['latency_p90_ms']:8.2f} ms  params {f['params']:>10,d}"
             )
+    _write_json(json_path, figures)
+
+
+@perf_app.command("train")
+def perf_train(
+    json_path: Path = typer.Option(None, "--json", help="write the figures to this JSON file"),
+    data: Path = typer.Option(Path("data/nmr-train-v0"), help="dataset to read batches from"),
+    batch_size: int = typer.Option(16, min=1, help="frames per step"),
+    steps: int = typer.Option(20, min=1, help="timed steps per model"),
+) -> None:
+    """Training samples/s of NMR and planar (cpu preset), loader throughput beside."""
+    from nmr_agent.perf import measure_train
+
+    figures = measure_train(str(data), batch_size, steps)
+    for k, v in figures.items():
+        if isinstance(v, float):
+            typer.echo(f"{k:34s} {v:10.2f}")
     _write_json(json_path, figures)
 
 

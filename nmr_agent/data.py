@@ -74,9 +74,11 @@ class TrainingFrames(torch.utils.data.Dataset):
         wp = f["waypoints"][np.clip(t - 1, 0, None)]  # (Q, 3) waypoint of each query's time
         mask = (t >= 1) & (f["label_valid"][t] > 0) & bool(f["clean_future"])
         u_q, v_q = bezier.xy_to_uv(points[:, 0].astype(np.float64), points[:, 1].astype(np.float64))
-        u_w, v_w = bezier.xy_to_uv(wp[:, 0].astype(np.float64), wp[:, 1].astype(np.float64))
+        w4 = f["waypoints"].astype(np.float64)  # the 4 waypoints: arc lengths once each
+        u_w, v_w = bezier.xy_to_uv(w4[:, 0], w4[:, 1])
         su_q, sv_q = bezier.arc_lengths(ctrl, np.clip(u_q, 0, 1), np.clip(v_q, 0, 1))
-        su_w, sv_w = bezier.arc_lengths(ctrl, np.clip(u_w, 0, 1), np.clip(v_w, 0, 1))
+        su_w4, sv_w4 = bezier.arc_lengths(ctrl, np.clip(u_w, 0, 1), np.clip(v_w, 0, 1))
+        su_w, sv_w = su_w4[np.clip(t - 1, 0, None)], sv_w4[np.clip(t - 1, 0, None)]
         arc_uv = rng.random((ARC_POINTS, 2))
         arc_s = np.stack(bezier.arc_lengths(ctrl, arc_uv[:, 0], arc_uv[:, 1]), -1)
         return {

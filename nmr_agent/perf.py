@@ -71,3 +71,66 @@ def measure_model(runs: int = 50, runs_paper: int = 10) -> dict:
             "torch": torch.__version__,
         },
     }
+
+
+def measure_train(
+    data: str, batch_size: int = 16, steps: int = 20, threads: int = 2, warmup: int = 3
+) -> dict:
+    """Training samples/s of both models (``cpu`` preset) on ``data``.
+
+    ``{kind}_samples_per_s`` times optimizer steps on batches already in memory (the loader is
+    not the bottleneck); ``loader_samples_per_s`` is one loader process alone (decode + query
+    sampling + targets); ``{kind}_samples_per_s_end_to_end`` trains with one loader worker
+    beside the training threads, as ``nmr train`` does on this machine.
+    """
+    from nmr_agent.data import TrainingFrames, model_inputs
+    from nmr_agent.losses import compute_losses
+
+    torch.set_num_threads(threads)
+    cfg = preset("cpu")
+    frames = TrainingFrames(data, cfg)
+    order = torch.randperm(len(frames), generator=torch.Generator().manual_seed(0))
+    n = batch_size * (steps + warmup)
+    t0 = time.perf_counter()
+    samples = [frames[int(i)] for i in order[:n]]
+    loader_rate = n / (time.perf_counter() - t0)
+    batches = [
+        torch.utils.data.default_collate(samples[k : k + batch_size])
+        for k in range(0, n, batch_size)
+    ]
+    out: dict = {"loader_samples_per_s": loader_rate, "batch_size": batch_size, "threads": threads}
+    for kind in ("nmr", "planar"):
+        torch.manual_seed(0)
+        model = build_model(kind, cfg)
+        opt = torch.optim.AdamW(model.parameters(), 1e-3)
+
+        def step(batch, model=model, opt=opt):
+            terms = compute_losses(model, model(*model_inputs(batch)), batch, cfg)
+            opt.zero_grad()
+            terms["total"].backward()
+            opt.step()
+
+        for b in batches[:warmup]:
+            step(b)
+        t0 = time.perf_counter()
+        for b in batches[warmup:]:
+            step(b)
+        out[f"{kind}_samples_per_s"] = steps * batch_size / (time.perf_counter() - t0)
+        loader = torch.utils.data.DataLoader(
+            torch.utils.data.Subset(frames, order[n : n + n].tolist()),
+            batch_size=batch_size,
+            num_workers=1,
+        )
+        it = iter(loader)
+        for _ in range(warmup):
+            step(next(it))
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            step(next(it))
+        out[f"{kind}_samples_per_s_end_to_end"] = steps * batch_size / (time.perf_counter() - t0)
+    out["machine"] = {
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "torch": torch.__version__,
+    }
+    return out

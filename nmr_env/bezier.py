@@ -58,6 +58,12 @@ def _einsum(eq: str, *ops: Any) -> Any:
     return np.einsum(eq, *ops)
 
 
+def _contract(bu: Any, bv: Any, ctrl: Any) -> Any:
+    """``Σ_ij bu[..., n, i] bv[..., n, j] ctrl[..., i, j, c]`` in two cheap contractions."""
+    tmp = _einsum("...ni,...ijc->...njc", bu, ctrl)
+    return _einsum("...nj,...njc->...nc", bv, tmp)
+
+
 def bernstein(n: int, t: Any) -> Any:
     """Bernstein basis of degree ``n`` at ``t``: shape ``(..., n + 1)``."""
     k = _like(t, np.arange(n + 1, dtype=float))
@@ -98,7 +104,7 @@ def bernstein_second_derivative(n: int, t: Any) -> Any:
 def evaluate(ctrl: Any, u: Any, v: Any) -> Any:
     """Surface points ``S(u, v)``: ctrl ``(..., E, F, 3)``, u, v ``(..., N)`` → ``(..., N, 3)``."""
     e, f = ctrl.shape[-3], ctrl.shape[-2]
-    return _einsum("...ni,...nj,...ijc->...nc", bernstein(e - 1, u), bernstein(f - 1, v), ctrl)
+    return _contract(bernstein(e - 1, u), bernstein(f - 1, v), ctrl)
 
 
 def partials(ctrl: Any, u: Any, v: Any) -> tuple[Any, Any]:
@@ -106,9 +112,7 @@ def partials(ctrl: Any, u: Any, v: Any) -> tuple[Any, Any]:
     e, f = ctrl.shape[-3], ctrl.shape[-2]
     bu, bv = bernstein(e - 1, u), bernstein(f - 1, v)
     du, dv = bernstein_derivative(e - 1, u), bernstein_derivative(f - 1, v)
-    su = _einsum("...ni,...nj,...ijc->...nc", du, bv, ctrl)
-    sv = _einsum("...ni,...nj,...ijc->...nc", bu, dv, ctrl)
-    return su, sv
+    return _contract(du, bv, ctrl), _contract(bu, dv, ctrl)
 
 
 def second_partials(ctrl: Any, u: Any, v: Any) -> tuple[Any, Any, Any]:
@@ -117,10 +121,7 @@ def second_partials(ctrl: Any, u: Any, v: Any) -> tuple[Any, Any, Any]:
     bu, bv = bernstein(e - 1, u), bernstein(f - 1, v)
     du, dv = bernstein_derivative(e - 1, u), bernstein_derivative(f - 1, v)
     ddu, ddv = bernstein_second_derivative(e - 1, u), bernstein_second_derivative(f - 1, v)
-    suu = _einsum("...ni,...nj,...ijc->...nc", ddu, bv, ctrl)
-    suv = _einsum("...ni,...nj,...ijc->...nc", du, dv, ctrl)
-    svv = _einsum("...ni,...nj,...ijc->...nc", bu, ddv, ctrl)
-    return suu, suv, svv
+    return _contract(ddu, bv, ctrl), _contract(du, dv, ctrl), _contract(bu, ddv, ctrl)
 
 
 def xy_to_uv(x: Any, y: Any) -> tuple[Any, Any]:
