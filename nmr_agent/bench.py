@@ -124,10 +124,17 @@ def run_route(
         bar = tqdm(desc="drive", unit="step", disable=not progress, mininterval=0.5)
         while True:
             snap = env.unwrapped.snapshot() if agent.privileged else None
-            obs, _, terminated, truncated, info = env.step(agent.act(obs, snap))
+            action = agent.act(obs, snap)
+            speed = float(obs["speed"][0])
+            obs, _, terminated, truncated, info = env.step(action)
             steps += 1
             if video:
-                writer = _write_frame(writer, env.render(), video, env.metadata["render_fps"])
+                frame = env.render()
+                if hasattr(agent, "last") and agent.last:
+                    from nmr_agent.video import prediction_panel, side_by_side
+
+                    frame = side_by_side(frame, prediction_panel(agent, action, speed))
+                writer = _write_frame(writer, frame, video, env.metadata["render_fps"])
             bar.update()
             bar.set_postfix(progress=f"{info['route_progress']:.0f}/{info['route_length']:.0f} m")
             if terminated or truncated or (max_steps and steps >= max_steps):

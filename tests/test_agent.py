@@ -1,0 +1,56 @@
+import numpy as np
+import pytest
+
+from nmr_agent.controller import PID, WaypointController
+from nmr_env.dynamics import VehicleParams, longitudinal_accel
+
+
+def _straight(speed, lateral=0.0):
+    t = np.arange(1, 5) * 0.5
+    return np.stack([speed * t, np.full(4, lateral) * t / 2, np.zeros(4)], -1)
+
+
+def test_straight_waypoints_give_zero_steer():
+    c = WaypointController(0.1)
+    assert c.control(_straight(5.0), 5.0)[0] == pytest.approx(0.0)
+
+
+def test_waypoints_to_the_left_steer_left():
+    c = WaypointController(0.1)
+    assert c.control(_straight(5.0, 2.0), 5.0)[0] > 0.05
+    c.reset()
+    assert c.control(_straight(5.0, -2.0), 5.0)[0] < -0.05
+
+
+def test_target_speed_from_waypoint_spacing_is_reached():
+    params, dt = VehicleParams(), 0.1
+    c = WaypointController(dt)
+    v = 0.0
+    for _ in range(300):
+        _, throttle, brake = c.control(_straight(6.0), v)
+        v = max(0.0, v + longitudinal_accel(params, v, throttle, brake, 0.0) * dt)
+    assert v == pytest.approx(6.0, abs=0.3)
+
+
+def test_hazard_brakes_and_stopped_waypoints_hold():
+    c = WaypointController(0.1)
+    assert c.control(_straight(6.0), 6.0, hazard="red_light")[2] == 1.0
+    assert c.control(_straight(0.05), 0.0)[2] == 1.0
+
+
+def test_creep_after_being_stuck_behind_nothing():
+    c = WaypointController(0.1)
+    actions = [c.control(_straight(0.05), 0.0) for _ in range(200)]
+    assert any(a[1] > 0 for a in actions)  # it creeps eventually
+    assert not any(a[1] > 0 for a in actions[:140])  # but not before CREEP_AFTER
+    c.reset()
+    held = [c.control(_straight(0.05), 0.0, hazard="obstacle") for _ in range(200)]
+    assert all(a[1] == 0 for a in held)  # never into a flagged hazard
+
+
+def test_pid_integrates_and_takes_dt():
+    pid = PID(1.0, 1.0, 0.0, 0.1)
+    out = [pid(1.0) for _ in range(10)]
+    assert out[-1] > out[0] > 1.0
+    with pytest.raises(ValueError, match="dt"):
+        PID(1, 0, 0, 0.0)
