@@ -180,6 +180,7 @@ def run_suite(
     video_dir: Path | None = None,
     video_routes: tuple[int, ...] = (0,),
     progress: bool = True,
+    max_steps: int = 0,
 ) -> dict:
     """Run every route of ``suite`` with ``workers`` processes; the benchmark's JSON payload."""
     from tqdm import tqdm
@@ -197,11 +198,13 @@ def run_suite(
     if workers == 1:
         results = []
         for s in specs:
-            results.append(run_route(s, agent_name, ckpt, video_of(s)))
+            results.append(run_route(s, agent_name, ckpt, video_of(s), max_steps))
             bar.update()
     else:
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-            futures = [pool.submit(run_route, s, agent_name, ckpt, video_of(s)) for s in specs]
+            futures = [
+                pool.submit(run_route, s, agent_name, ckpt, video_of(s), max_steps) for s in specs
+            ]
             results = []
             for f in futures:
                 results.append(f.result())

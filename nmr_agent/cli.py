@@ -208,6 +208,52 @@ def eval_(
 
 
 @app.command()
+def results(
+    out: Path = typer.Option(Path("results"), help="directory for results.{json,md,png}"),
+    routes: int = typer.Option(20, min=1, help="routes per suite"),
+    seed: int = typer.Option(0, help="draws the suites' routes"),
+    route_length: float = typer.Option(300.0, min=20.0, help="route length [m]"),
+    agents: str = typer.Option("expert,nmr,planar", help="comma-separated agents"),
+    suites: str = typer.Option("graded,flat,steep", help="comma-separated suites"),
+    workers: int = typer.Option(0, min=0, help="worker processes (0: all cores)"),
+) -> None:
+    """Expert, NMR and planar on the Graded, Flat and Steep suites: table, JSON and bar plot."""
+    from nmr_agent.agents import AGENTS
+    from nmr_agent.bench import SUITES
+    from nmr_agent.results import markdown_table, run_results
+
+    chosen = tuple(a.strip() for a in agents.split(",") if a.strip())
+    names = tuple(s.strip() for s in suites.split(",") if s.strip())
+    for a in chosen:
+        if a not in AGENTS:
+            raise typer.BadParameter(f"unknown agent {a!r}", param_hint="--agents")
+    for s in names:
+        if s not in SUITES:
+            raise typer.BadParameter(f"unknown suite {s!r}", param_hint="--suites")
+    payload = run_results(out, routes, seed, route_length, workers or None, chosen, names)
+    typer.echo(markdown_table(payload["runs"]))
+    typer.echo(f"written: {out / 'results.json'}, {out / 'results.md'}, {out / 'results.png'}")
+
+
+@app.command()
+def figures(
+    out: Path = typer.Option(Path("docs/figures"), help="directory for the PNG and JSON"),
+    routes: int = typer.Option(3, min=1, help="graded test routes sampled for measurements"),
+    ckpt: Path = typer.Option(None, help="NMR checkpoint for its error (default: shipped)"),
+    no_model: bool = typer.Option(False, "--no-model", help="skip NMR's predicted surface"),
+) -> None:
+    """The coplanarity analysis: flat-ground localisation error against road inclination."""
+    from nmr_agent.agent import default_checkpoint
+    from nmr_agent.figures import make_figures
+
+    path = None if no_model else (ckpt or default_checkpoint("nmr"))
+    summary = make_figures(out, routes, path)
+    for k, v in summary.items():
+        typer.echo(f"{k:28s} {v}")
+    typer.echo(f"written: {out / 'coplanarity.png'}")
+
+
+@app.command()
 def drive(
     seed: int = typer.Option(0, help="episode seed (route, traffic, lights)"),
     town_seed: int = typer.Option(907, help="town seed (default: one of the test towns)"),

@@ -1,0 +1,92 @@
+"""``nmr results``: expert, NMR and planar on the Graded, Flat and Steep suites, side by side.
+
+Every agent drives the same routes of each suite (:class:`nmr_agent.bench.Suite`, test towns,
+disjoint from the training and validation towns); the Steep suite's ``max_grade`` (0.18) is
+beyond anything in training (0.12). Writes ``results.json`` (every route), ``results.md`` (the
+table) and ``results.png`` (DS / RC / IS bars per agent and suite).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from nmr_agent.bench import Suite, run_suite
+
+AGENTS = ("expert", "nmr", "planar")
+SUITE_NAMES = ("graded", "flat", "steep")
+
+
+def run_results(
+    out: Path,
+    routes: int = 20,
+    seed: int = 0,
+    route_length: float = 300.0,
+    workers: int | None = None,
+    agents: tuple[str, ...] = AGENTS,
+    suites: tuple[str, ...] = SUITE_NAMES,
+    ckpts: dict[str, str] | None = None,
+    max_steps: int = 0,
+) -> dict:
+    """Run every agent on every suite; write the JSON, the Markdown table and the plot."""
+    out.mkdir(parents=True, exist_ok=True)
+    ckpts = ckpts or {}
+    runs = {}
+    for suite in suites:
+        for agent in agents:
+            s = Suite(suite, routes, seed, route_length)
+            runs[f"{agent}/{suite}"] = run_suite(
+                s, agent, ckpts.get(agent), workers, progress=True, max_steps=max_steps
+            )
+    payload = {"routes": routes, "seed": seed, "route_length": route_length, "runs": runs}
+    (out / "results.json").write_text(json.dumps(payload, indent=1))
+    (out / "results.md").write_text(markdown_table(runs))
+    plot(runs, out / "results.png")
+    return payload
+
+
+def markdown_table(runs: dict) -> str:
+    """One row per agent and suite: DS, RC, IS, infractions per km, clean routes."""
+    rows = [
+        "| suite | agent | DS | RC | IS | ped/km | veh/km | static/km | red/km | clean routes |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for key, r in runs.items():
+        agent, suite = key.split("/")
+        s = r["summary"]
+        k = s["infractions_per_km"]
+        rows.append(
+            f"| {suite} | {agent} | {s['driving_score']:.1f} | {s['route_completion']:.1f} | "
+            f"{s['infraction_score']:.3f} | {k['collision_pedestrian']:.2f} | "
+            f"{k['collision_vehicle']:.2f} | {k['collision_static']:.2f} | {k['red_light']:.2f} | "
+            f"{100 * s['clean_route_fraction']:.0f} % |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def plot(runs: dict, path: Path) -> None:
+    """Bar plot of DS, RC and IS (×100) per agent, one panel per suite."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    suites = list(dict.fromkeys(k.split("/")[1] for k in runs))
+    agents = list(dict.fromkeys(k.split("/")[0] for k in runs))
+    fig, axes = plt.subplots(1, len(suites), figsize=(4 * len(suites), 3.2), sharey=True)
+    axes = [axes] if len(suites) == 1 else axes
+    metrics = (("driving_score", "DS"), ("route_completion", "RC"), ("infraction_score", "IS×100"))
+    width = 0.8 / len(agents)
+    for ax, suite in zip(axes, suites, strict=True):
+        for a, agent in enumerate(agents):
+            s = runs[f"{agent}/{suite}"]["summary"]
+            vals = [s[m] * (100 if m == "infraction_score" else 1) for m, _ in metrics]
+            ax.bar([i + a * width for i in range(3)], vals, width, label=agent)
+        ax.set_xticks([i + width * (len(agents) - 1) / 2 for i in range(3)])
+        ax.set_xticklabels([n for _, n in metrics])
+        ax.set_title(suite)
+        ax.set_ylim(0, 105)
+    axes[0].legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
