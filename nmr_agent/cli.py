@@ -216,6 +216,9 @@ def results(
     agents: str = typer.Option("expert,nmr,planar", help="comma-separated agents"),
     suites: str = typer.Option("graded,flat,steep", help="comma-separated suites"),
     workers: int = typer.Option(0, min=0, help="worker processes (0: all cores)"),
+    nmr_ckpt: Path = typer.Option(None, help="NMR checkpoint (default: shipped)"),
+    planar_ckpt: Path = typer.Option(None, help="planar checkpoint (default: shipped)"),
+    max_steps: int = typer.Option(0, min=0, help="cap on steps per route (0: none; smoke runs)"),
 ) -> None:
     """Expert, NMR and planar on the Graded, Flat and Steep suites: table, JSON and bar plot."""
     from nmr_agent.agents import AGENTS
@@ -230,7 +233,10 @@ def results(
     for s in names:
         if s not in SUITES:
             raise typer.BadParameter(f"unknown suite {s!r}", param_hint="--suites")
-    payload = run_results(out, routes, seed, route_length, workers or None, chosen, names)
+    ckpts = {k: str(v) for k, v in (("nmr", nmr_ckpt), ("planar", planar_ckpt)) if v}
+    payload = run_results(
+        out, routes, seed, route_length, workers or None, chosen, names, ckpts, max_steps
+    )
     typer.echo(markdown_table(payload["runs"]))
     typer.echo(f"written: {out / 'results.json'}, {out / 'results.md'}, {out / 'results.png'}")
 
