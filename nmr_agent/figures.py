@@ -59,7 +59,8 @@ def ray_surface(camera: np.ndarray, point: np.ndarray, ctrl: torch.Tensor) -> np
         z = bezier.evaluate(ctrl, u.clamp(0, 1)[None], v.clamp(0, 1)[None])[0, :, 2]
         g = p[..., 2] - z
         (dg,) = torch.autograd.grad(g.sum(), lam)
-        lam = (lam - g / dg.clamp(min=1e-6)).clamp(0.05, 4.0)
+        safe = torch.where(dg.abs() < 1e-6, torch.full_like(dg, -1e-6), dg)
+        lam = (lam - g / safe).clamp(0.05, 4.0)
     return (c + lam[..., None].detach() * r).numpy()
 
 

@@ -23,13 +23,13 @@ def test_flat_assumption_error_closed_form():
 
 def test_rays_meet_the_plane_and_an_inclined_surface_exactly():
     cam = np.array([0.4, 0.0, 1.6])
-    p = np.array([[20.0, 1.0, 2.0]])  # a point on the road 2 m above the ego plane
+    p = np.array([[20.0, 1.0, 1.0]])  # a point on the road 1 m above the ego plane
     flat = ray_plane(cam, p)
     assert flat[0, 2] == pytest.approx(0.0) and flat[0, 0] > p[0, 0]  # placed too far
     xy = torch.tensor(bezier.regular_net_xy(), dtype=torch.float64)
-    ctrl = torch.cat([xy, (0.1 * xy[..., :1])], -1)[None]  # z = 0.1 x
+    ctrl = torch.cat([xy, (0.05 * xy[..., :1])], -1)[None]  # z = 0.05 x
     hit = ray_surface(cam, p, ctrl)
-    assert hit[0, 2] == pytest.approx(0.1 * hit[0, 0], abs=1e-6)
+    assert hit[0, 2] == pytest.approx(0.05 * hit[0, 0], abs=1e-6)
     assert np.allclose(hit, p, atol=1e-6)  # p lies on that plane: the ray meets it at p
 
 
