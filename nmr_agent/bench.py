@@ -103,9 +103,10 @@ def run_route(
 
     import nmr_env  # noqa: F401  (registers the ids)
     from nmr_agent.agents import make_agent
+    from nmr_env.config import EnvConfig
 
-    probe = make_agent(agent_name, Path(ckpt) if ckpt else None)
-    cameras = 4 if (probe.needs_images or video) else None
+    agent = make_agent(agent_name, Path(ckpt) if ckpt else None, EnvConfig().policy_dt)
+    cameras = 4 if (agent.needs_images or video) else None
     env = gym.make(
         "NMR-Graded-v0",
         render_mode="rgb_array" if video else None,
@@ -114,7 +115,6 @@ def run_route(
         flat=spec.flat,
         route_length=spec.route_length,
     )
-    agent = make_agent(agent_name, Path(ckpt) if ckpt else None, env.unwrapped.config.policy_dt)
     writer = None
     t0 = time.perf_counter()
     try:

@@ -264,7 +264,7 @@ def drive(
     seed: int = typer.Option(0, help="episode seed (route, traffic, lights)"),
     town_seed: int = typer.Option(907, help="town seed (default: one of the test towns)"),
     flat: bool = typer.Option(False, "--flat/--graded", help="flat or graded town"),
-    agent: str = _agent_option("expert"),
+    agent: str = _agent_option("nmr"),
     ckpt: Path = typer.Option(None, help="checkpoint of a learned agent"),
     out: Path = typer.Option(Path("runs/drive.mp4"), help="MP4 video of the drive"),
     route_length: float = typer.Option(300.0, min=20.0, help="route length [m]"),
@@ -275,7 +275,7 @@ def drive(
         None, "--json", help="write the route's score to this JSON file"
     ),
 ) -> None:
-    """Drive one graded route closed-loop, print its score, write a video."""
+    """The main job: the shipped NMR agent drives one graded route; score and video."""
     from nmr_agent.bench import RouteSpec, run_route
 
     _check_agent(agent, ckpt)
