@@ -152,15 +152,15 @@ def make_figures(out: Path, routes: int = 3, ckpt: Path | None = None) -> dict:
     if rows:
         th = np.degrees([r["theta"] for r in rows])
         rel = np.array([r["flat_error"] / r["distance"] for r in rows])
-        axes[1].scatter(th, rel, s=6, alpha=0.5, label="measured, flat assumption")
+        axes[1].scatter(th, rel, s=6, alpha=0.5, c="tab:red", label="measured, flat assumption")
         h = 1.6
-        for d in (10.0, 25.0):
-            axes[1].plot(np.degrees(theta), flat_error(theta, h, d) / d, lw=1,
-                         label=f"analytic h = {h} m, d = {d:.0f} m")  # fmt: skip
+        for d, style in ((10.0, "k--"), (25.0, "k:")):
+            axes[1].plot(np.degrees(theta), flat_error(theta, h, d) / d, style, lw=1,
+                         label=f"analytic (flat) h = {h} m, d = {d:.0f} m")  # fmt: skip
         summary["flat_relative_error_mean"] = float(rel.mean())
         if "nmr_error" in rows[0]:
             nrel = np.array([r["nmr_error"] / r["distance"] for r in rows])
-            axes[1].scatter(th, nrel, s=6, alpha=0.5, label="measured, NMR surface")
+            axes[1].scatter(th, nrel, s=6, alpha=0.5, c="tab:blue", label="measured, NMR surface")
             summary["nmr_relative_error_mean"] = float(nrel.mean())
         axes[1].set_ylim(0, 1.0)
     axes[1].set_xlabel("inclination of the object's ground point θ [deg]")
