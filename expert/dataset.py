@@ -365,7 +365,8 @@ class _Episode:
     labels: dict[str, np.ndarray]
 
 
-def _views(batch: pa.RecordBatch, path: Path) -> _Episode:
+def episode_views(batch: pa.RecordBatch, path: Path) -> _Episode:
+    """Zero-copy numpy views of an episode's record batch; ``path`` names it in errors."""
     try:
         obs = batch.column("observations")
         infos = batch.column("infos")
@@ -448,7 +449,7 @@ class FrameReader:
         ep = self._open.get(episode_id)
         if ep is None:
             path = self.data_dir / str(episode_id) / EPISODE_FILE
-            ep = _views(open_episode(path), path)
+            ep = episode_views(open_episode(path), path)
             self._open[episode_id] = ep
             if len(self._open) > READER_OPEN_FILES:
                 self._open.popitem(last=False)

@@ -102,7 +102,7 @@ def _verify_episode(ep_dir: Path, meta: dict, check_images: bool) -> list[tuple[
         return [(where, "checksum mismatch (file changed or truncated after it was written)")]
     try:
         batch = ds.open_episode(path)
-        ep = ds._views(batch, path)
+        ep = ds.episode_views(batch, path)
     except ds.DatasetError as err:
         return [(where, str(err).split(": ", 1)[-1])]
     out = []
