@@ -201,7 +201,8 @@ def run_suite(
             results.append(run_route(s, agent_name, ckpt, video_of(s), max_steps))
             bar.update()
     else:
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        ctx = get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_one_thread) as pool:
             futures = [
                 pool.submit(run_route, s, agent_name, ckpt, video_of(s), max_steps) for s in specs
             ]
@@ -219,6 +220,17 @@ def run_suite(
         "wall_s": time.perf_counter() - t0,
         "workers": workers,
     }
+
+
+def _one_thread() -> None:
+    """Worker processes are the parallelism: one torch/OpenMP thread each (no oversubscription)."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
 
 
 def summarise(results: list[dict]) -> dict:
