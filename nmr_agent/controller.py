@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from nmr_env.dynamics import GRAVITY
+from nmr_env.labels import LABEL_DT
 
-LABEL_DT = 0.5  # [s] between waypoints
 MAX_SPEED = 9.0  # [m/s] cap on the target speed (the expert's cruise speed)
 STOP_SPEED = 0.4  # target speeds below this mean stop [m/s]
 OVERSPEED = 1.25  # brake when speed exceeds the target by this factor
