@@ -60,19 +60,27 @@ def verify_dataset(root: Path, check_images: bool = True) -> Report:
         return report
     for tmp in sorted(data_dir.glob(".tmp-*")):
         report.notes.append((str(tmp), "unfinished episode of an interrupted run (ignored)"))
-    n = ds.contiguous_prefix(done)
-    if meta.get("total_episodes") != n:
+    n = prefix = ds.contiguous_prefix(done)
+    counted = meta.get("total_episodes")
+    if not isinstance(counted, int) or counted > n:
         report.problems.append(
             (
                 str(data_dir / ds.METADATA),
-                f"total_episodes is {meta.get('total_episodes')} but {n} episodes are finished",
+                f"total_episodes is {counted} but {n} episodes are finished",
             )
         )
+    elif counted < n:
+        # A writer killed between an episode's rename and the metadata update: the episode is
+        # whole but not yet counted (readers and Minari see ``counted``); a rerun counts it.
+        report.notes.append(
+            (str(data_dir / ds.METADATA), f"{n - counted} finished episode(s) not yet counted")
+        )
+        n = counted
     planned = meta.get("nmr", {}).get("plan", {}).get("episodes")
     if planned is not None and n < planned:
         report.notes.append((str(data_dir), f"{n} of {planned} planned episodes collected"))
     for k in sorted(done):
-        if k >= n:
+        if k >= prefix:
             report.notes.append((str(data_dir / str(k)), "finished but after a gap (not counted)"))
     steps = 0
     for k in range(n):

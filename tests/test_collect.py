@@ -74,6 +74,21 @@ def test_verify_passes_and_names_a_truncated_file(tiny, tmp_path):
         reader[30]
 
 
+def test_verify_counts_metadata_lagging_behind_as_a_note_not_a_problem(tiny):
+    meta_path = tiny / "data" / "metadata.json"
+    meta = json.loads(meta_path.read_text())
+    first = json.loads((tiny / "data" / "0" / "metadata.json").read_text())
+    # what a writer killed between episode 1's rename and the metadata update leaves
+    meta.update(total_episodes=1, total_steps=first["total_steps"])
+    meta_path.write_text(json.dumps(meta))
+    report = verify_dataset(tiny)
+    assert report.ok and report.episodes == 1
+    assert any("not yet counted" in msg for _, msg in report.notes)
+    meta.update(total_episodes=5)  # claims more than is there: a real problem
+    meta_path.write_text(json.dumps(meta))
+    assert any("total_episodes is 5" in msg for _, msg in verify_dataset(tiny).problems)
+
+
 def test_rerun_skips_finished_episodes_and_rejects_other_options(tiny):
     before = (tiny / "data" / "0" / "metadata.json").read_text()
     result = runner.invoke(app, ["collect", "--out", str(tiny), "--episodes", "2", *TINY])
