@@ -4,12 +4,18 @@ From four waypoints (ego frame [m], 0.5 s apart) to ``(steer, throttle, brake)``
 
 * **lateral**: a PID on the heading error to the aim point (the mean of the first two
   waypoints), positive to the left;
-* **longitudinal**: the target speed is the mean waypoint spacing over 0.5 s, capped; a PID on
+* **longitudinal**: the target speed is the speed the plan reaches, the mean spacing of its last
+  :data:`SPEED_SEGMENTS` waypoint segments over 0.5 s (the mean over the whole plan lags behind an
+  expert that accelerates from a stop), capped; a PID on
   the speed error gives the acceleration command, plus a grade feed-forward ``g·sin(θ)`` from the
   road ahead when the agent predicts a surface (NMR); brake when the target is (nearly) zero, when
   the ego is much faster than the target, or when a hazard is flagged;
 * **creep**: after :data:`CREEP_AFTER` seconds at standstill with nothing flagged ahead, drive at
-  :data:`CREEP_SPEED` for :data:`CREEP_DURATION` seconds, so a timid model cannot stall forever.
+  :data:`CREEP_SPEED` for :data:`CREEP_DURATION` seconds, so a timid model cannot stall forever
+  (the ego rolls up until the model flags the stop zone, as a driver rolls up to the line);
+  after :data:`RED_PATIENCE` seconds held by a predicted red light — longer than any red phase of
+  the towns' light cycles — the red is taken for a false detection and the creep overrides it
+  (never a predicted obstacle). TransFuser++'s agent unsticks itself the same way.
 
 Every controller takes ``dt`` explicitly; gains come from named constants.
 """
@@ -32,9 +38,11 @@ SPEED_KP, SPEED_KI, SPEED_KD = 0.5, 0.1, 0.0  # on the speed error [m/s] → acc
 ACCEL_SCALE = 4.0  # [m/s²] acceleration of throttle = 1 (roughly, at low speed)
 GRADE_GAIN = 1.0  # share of the predicted grade fed forward
 INTEGRAL_WINDOW = 2.0  # [s] of error the PID integrators remember
-CREEP_AFTER = 15.0  # [s] stuck with nothing ahead before creeping
+SPEED_SEGMENTS = 2  # last waypoint segments whose spacing sets the target speed
+CREEP_AFTER = 4.0  # [s] stuck with nothing ahead before creeping
 CREEP_DURATION = 2.0  # [s]
-CREEP_SPEED = 1.5  # [m/s]
+CREEP_SPEED = 2.0  # [m/s]
+RED_PATIENCE = 45.0  # [s] held by a predicted red before it is overridden (reds last ≤ 40.5 s)
 
 
 class PID:
@@ -93,7 +101,9 @@ class WaypointController:
         self.lateral.reset()
         self.longitudinal.reset()
         self.stuck = 0.0
+        self.red_wait = 0.0
         self.creep_left = 0.0
+        self.creep_through_red = False
         self.decision = Decision()
 
     def control(
@@ -109,14 +119,16 @@ class WaypointController:
         angle = math.atan2(aim[1], max(aim[0], 1e-3))
         steer = float(np.clip(self.lateral(angle), -1.0, 1.0))
         spacing = np.linalg.norm(np.diff(np.vstack([np.zeros(2), wp[:, :2]]), axis=0), axis=1)
-        target = float(min(np.mean(spacing) / LABEL_DT, MAX_SPEED))
-        if abs(speed) < 0.1 and not hazard:
-            self.stuck += self.dt
-        else:
-            self.stuck = 0.0
-        if self.stuck > CREEP_AFTER and self.creep_left <= 0:
+        target = float(min(np.mean(spacing[-SPEED_SEGMENTS:]) / LABEL_DT, MAX_SPEED))
+        stopped = abs(speed) < 0.1
+        self.stuck = self.stuck + self.dt if stopped and not hazard else 0.0
+        self.red_wait = self.red_wait + self.dt if stopped and hazard == "red_light" else 0.0
+        if self.creep_left <= 0 and (self.stuck > CREEP_AFTER or self.red_wait > RED_PATIENCE):
             self.creep_left = CREEP_DURATION
-            self.stuck = 0.0
+            self.creep_through_red = self.red_wait > RED_PATIENCE
+            self.stuck = self.red_wait = 0.0
+        if self.creep_left > 0 and self.creep_through_red and hazard == "red_light":
+            hazard = ""
         creeping = self.creep_left > 0 and not hazard
         if self.creep_left > 0:
             self.creep_left -= self.dt

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from nmr_agent.controller import PID, WaypointController
+from nmr_agent.controller import CREEP_AFTER, PID, RED_PATIENCE, WaypointController
 from nmr_env.dynamics import VehicleParams, longitudinal_accel
 
 
@@ -42,10 +42,26 @@ def test_creep_after_being_stuck_behind_nothing():
     c = WaypointController(0.1)
     actions = [c.control(_straight(0.05), 0.0) for _ in range(200)]
     assert any(a[1] > 0 for a in actions)  # it creeps eventually
-    assert not any(a[1] > 0 for a in actions[:140])  # but not before CREEP_AFTER
+    assert not any(a[1] > 0 for a in actions[: int(CREEP_AFTER / 0.1) - 1])  # not before
     c.reset()
-    held = [c.control(_straight(0.05), 0.0, hazard="obstacle") for _ in range(200)]
-    assert all(a[1] == 0 for a in held)  # never into a flagged hazard
+    held = [c.control(_straight(0.05), 0.0, hazard="obstacle") for _ in range(800)]
+    assert all(a[1] == 0 for a in held)  # never into a flagged obstacle
+
+
+def test_a_red_held_past_any_real_red_phase_is_overridden_by_a_creep():
+    c = WaypointController(0.1)
+    n = int(RED_PATIENCE / 0.1)
+    actions = [c.control(_straight(0.05), 0.0, hazard="red_light") for _ in range(n + 10)]
+    assert all(a[1] == 0 and a[2] == 1.0 for a in actions[: n - 1])
+    assert any(a[1] > 0 for a in actions[n:]) and c.decision.creeping
+
+
+def test_target_speed_follows_the_plan_accelerating_from_a_stop():
+    t = np.arange(1, 5) * 0.5
+    accelerating = np.stack([t**2, np.zeros(4), np.zeros(4)], -1)  # 2 m/s² from rest
+    c = WaypointController(0.1)
+    c.control(accelerating, 0.0)
+    assert c.decision.target_speed == pytest.approx(3.0)  # speed over the last second
 
 
 def test_pid_integrates_and_takes_dt():
