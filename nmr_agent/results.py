@@ -4,10 +4,15 @@ Every agent drives the same routes of each suite (:class:`nmr_agent.bench.Suite`
 disjoint from the training and validation towns); the Steep suite's ``max_grade`` (0.18) is
 beyond anything in training (0.12). Writes ``results.json`` (every route), ``results.md`` (the
 table) and ``results.png`` (DS / RC / IS bars per agent and suite).
+
+``results.json`` is rewritten after every agent/suite run, and a rerun with the same parameters
+and the same checkpoints (by SHA-256) reuses the runs already there, so an interrupted hour of
+driving is not lost.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -31,18 +36,55 @@ def run_results(
     """Run every agent on every suite; write the JSON, the Markdown table and the plot."""
     out.mkdir(parents=True, exist_ok=True)
     ckpts = ckpts or {}
+    params = {"routes": routes, "seed": seed, "route_length": route_length, "max_steps": max_steps}
+    done = _previous_runs(out / "results.json", params)
     runs = {}
     for suite in suites:
         for agent in agents:
+            key, ident = f"{agent}/{suite}", agent_identity(agent, ckpts.get(agent))
+            if key in done and done[key].get("agent_identity") == ident:
+                runs[key] = done[key]
+                continue
             s = Suite(suite, routes, seed, route_length)
-            runs[f"{agent}/{suite}"] = run_suite(
+            runs[key] = run_suite(
                 s, agent, ckpts.get(agent), workers, progress=True, max_steps=max_steps
             )
-    payload = {"routes": routes, "seed": seed, "route_length": route_length, "runs": runs}
-    (out / "results.json").write_text(json.dumps(payload, indent=1))
+            runs[key]["agent_identity"] = ident
+            _write_json(out / "results.json", {**params, "runs": {**done, **runs}})
+    payload = {**params, "runs": runs}
+    _write_json(out / "results.json", payload)
     (out / "results.md").write_text(markdown_table(runs))
     plot(runs, out / "results.png")
     return payload
+
+
+def agent_identity(agent: str, ckpt: str | None) -> str:
+    """``agent`` plus the SHA-256 of its checkpoint (the shipped one by default)."""
+    if agent not in ("nmr", "planar"):
+        return agent
+    from nmr_agent.agent import default_checkpoint
+
+    path = Path(ckpt) if ckpt else default_checkpoint(agent)
+    return f"{agent}:{hashlib.sha256(path.read_bytes()).hexdigest()[:16]}"
+
+
+def _previous_runs(path: Path, params: dict) -> dict:
+    """The runs of an earlier ``results.json`` made with ``params`` (else none)."""
+    if not path.is_file():
+        return {}
+    try:
+        old = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return {}
+    if any(old.get(k) != v for k, v in params.items()):
+        return {}
+    return old.get("runs", {})
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(payload, indent=1))
+    tmp.replace(path)
 
 
 def markdown_table(runs: dict) -> str:

@@ -60,6 +60,11 @@ def test_results_on_two_short_routes_per_suite_writes_its_table(tiny_checkpoints
     assert len(data["runs"]["nmr/steep"]["routes"]) == 2
     assert data["runs"]["nmr/steep"]["suite"]["max_grade"] == 0.18
     assert (tmp_path / "results.png").stat().st_size > 1000
+    # a rerun with the same parameters and checkpoints reuses what is there
+    data["runs"]["nmr/steep"]["marker"] = 1
+    (tmp_path / "results.json").write_text(json.dumps(data))
+    assert runner.invoke(app, [*args, "--suites", "steep", "--agents", "nmr"]).exit_code == 0
+    assert json.loads((tmp_path / "results.json").read_text())["runs"]["nmr/steep"]["marker"] == 1
 
 
 def test_drive_with_a_learned_agent_writes_a_playable_video(tiny_checkpoints, tmp_path):
