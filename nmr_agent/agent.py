@@ -19,7 +19,7 @@ from nmr_agent.checkpoint import model_from_checkpoint
 from nmr_agent.controller import WaypointController
 from nmr_agent.planner import plan
 from nmr_env import bezier
-from nmr_env.labels import OBSTACLE, RED_LIGHT
+from nmr_env.labels import GREEN_LIGHT, OBSTACLE, RED_LIGHT
 from nmr_env.snapshot import WorldSnapshot
 
 #: Shipped checkpoints, produced by ``nmr train`` (commands in the README).
@@ -82,9 +82,16 @@ class LearnedAgent:
 
     @staticmethod
     def _hazard(points: np.ndarray, classes: np.ndarray, speed: float) -> str:
+        """``"red_light"``, ``"obstacle"`` or ``""`` from the path checks' predicted classes.
+
+        A red stop zone counts within stopping range when its check points outnumber the green
+        ones there (one light governs one stop zone; the model's red/green confusion is the
+        dominant error); an obstacle counts within :data:`OBSTACLE_TIME` of travel.
+        """
         x = points[:, 0]
-        red_reach = speed * speed / (2 * STOP_DECEL) + RED_MARGIN
-        if np.sum((classes == RED_LIGHT) & (x <= red_reach)) >= MIN_HAZARD_CELLS:
+        near = x <= speed * speed / (2 * STOP_DECEL) + RED_MARGIN
+        red, green = np.sum((classes == RED_LIGHT) & near), np.sum((classes == GREEN_LIGHT) & near)
+        if red >= MIN_HAZARD_CELLS and red > green:
             return "red_light"
         obstacle_reach = speed * OBSTACLE_TIME + OBSTACLE_MARGIN
         if np.sum((classes == OBSTACLE) & (x <= obstacle_reach)) >= MIN_HAZARD_CELLS:
