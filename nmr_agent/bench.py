@@ -120,7 +120,7 @@ def run_route(
     try:
         obs, info = env.reset(seed=spec.seed, options={"town_seed": spec.town_seed})
         agent.reset()
-        steps = 0
+        steps, pitches = 0, []
         bar = tqdm(desc="drive", unit="step", disable=not progress, mininterval=0.5)
         while True:
             snap = env.unwrapped.snapshot() if agent.privileged else None
@@ -128,6 +128,7 @@ def run_route(
             speed = float(obs["speed"][0])
             obs, _, terminated, truncated, info = env.step(action)
             steps += 1
+            pitches.append(info["pitch"])
             if video:
                 frame = env.render()
                 if hasattr(agent, "last") and agent.last:
@@ -155,6 +156,10 @@ def run_route(
         "infractions": score.counts(),
         "infraction_log": [i.as_dict() for i in score.infractions],
         "end_reason": info["end_reason"],
+        "grades": {  # of the ego's body pitch along what it drove [rad]
+            "mean_abs_pitch": float(np.mean(np.abs(pitches))),
+            "max_abs_pitch": float(np.max(np.abs(pitches))),
+        },
         "steps": steps,
         "sim_time_s": info["time"],
         "wall_s": time.perf_counter() - t0,

@@ -7,7 +7,8 @@ table) and ``results.png`` (DS / RC / IS bars per agent and suite).
 
 ``results.json`` is rewritten after every agent/suite run, and a rerun with the same parameters
 and the same checkpoints (by SHA-256) reuses the runs already there, so an interrupted hour of
-driving is not lost.
+driving is not lost; it keeps every run made with those parameters, while the table and the plot
+show the agents and suites asked for.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
+
+import numpy as np
 
 from nmr_agent.bench import Suite, run_suite
 
@@ -51,9 +54,9 @@ def run_results(
             )
             runs[key]["agent_identity"] = ident
             _write_json(out / "results.json", {**params, "runs": {**done, **runs}})
+    _write_json(out / "results.json", {**params, "runs": {**done, **runs}})  # keeps earlier runs
     payload = {**params, "runs": runs}
-    _write_json(out / "results.json", payload)
-    (out / "results.md").write_text(markdown_table(runs))
+    (out / "results.md").write_text(markdown_table(runs) + "\n" + analysis_table(runs))
     plot(runs, out / "results.png")
     return payload
 
@@ -102,6 +105,35 @@ def markdown_table(runs: dict) -> str:
             f"{s['infraction_score']:.3f} | {k['collision_pedestrian']:.2f} | "
             f"{k['collision_vehicle']:.2f} | {k['collision_static']:.2f} | {k['red_light']:.2f} | "
             f"{100 * s['clean_route_fraction']:.0f} % |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def analysis_table(runs: dict) -> str:
+    """Why the scores differ: how routes ended, and DS on the gentler vs the steeper routes.
+
+    A route's steepness is the max |pitch| the expert met on it (the agent's own where the
+    expert did not drive the suite); routes are split at the suite's median.
+    """
+    rows = [
+        "| suite | agent | completed | blocked | timeout | other | DS gentler half | "
+        "DS steeper half | max pitch split [°] |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for key, r in runs.items():
+        agent, suite = key.split("/")
+        ref = runs.get(f"expert/{suite}", r)["routes"]
+        steep = np.array([x.get("grades", {}).get("max_abs_pitch", 0.0) for x in ref])
+        ds = np.array([x["driving_score"] for x in r["routes"]])
+        ends = [x["end_reason"] for x in r["routes"]]
+        split = float(np.median(steep)) if len(steep) else 0.0
+        upper = steep > split if len(steep) == len(ds) else np.zeros(len(ds), bool)
+        gentle = f"{ds[~upper].mean():.1f}" if (~upper).any() else "–"
+        steeper = f"{ds[upper].mean():.1f}" if upper.any() else "–"
+        n = {e: ends.count(e) for e in ("completed", "blocked", "timeout")}
+        rows.append(
+            f"| {suite} | {agent} | {n['completed']} | {n['blocked']} | {n['timeout']} | "
+            f"{len(ends) - sum(n.values())} | {gentle} | {steeper} | {np.degrees(split):.1f} |"
         )
     return "\n".join(rows) + "\n"
 

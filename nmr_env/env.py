@@ -396,6 +396,7 @@ class NMRDrivingEnv(gym.Env):
     def _info(self, infractions: list[Infraction], rewards: dict, end_reason: str | None) -> dict:
         return {
             "speed": float(self.ego.speed),
+            "pitch": self._pitch_roll()[0],
             "time": float(self.time),
             "route_progress": float(self.tracker.progress),
             "route_length": float(self.route.length),
@@ -407,11 +408,15 @@ class NMRDrivingEnv(gym.Env):
             "town_seed": int(self.town.seed),
         }
 
+    def _pitch_roll(self) -> tuple[float, float]:
+        """Body pitch (nose up) and roll [rad] on the surface."""
+        r = self._ego_rot
+        return float(np.arcsin(np.clip(r[2, 0], -1, 1))), float(np.arctan2(r[2, 1], r[2, 2]))
+
     def snapshot(self) -> WorldSnapshot:
         """The privileged, read-only state of the world now (for the expert and labeller)."""
         ego_r = self._ego_rot
-        pitch = float(np.arcsin(np.clip(ego_r[2, 0], -1, 1)))
-        roll = float(np.arctan2(ego_r[2, 1], ego_r[2, 2]))
+        pitch, roll = self._pitch_roll()
         ego = EgoSnapshot(
             frozen(self._ego_origin),
             frozen(ego_r),

@@ -55,9 +55,10 @@ def test_results_on_two_short_routes_per_suite_writes_its_table(tiny_checkpoints
     table = (tmp_path / "results.md").read_text()
     for suite in ("graded", "flat", "steep"):
         for agent in ("expert", "nmr", "planar"):
-            assert f"| {suite} | {agent} |" in table
+            assert table.count(f"| {suite} | {agent} |") == 2  # scores and the analysis
     data = json.loads((tmp_path / "results.json").read_text())
     assert len(data["runs"]["nmr/steep"]["routes"]) == 2
+    assert data["runs"]["nmr/steep"]["routes"][0]["grades"]["max_abs_pitch"] >= 0
     assert data["runs"]["nmr/steep"]["suite"]["max_grade"] == 0.18
     assert (tmp_path / "results.png").stat().st_size > 1000
     # a rerun with the same parameters and checkpoints reuses what is there
