@@ -30,6 +30,11 @@ OBSTACLE_TIME = 1.5  # [s] of travel within which a predicted obstacle stops the
 OBSTACLE_MARGIN = 5.0  # [m]
 MIN_HAZARD_CELLS = 2  # check points of a class needed to flag it
 GRADE_NEAR, GRADE_FAR = 4.0, 12.0  # [m] ahead where the predicted grade is measured
+#: [m/s] floor on the speed the model is given. The expert stands still almost only at red
+#: lights, so at speed 0 the clones predict red stop zones and standing waypoints whatever the
+#: light shows (the copycat/inertia shortcut of behaviour cloning; Codevilla et al. 2019). Given
+#: a rolling speed they still see a real red (the hazard check stops the car) but also a green.
+SPEED_INPUT_FLOOR = 3.0
 
 
 def default_checkpoint(kind: str) -> Path:
@@ -67,7 +72,7 @@ class LearnedAgent:
             raise ValueError("the learned agents need camera images in the observation")
         speed = float(obs["speed"][0])
         images = torch.from_numpy(np.asarray(obs["images"]))[None]
-        enc = self.model.encode(images, torch.tensor([[speed]]))
+        enc = self.model.encode(images, torch.tensor([[max(speed, SPEED_INPUT_FLOOR)]]))
         target = torch.from_numpy(np.asarray(obs["target_point"], np.float32))[None]
         out = plan(self.model, enc, target, speed)
         waypoints = out["waypoints"][0].numpy()

@@ -14,8 +14,9 @@ From four waypoints (ego frame [m], 0.5 s apart) to ``(steer, throttle, brake)``
   :data:`CREEP_SPEED` for :data:`CREEP_DURATION` seconds, so a timid model cannot stall forever
   (the ego rolls up until the model flags the stop zone, as a driver rolls up to the line);
   after :data:`RED_PATIENCE` seconds held by a predicted red light — longer than any red phase of
-  the towns' light cycles — the red is taken for a false detection and the creep overrides it
-  (never a predicted obstacle). TransFuser++'s agent unsticks itself the same way.
+  the towns' light cycles — the red is taken for a false detection and a creep of
+  :data:`RED_OVERRIDE` seconds overrides it (never a predicted obstacle). TransFuser++'s agent
+  unsticks itself the same way.
 
 Every controller takes ``dt`` explicitly; gains come from named constants.
 """
@@ -43,6 +44,7 @@ CREEP_AFTER = 4.0  # [s] stuck with nothing ahead before creeping
 CREEP_DURATION = 2.0  # [s]
 CREEP_SPEED = 2.0  # [m/s]
 RED_PATIENCE = 45.0  # [s] held by a predicted red before it is overridden (reds last ≤ 40.5 s)
+RED_OVERRIDE = 5.0  # [s] the override lasts (long enough to clear the stop zone at creep speed)
 
 
 class PID:
@@ -122,10 +124,11 @@ class WaypointController:
         target = float(min(np.mean(spacing[-SPEED_SEGMENTS:]) / LABEL_DT, MAX_SPEED))
         stopped = abs(speed) < 0.1
         self.stuck = self.stuck + self.dt if stopped and not hazard else 0.0
-        self.red_wait = self.red_wait + self.dt if stopped and hazard == "red_light" else 0.0
+        # time stopped at a predicted red; a flicker of the prediction does not restart it
+        self.red_wait = (self.red_wait + self.dt * (hazard == "red_light")) if stopped else 0.0
         if self.creep_left <= 0 and (self.stuck > CREEP_AFTER or self.red_wait > RED_PATIENCE):
-            self.creep_left = CREEP_DURATION
             self.creep_through_red = self.red_wait > RED_PATIENCE
+            self.creep_left = RED_OVERRIDE if self.creep_through_red else CREEP_DURATION
             self.stuck = self.red_wait = 0.0
         if self.creep_left > 0 and self.creep_through_red and hazard == "red_light":
             hazard = ""
