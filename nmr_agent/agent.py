@@ -25,9 +25,13 @@ from nmr_env.snapshot import WorldSnapshot
 #: Shipped checkpoints, produced by ``nmr train`` (commands in the README).
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 STOP_DECEL = 3.0  # [m/s²] deceleration assumed for the red-light window
-RED_MARGIN = 6.0  # [m] beyond the stopping distance that a red stop zone is heeded
+#: [m] beyond the stopping distance (from the contact point) that a red stop zone is heeded: the
+#: front bumper (2 m ahead) plus 1 m, so the ego stops at the zone's edge as the expert does, and
+#: a zone under the car (stopped in it) still holds it.
+RED_MARGIN = 3.0
 OBSTACLE_TIME = 1.5  # [s] of travel within which a predicted obstacle stops the ego
 OBSTACLE_MARGIN = 5.0  # [m]
+OBSTACLE_MIN_X = 3.0  # [m] obstacles count from here on (ahead of the ego's own front)
 MIN_HAZARD_CELLS = 2  # check points of a class needed to flag it
 GRADE_NEAR, GRADE_FAR = 4.0, 12.0  # [m] ahead where the predicted grade is measured
 #: [m/s] floor on the speed the model is given. The expert stands still almost only at red
@@ -99,7 +103,8 @@ class LearnedAgent:
         if red >= MIN_HAZARD_CELLS and red > green:
             return "red_light"
         obstacle_reach = speed * OBSTACLE_TIME + OBSTACLE_MARGIN
-        if np.sum((classes == OBSTACLE) & (x <= obstacle_reach)) >= MIN_HAZARD_CELLS:
+        ahead = (x >= OBSTACLE_MIN_X) & (x <= obstacle_reach)
+        if np.sum((classes == OBSTACLE) & ahead) >= MIN_HAZARD_CELLS:
             return "obstacle"
         return ""
 

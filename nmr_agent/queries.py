@@ -19,7 +19,7 @@ from nmr_env.labels import LABEL_DT
 
 PRIOR_SPACING = 2.0  # [m]
 MIN_PRIOR_SPEED = 2.0  # priors assume at least this speed [m/s]
-CHECK_X = tuple(3.0 + 2.0 * k for k in range(15))  # [m] ahead of the ego contact point
+CHECK_X = tuple(1.0 + 2.0 * k for k in range(16))  # [m] ahead of the ego contact point
 CHECK_Y = (-1.0, 0.0, 1.0)  # [m] across the corridor
 
 

@@ -76,10 +76,10 @@ def test_path_checks_flag_a_red_zone_within_stopping_range_unless_green_outvotes
     from nmr_agent.agent import LearnedAgent
     from nmr_env.labels import GREEN_LIGHT, OBSTACLE, RED_LIGHT, ROAD
 
-    x = np.repeat(np.arange(3.0, 33.0, 2.0), 3)
-    points = np.stack([x, np.tile([-1.0, 0.0, 1.0], 15), np.zeros_like(x)], -1)
+    x = np.repeat(np.arange(1.0, 33.0, 2.0), 3)
+    points = np.stack([x, np.tile([-1.0, 0.0, 1.0], 16), np.zeros_like(x)], -1)
     classes = np.full(len(x), ROAD)
-    classes[:2] = RED_LIGHT  # at 3 m
+    classes[:2] = RED_LIGHT  # at 1 m: the ego stands in the stop zone
     assert LearnedAgent._hazard(points, classes, 0.0) == "red_light"
     far = np.roll(classes, 18)  # the red zone 12 m further on: out of reach at rest, not at 9 m/s
     assert LearnedAgent._hazard(points, far, 0.0) == ""
@@ -87,5 +87,7 @@ def test_path_checks_flag_a_red_zone_within_stopping_range_unless_green_outvotes
     classes[2:5] = GREEN_LIGHT
     assert LearnedAgent._hazard(points, classes, 0.0) == ""
     classes[:] = ROAD
-    classes[3:5] = OBSTACLE  # at 5 m
+    classes[:3] = OBSTACLE  # under the ego's own body: not an obstacle ahead
+    assert LearnedAgent._hazard(points, classes, 0.0) == ""
+    classes[3:5] = OBSTACLE  # at 3 m
     assert LearnedAgent._hazard(points, classes, 0.0) == "obstacle"
