@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from expert.dataset import write_json_atomic
 from nmr_agent.bench import Suite, run_suite
 
 AGENTS = ("expert", "nmr", "planar")
@@ -53,8 +54,8 @@ def run_results(
                 s, agent, ckpts.get(agent), workers, progress=True, max_steps=max_steps
             )
             runs[key]["agent_identity"] = ident
-            _write_json(out / "results.json", {**params, "runs": {**done, **runs}})
-    _write_json(out / "results.json", {**params, "runs": {**done, **runs}})  # keeps earlier runs
+            # after every run, keeping the earlier runs made with these parameters
+            write_json_atomic(out / "results.json", {**params, "runs": {**done, **runs}})
     payload = {**params, "runs": runs}
     (out / "results.md").write_text(markdown_table(runs) + "\n" + analysis_table(runs))
     plot(runs, out / "results.png")
@@ -82,12 +83,6 @@ def _previous_runs(path: Path, params: dict) -> dict:
     if any(old.get(k) != v for k, v in params.items()):
         return {}
     return old.get("runs", {})
-
-
-def _write_json(path: Path, payload: dict) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(payload, indent=1))
-    tmp.replace(path)
 
 
 def markdown_table(runs: dict) -> str:
