@@ -244,7 +244,8 @@ def results(
 @app.command()
 def figures(
     out: Path = typer.Option(Path("docs/figures"), help="directory for the PNG and JSON"),
-    routes: int = typer.Option(3, min=1, help="graded test routes sampled for measurements"),
+    routes: int = typer.Option(3, min=1, help="test routes sampled for measurements"),
+    suite: str = typer.Option("graded", help="suite of the routes: graded | steep"),
     ckpt: Path = typer.Option(None, help="NMR checkpoint for its error (default: shipped)"),
     no_model: bool = typer.Option(False, "--no-model", help="skip NMR's predicted surface"),
 ) -> None:
@@ -252,11 +253,14 @@ def figures(
     from nmr_agent.agent import default_checkpoint
     from nmr_agent.figures import make_figures
 
+    if suite not in ("graded", "steep"):
+        raise typer.BadParameter(f"must be graded or steep, got {suite!r}", param_hint="--suite")
     path = None if no_model else (ckpt or default_checkpoint("nmr"))
-    summary = make_figures(out, routes, path)
+    summary = make_figures(out, routes, path, suite)
+    png = summary.pop("png")
     for k, v in summary.items():
         typer.echo(f"{k:28s} {v}")
-    typer.echo(f"written: {out / 'coplanarity.png'}")
+    typer.echo(f"written: {png}")
 
 
 @app.command()

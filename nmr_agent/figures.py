@@ -64,13 +64,20 @@ def ray_surface(camera: np.ndarray, point: np.ndarray, ctrl: torch.Tensor) -> np
     return (c + lam[..., None].detach() * r).numpy()
 
 
-def measure(routes: int = 3, steps: int = 300, every: int = 10, agent=None, seed: int = 0) -> dict:
-    """Measured flat-assumption errors (and NMR's, with ``agent``) on graded test towns."""
+def measure(
+    routes: int = 3,
+    steps: int = 300,
+    every: int = 10,
+    agent=None,
+    seed: int = 0,
+    suite: str = "graded",
+) -> dict:
+    """Measured flat-assumption errors (and NMR's, with ``agent``) on ``suite``'s test routes."""
     from expert.autopilot import Autopilot
     from nmr_agent.bench import Suite
 
     rows = []
-    for spec in Suite("graded", routes, seed, 300.0).specs():
+    for spec in Suite(suite, routes, seed, 300.0).specs():
         env = gym.make("NMR-Graded-v0", town_seed=spec.town_seed, max_grade=spec.max_grade)
         u = env.unwrapped
         rig = u.rig
@@ -125,8 +132,13 @@ def _frame_rows(snap, obs, cam, half_fov, agent) -> list[dict]:
     return out
 
 
-def make_figures(out: Path, routes: int = 3, ckpt: Path | None = None) -> dict:
-    """Write ``coplanarity.png`` (+ ``coplanarity.json``) into ``out``; returns the summary."""
+def make_figures(
+    out: Path, routes: int = 3, ckpt: Path | None = None, suite: str = "graded"
+) -> dict:
+    """Write ``coplanarity.png`` (+ ``.json``; ``coplanarity_<suite>.*`` for another suite).
+
+    Returns the summary and the PNG's path (``png``).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -137,7 +149,8 @@ def make_figures(out: Path, routes: int = 3, ckpt: Path | None = None) -> dict:
         from nmr_agent.agent import LearnedAgent
 
         agent = LearnedAgent("nmr", ckpt)
-    data = measure(routes, agent=agent)
+    data = measure(routes, agent=agent, suite=suite)
+    name = "coplanarity" if suite == "graded" else f"coplanarity_{suite}"
     rows = data["rows"]
     out.mkdir(parents=True, exist_ok=True)
     theta = np.radians(np.linspace(-20, 20, 401))
@@ -165,10 +178,10 @@ def make_figures(out: Path, routes: int = 3, ckpt: Path | None = None) -> dict:
         axes[1].set_ylim(0, 1.0)
     axes[1].set_xlabel("inclination of the object's ground point θ [deg]")
     axes[1].set_ylabel("error / distance")
-    axes[1].set_title("in the environment (front camera)")
+    axes[1].set_title(f"in the environment (front camera, {suite} routes)")
     axes[1].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out / "coplanarity.png", dpi=120)
+    fig.savefig(out / f"{name}.png", dpi=120)
     plt.close(fig)
-    (out / "coplanarity.json").write_text(json.dumps({"summary": summary, **data}, indent=1))
-    return summary
+    (out / f"{name}.json").write_text(json.dumps({"summary": summary, **data}, indent=1))
+    return {**summary, "png": str(out / f"{name}.png")}

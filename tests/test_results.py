@@ -81,3 +81,15 @@ def test_drive_with_a_learned_agent_writes_a_playable_video(tiny_checkpoints, tm
     assert ok and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 6
     assert frame.shape[1] > 1000  # cameras, top-down truth and the prediction panel
     assert "driving_score" in json.loads(score.read_text())
+
+
+def test_figures_command_writes_the_steep_sample_and_rejects_other_suites(tmp_path):
+    result = runner.invoke(app, ["figures", "--suite", "steep", "--routes", "1", "--no-model",
+                                 "--out", str(tmp_path)])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    data = json.loads((tmp_path / "coplanarity_steep.json").read_text())
+    assert data["summary"]["samples"] == len(data["rows"]) > 0
+    assert all(r["flat_error"] >= 0 for r in data["rows"])
+    assert (tmp_path / "coplanarity_steep.png").stat().st_size > 1000
+    bad = runner.invoke(app, ["figures", "--suite", "flat", "--out", str(tmp_path)])
+    assert bad.exit_code != 0 and "--suite" in bad.output
