@@ -8,6 +8,9 @@ from dataclasses import dataclass
 from nmr_env.labels import CLASSES, H_Z
 
 MODELS = ("nmr", "planar")
+CTRL_HEADS = ("attention", "mean")
+#: Values of fields added after checkpoints were first shipped, for configs that lack them.
+LEGACY_DEFAULTS = {"ctrl_head": "mean"}
 
 
 @dataclass(frozen=True)
@@ -41,6 +44,9 @@ class ModelConfig:
         eta_ce: weight of the semantic cross-entropy.
         eta_arc: weight of the arc-length supervision [1/m].
         newton_iterations: iterations of the declarative layer's forward solve.
+        ctrl_head: how NMR reads the control points from the tokens: ``attention`` (one learned
+            query per control point cross-attends to the tokens) or ``mean`` (an MLP on the mean
+            token; checkpoints saved before this field existed use it).
     """
 
     name: str = "cpu"
@@ -50,7 +56,7 @@ class ModelConfig:
     image_width: int = 128
     resnet_layers: tuple[int, ...] = (1, 1, 1, 1)
     resnet_widths: tuple[int, ...] = (16, 32, 64, 96)
-    tokens_per_image: int = 16
+    tokens_per_image: int = 36
     channels: int = 96
     transformer_layers: int = 2
     transformer_heads: int = 4
@@ -69,6 +75,7 @@ class ModelConfig:
     eta_ce: float = 1.0
     eta_arc: float = 1.0
     newton_iterations: int = 8
+    ctrl_head: str = "attention"
 
     def __post_init__(self) -> None:
         side = int(round(self.tokens_per_image**0.5))
@@ -78,6 +85,8 @@ class ModelConfig:
             raise ValueError("channels must be divisible by transformer_heads")
         if len(self.resnet_layers) != len(self.resnet_widths):
             raise ValueError("resnet_layers and resnet_widths must have the same length")
+        if self.ctrl_head not in CTRL_HEADS:
+            raise ValueError(f"ctrl_head must be one of {CTRL_HEADS}, got {self.ctrl_head!r}")
         if self.iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")
 
@@ -92,11 +101,16 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:
-        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them.
+
+        Fields missing from ``d`` take their :data:`LEGACY_DEFAULTS` value when they have one
+        (what a checkpoint written before the field existed computed), else the default.
+        """
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
             raise ValueError(f"unknown ModelConfig field(s): {unknown}")
+        d = {**LEGACY_DEFAULTS, **d}
         d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
         return cls(**d)
 
