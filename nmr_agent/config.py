@@ -8,9 +8,6 @@ from dataclasses import dataclass
 from nmr_env.labels import CLASSES, H_Z
 
 MODELS = ("nmr", "planar")
-CTRL_HEADS = ("attention", "mean")
-#: Values of fields added after checkpoints were first shipped, for configs that lack them.
-LEGACY_DEFAULTS = {"ctrl_head": "mean"}
 
 
 @dataclass(frozen=True)
@@ -44,9 +41,6 @@ class ModelConfig:
         eta_ce: weight of the semantic cross-entropy.
         eta_arc: weight of the arc-length supervision [1/m].
         newton_iterations: iterations of the declarative layer's forward solve.
-        ctrl_head: how NMR reads the control points from the tokens: ``attention`` (one learned
-            query per control point cross-attends to the tokens) or ``mean`` (an MLP on the mean
-            token; checkpoints saved before this field existed use it).
     """
 
     name: str = "cpu"
@@ -75,7 +69,6 @@ class ModelConfig:
     eta_ce: float = 1.0
     eta_arc: float = 1.0
     newton_iterations: int = 8
-    ctrl_head: str = "attention"
 
     def __post_init__(self) -> None:
         side = int(round(self.tokens_per_image**0.5))
@@ -85,8 +78,6 @@ class ModelConfig:
             raise ValueError("channels must be divisible by transformer_heads")
         if len(self.resnet_layers) != len(self.resnet_widths):
             raise ValueError("resnet_layers and resnet_widths must have the same length")
-        if self.ctrl_head not in CTRL_HEADS:
-            raise ValueError(f"ctrl_head must be one of {CTRL_HEADS}, got {self.ctrl_head!r}")
         if self.iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")
 
@@ -101,16 +92,11 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:
-        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them.
-
-        Fields missing from ``d`` take their :data:`LEGACY_DEFAULTS` value when they have one
-        (what a checkpoint written before the field existed computed), else the default.
-        """
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
             raise ValueError(f"unknown ModelConfig field(s): {unknown}")
-        d = {**LEGACY_DEFAULTS, **d}
         d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
         return cls(**d)
 

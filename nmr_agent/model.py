@@ -83,29 +83,6 @@ class _Base(nn.Module):
         return sum(p.numel() for p in self.parameters() if p.requires_grad)
 
 
-class ControlPointReader(nn.Module):
-    """Tokens → control-point residuals: one learned query per control point attends to them.
-
-    Each of the ``E·F`` queries pools the tokens with multi-head cross-attention, so the height
-    of a control point is read from the tokens of the cameras that see its part of the road;
-    an MLP ``out`` maps each pooled vector to the point's ``(Δx, Δy, Δz)`` [m].
-    """
-
-    def __init__(self, cfg: ModelConfig) -> None:
-        super().__init__()
-        self.points = cfg.net_e * cfg.net_f
-        self.queries = nn.Parameter(torch.randn(1, self.points, cfg.channels) * 0.02)
-        self.norm = nn.LayerNorm(cfg.channels)
-        self.attend = nn.MultiheadAttention(cfg.channels, cfg.transformer_heads, batch_first=True)
-        self.out = mlp([cfg.channels, cfg.hidden, 3])
-
-    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
-        """``(B, S·T·P, C)`` → ``(B, E·F·3)``, the points in ``(i, j)`` row-major order."""
-        kv = self.norm(tokens)
-        pooled, _ = self.attend(self.queries.expand(tokens.shape[0], -1, -1), kv, kv)
-        return self.out(pooled).flatten(1)
-
-
 class NMRModel(_Base):
     """Surround images + speed → surface, semantics and waypoint offsets on the manifold."""
 
@@ -118,27 +95,16 @@ class NMRModel(_Base):
         prior = torch.zeros(e, f, 3)
         prior[..., :2] = torch.as_tensor(bezier.regular_net_xy(e, f), dtype=torch.float32)
         self.register_buffer("prior", prior, persistent=False)
-        if cfg.ctrl_head == "attention":
-            self.ctrl_head: nn.Module = ControlPointReader(cfg)
-        else:
-            self.ctrl_head = mlp([cfg.channels, cfg.hidden, cfg.hidden, e * f * 3])
-        nn.init.zeros_(self.ctrl_output.weight)
-        nn.init.zeros_(self.ctrl_output.bias)
+        self.ctrl_head = mlp([cfg.channels, cfg.hidden, cfg.hidden, e * f * 3])
+        nn.init.zeros_(self.ctrl_head[-1].weight)
+        nn.init.zeros_(self.ctrl_head[-1].bias)
         self.arc_uv = Fourier(2, cfg.fourier_bands)
         self.arc_mlp = mlp([self.arc_uv.out_dim + e * f * 3, cfg.hidden, cfg.hidden, 2])
-
-    @property
-    def ctrl_output(self) -> nn.Linear:
-        """The last layer of the control-point head (zero at initialisation: the flat prior)."""
-        head = self.ctrl_head
-        return (head.out if isinstance(head, ControlPointReader) else head)[-1]
 
     def encode(self, images: torch.Tensor, speed: torch.Tensor) -> dict:
         """Tokens and the predicted surface ``ctrl`` ``(B, E, F, 3)`` [m] of a frame."""
         tokens = self.encoder(images, speed)
-        pooled = tokens if self.cfg.ctrl_head == "attention" else tokens.mean(1)
-        residual = self.ctrl_head(pooled)
-        residual = residual.view(-1, self.cfg.net_e, self.cfg.net_f, 3)
+        residual = self.ctrl_head(tokens.mean(1)).view(-1, self.cfg.net_e, self.cfg.net_f, 3)
         return {"tokens": tokens, "ctrl": self.prior + residual}
 
     def arc_length(self, uv: torch.Tensor, ctrl: torch.Tensor) -> torch.Tensor:

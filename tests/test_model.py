@@ -54,22 +54,6 @@ def test_config_round_trip_and_errors():
         ModelConfig(tokens_per_image=10)
     with pytest.raises(ValueError, match="model"):
         build_model("bev", cfg)
-    with pytest.raises(ValueError, match="ctrl_head"):
-        ModelConfig(ctrl_head="flatten")
-
-
-def test_configs_saved_before_ctrl_head_existed_build_the_mean_token_head():
-    old = preset("cpu").to_dict()
-    del old["ctrl_head"]
-    cfg = ModelConfig.from_dict(old)
-    assert cfg.ctrl_head == "mean"
-    model = build_model("nmr", cfg)
-    assert isinstance(model.ctrl_output, torch.nn.Linear)
-    assert model.ctrl_output.in_features == cfg.hidden
-    # the new head: one query per control point, starting on the flat prior
-    new = build_model("nmr", preset("cpu"))
-    images, speed, *_ = _inputs(preset("cpu"))
-    assert torch.equal(new.encode(images, speed)["ctrl"][..., 2], torch.zeros(2, 5, 7))
 
 
 def test_nmr_gradients_reach_the_surface_head_through_the_declarative_layer():
@@ -78,7 +62,7 @@ def test_nmr_gradients_reach_the_surface_head_through_the_declarative_layer():
     out = model(*_inputs(cfg))
     # only the class logits: their dependence on the surface goes through (u, v) -> (s_u, s_v)
     out["logits"].sum().backward()
-    grad = model.ctrl_output.weight.grad
+    grad = model.ctrl_head[-1].weight.grad
     assert grad is not None and grad.abs().sum() > 0
 
 
