@@ -141,6 +141,9 @@ def train(
     val_frames: int = typer.Option(512, min=0, help="validation frames per epoch (0: all)"),
     checkpoint_every: int = typer.Option(200, min=0, help="steps between checkpoints"),
     resume: bool = typer.Option(False, "--resume", help="continue the run where it stopped"),
+    overrides: list[str] = typer.Option(
+        [], "--set", help="FIELD=VALUE change to the preset's model config (repeatable)"
+    ),
 ) -> None:
     """Behaviour cloning of NMR or the planar baseline (torchrun-ready)."""
     from nmr_agent.checkpoint import CheckpointError
@@ -166,6 +169,7 @@ def train(
             max_steps=max_steps,
             val_frames=val_frames,
             checkpoint_every=checkpoint_every,
+            overrides=tuple(overrides),
         )
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None

@@ -50,7 +50,7 @@ class ModelConfig:
     image_width: int = 128
     resnet_layers: tuple[int, ...] = (1, 1, 1, 1)
     resnet_widths: tuple[int, ...] = (16, 32, 64, 96)
-    tokens_per_image: int = 36
+    tokens_per_image: int = 16
     channels: int = 96
     transformer_layers: int = 2
     transformer_heads: int = 4
@@ -89,6 +89,35 @@ class ModelConfig:
     def to_dict(self) -> dict:
         """Plain-dict form (for checkpoints)."""
         return dataclasses.asdict(self)
+
+    def with_overrides(self, items: tuple[str, ...] | list[str]) -> ModelConfig:
+        """A copy with ``field=value`` items applied (``tokens_per_image=36``, ``eta_pc=10``).
+
+        Values are parsed as the field's type (tuples comma-separated: ``resnet_widths=16,32``);
+        ``ValueError`` names an unknown field, a malformed item or a value of the wrong type.
+        """
+        fields = {f.name: f for f in dataclasses.fields(self)}
+        changes: dict = {}
+        for item in items:
+            name, sep, text = item.partition("=")
+            name = name.strip()
+            if not sep:
+                raise ValueError(f"model override {item!r} is not FIELD=VALUE")
+            if name not in fields:
+                raise ValueError(f"unknown ModelConfig field {name!r} in override {item!r}")
+            default = getattr(self, name)
+            try:
+                if isinstance(default, tuple):
+                    value = tuple(int(v) for v in text.split(","))
+                elif isinstance(default, bool):
+                    value = {"true": True, "false": False}[text.strip().lower()]
+                else:
+                    value = type(default)(text)
+            except (ValueError, KeyError):
+                kind = type(default).__name__
+                raise ValueError(f"model override {name}: {text!r} is not of type {kind}") from None
+            changes[name] = value
+        return dataclasses.replace(self, **changes)
 
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:

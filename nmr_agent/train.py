@@ -24,7 +24,7 @@ import torch
 import torch.distributed as dist
 
 from nmr_agent.checkpoint import dataset_fingerprint, load_checkpoint, save_checkpoint
-from nmr_agent.config import MODELS, preset
+from nmr_agent.config import MODELS, ModelConfig, preset
 from nmr_agent.data import TrainingFrames, model_inputs
 from nmr_agent.losses import compute_losses
 from nmr_agent.model import build_model
@@ -55,6 +55,8 @@ class TrainConfig:
         val_frames: validation frames evaluated per epoch (0: all).
         log_every: steps between logged training losses.
         checkpoint_every: steps between resumable checkpoints (0: once per epoch).
+        overrides: ``FIELD=VALUE`` changes to the preset's :class:`ModelConfig` (the checkpoint
+            holds the resulting config).
     """
 
     model: str = "nmr"
@@ -76,11 +78,12 @@ class TrainConfig:
     val_frames: int = 512
     log_every: int = 20
     checkpoint_every: int = 200
+    overrides: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
-        preset(self.preset)
+        self.model_config()
         if self.sampler not in SAMPLERS:
             raise ValueError(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
         for name in ("epochs", "batch_size", "threads"):
@@ -89,10 +92,19 @@ class TrainConfig:
         if self.lr <= 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
 
+    def model_config(self) -> ModelConfig:
+        """The preset with the overrides applied."""
+        return preset(self.preset).with_overrides(self.overrides)
+
     @property
     def name(self) -> str:
         """The run name."""
         return self.run_name or f"{self.model}-{self.preset}-{self.sampler}-s{self.seed}"
+
+
+def _plain(value):
+    """Tuples and lists compare alike (a checkpoint may hold either)."""
+    return list(value) if isinstance(value, (list, tuple)) else value
 
 
 def _lr_factor(step: int, total: int, warmup: int) -> float:
@@ -143,7 +155,7 @@ def train(
     rank, world = _ddp()
     torch.set_num_threads(cfg.threads)
     run_dir = Path(cfg.out) / cfg.name
-    mcfg = preset(cfg.preset)
+    mcfg = cfg.model_config()
     frames = TrainingFrames(cfg.data, mcfg, cfg.sampler, cfg.seed)
     val = TrainingFrames(cfg.val, mcfg, cfg.sampler, cfg.seed + 1) if cfg.val else None
     fingerprint = dataset_fingerprint(frames.reader.metadata, frames.reader.episode_metadata)
@@ -165,9 +177,12 @@ def train(
     last = run_dir / "last.pt"
     if resume:
         ckpt = load_checkpoint(last, cfg.model)
-        mine = dataclasses.asdict(cfg)
+        defaults = dataclasses.asdict(TrainConfig())  # for fields older runs did not save
+        saved = {**defaults, **ckpt["train"]}
         diff = sorted(
-            k for k, v in mine.items() if k not in RUN_FIELDS and ckpt["train"].get(k) != v
+            k
+            for k, v in dataclasses.asdict(cfg).items()
+            if k not in RUN_FIELDS and _plain(saved[k]) != _plain(v)
         )
         if diff:
             raise ValueError(f"{last}: saved with other options ({', '.join(diff)})")

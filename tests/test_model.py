@@ -56,6 +56,17 @@ def test_config_round_trip_and_errors():
         build_model("bev", cfg)
 
 
+def test_config_overrides_parse_as_the_field_types_and_name_bad_fields():
+    cfg = preset("cpu").with_overrides(
+        ["tokens_per_image=36", "eta_pc=10", "resnet_widths=8,16,32,64"]
+    )
+    assert (cfg.tokens_per_image, cfg.eta_pc, cfg.resnet_widths) == (36, 10.0, (8, 16, 32, 64))
+    assert cfg.resnet_layers == preset("cpu").resnet_layers  # the rest is the preset's
+    for bad, name in (("bogus=1", "bogus"), ("eta_pc", "FIELD=VALUE"), ("hidden=wide", "hidden")):
+        with pytest.raises(ValueError, match=name):
+            preset("cpu").with_overrides([bad])
+
+
 def test_nmr_gradients_reach_the_surface_head_through_the_declarative_layer():
     cfg = preset("cpu")
     model = build_model("nmr", cfg)

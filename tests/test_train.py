@@ -42,9 +42,15 @@ def test_resume_gives_the_same_parameters_as_an_uninterrupted_run(tiny_dataset, 
 def test_cli_train_then_eval_writes_every_key(tiny_dataset, tmp_path):
     args = ["train", "--model", "planar", "--data", str(tiny_dataset), "--val", str(tiny_dataset)]
     args += ["--out", str(tmp_path), "--batch-size", "4", "--max-steps", "3", "--workers", "0"]
+    args += ["--set", "tokens_per_image=4", "--set", "hidden=64"]
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     ckpt = tmp_path / "planar-cpu-edge-s0" / "model.pt"
+    saved = load_checkpoint(ckpt)
+    assert saved["config"]["tokens_per_image"] == 4 and saved["config"]["hidden"] == 64
+    assert model_from_checkpoint(ckpt)[0].cfg.tokens == 16
+    bad = runner.invoke(app, [*args[:-4], "--set", "tokens_per_image=four"])
+    assert bad.exit_code != 0 and "tokens_per_image" in bad.output
     out = tmp_path / "eval.json"
     result = runner.invoke(
         app, ["eval", "--ckpt", str(ckpt), "--data", str(tiny_dataset), "--frames", "3",
