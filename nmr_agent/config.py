@@ -8,6 +8,8 @@ from dataclasses import dataclass
 from nmr_env.labels import CLASSES, H_Z
 
 MODELS = ("nmr", "planar")
+#: Values of fields added after checkpoints were first shipped, for configs that lack them.
+LEGACY_DEFAULTS = {"surface_activation": "relu"}
 
 
 @dataclass(frozen=True)
@@ -41,6 +43,10 @@ class ModelConfig:
         eta_ce: weight of the semantic cross-entropy.
         eta_arc: weight of the arc-length supervision [1/m].
         newton_iterations: iterations of the declarative layer's forward solve.
+        surface_activation: activation of NMR's control-point and arc-length MLPs, ``gelu`` or
+            ``relu``. With ReLU the control-point head's second layer died (88–100 % of its units
+            never active) and in 3 of 6 runs the surface stayed on the flat prior; configs saved
+            before this field existed used ``relu``.
     """
 
     name: str = "cpu"
@@ -69,6 +75,7 @@ class ModelConfig:
     eta_ce: float = 1.0
     eta_arc: float = 1.0
     newton_iterations: int = 8
+    surface_activation: str = "gelu"
 
     def __post_init__(self) -> None:
         side = int(round(self.tokens_per_image**0.5))
@@ -78,6 +85,10 @@ class ModelConfig:
             raise ValueError("channels must be divisible by transformer_heads")
         if len(self.resnet_layers) != len(self.resnet_widths):
             raise ValueError("resnet_layers and resnet_widths must have the same length")
+        if self.surface_activation not in ("relu", "gelu"):
+            raise ValueError(
+                f"surface_activation must be relu or gelu, got {self.surface_activation!r}"
+            )
         if self.iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")
 
@@ -121,11 +132,16 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:
-        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them.
+
+        Fields missing from ``d`` take their :data:`LEGACY_DEFAULTS` value when they have one
+        (what a checkpoint written before the field existed computed), else the default.
+        """
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
             raise ValueError(f"unknown ModelConfig field(s): {unknown}")
+        d = {**LEGACY_DEFAULTS, **d}
         d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
         return cls(**d)
 

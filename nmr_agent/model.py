@@ -95,11 +95,12 @@ class NMRModel(_Base):
         prior = torch.zeros(e, f, 3)
         prior[..., :2] = torch.as_tensor(bezier.regular_net_xy(e, f), dtype=torch.float32)
         self.register_buffer("prior", prior, persistent=False)
-        self.ctrl_head = mlp([cfg.channels, cfg.hidden, cfg.hidden, e * f * 3])
+        act = cfg.surface_activation
+        self.ctrl_head = mlp([cfg.channels, cfg.hidden, cfg.hidden, e * f * 3], act)
         nn.init.zeros_(self.ctrl_head[-1].weight)
         nn.init.zeros_(self.ctrl_head[-1].bias)
         self.arc_uv = Fourier(2, cfg.fourier_bands)
-        self.arc_mlp = mlp([self.arc_uv.out_dim + e * f * 3, cfg.hidden, cfg.hidden, 2])
+        self.arc_mlp = mlp([self.arc_uv.out_dim + e * f * 3, cfg.hidden, cfg.hidden, 2], act)
 
     def encode(self, images: torch.Tensor, speed: torch.Tensor) -> dict:
         """Tokens and the predicted surface ``ctrl`` ``(B, E, F, 3)`` [m] of a frame."""

@@ -56,6 +56,16 @@ def test_config_round_trip_and_errors():
         build_model("bev", cfg)
 
 
+def test_configs_saved_before_surface_activation_existed_keep_relu():
+    old = preset("cpu").to_dict()
+    del old["surface_activation"]
+    legacy = build_model("nmr", ModelConfig.from_dict(old))
+    assert isinstance(legacy.ctrl_head[1], torch.nn.ReLU)
+    assert isinstance(build_model("nmr", preset("cpu")).ctrl_head[1], torch.nn.GELU)
+    with pytest.raises(ValueError, match="surface_activation"):
+        ModelConfig(surface_activation="tanh")
+
+
 def test_config_overrides_parse_as_the_field_types_and_name_bad_fields():
     cfg = preset("cpu").with_overrides(
         ["tokens_per_image=36", "eta_pc=10", "resnet_widths=8,16,32,64"]
