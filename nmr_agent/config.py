@@ -107,14 +107,14 @@ class ModelConfig:
         Values are parsed as the field's type (tuples comma-separated: ``resnet_widths=16,32``);
         ``ValueError`` names an unknown field, a malformed item or a value of the wrong type.
         """
-        fields = {f.name: f for f in dataclasses.fields(self)}
+        names = {f.name for f in dataclasses.fields(self)}
         changes: dict = {}
         for item in items:
             name, sep, text = item.partition("=")
             name = name.strip()
             if not sep:
                 raise ValueError(f"model override {item!r} is not FIELD=VALUE")
-            if name not in fields:
+            if name not in names:
                 raise ValueError(f"unknown ModelConfig field {name!r} in override {item!r}")
             default = getattr(self, name)
             try:
