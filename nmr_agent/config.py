@@ -45,7 +45,7 @@ class ModelConfig:
         newton_iterations: iterations of the declarative layer's forward solve.
         surface_activation: activation of NMR's control-point and arc-length MLPs, ``gelu`` or
             ``relu``. With ReLU the control-point head's second layer died (88–100 % of its units
-            never active) and in 3 of 6 runs the surface stayed on the flat prior; configs saved
+            never active) and in 3 of 5 runs the surface stayed on the flat prior; configs saved
             before this field existed used ``relu``.
     """
 
