@@ -151,6 +151,7 @@ def make_figures(
         agent = LearnedAgent("nmr", ckpt)
     data = measure(routes, agent=agent, suite=suite)
     name = "coplanarity" if suite == "graded" else f"coplanarity_{suite}"
+    png = out / f"{name}.png"
     rows = data["rows"]
     out.mkdir(parents=True, exist_ok=True)
     theta = np.radians(np.linspace(-20, 20, 401))
@@ -181,7 +182,7 @@ def make_figures(
     axes[1].set_title(f"in the environment (front camera, {suite} routes)")
     axes[1].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out / f"{name}.png", dpi=120)
+    fig.savefig(png, dpi=120)
     plt.close(fig)
     (out / f"{name}.json").write_text(json.dumps({"summary": summary, **data}, indent=1))
-    return {**summary, "png": str(out / f"{name}.png")}
+    return {**summary, "png": str(png)}
