@@ -61,17 +61,35 @@ def _agent_option(default: str):
     )
 
 
+def _set_option(what: str):
+    return typer.Option(
+        [], "--set", help=f"FIELD=VALUE change to the {what} model config (repeatable)"
+    )
+
+
+def _model_overrides(items: list[str]) -> tuple[str, ...]:
+    """``--set`` items, checked against the cpu preset (``BadParameter`` naming the field)."""
+    from nmr_agent.config import preset
+
+    try:
+        preset("cpu").with_overrides(items)
+    except ValueError as err:
+        raise typer.BadParameter(str(err), param_hint="--set") from None
+    return tuple(items)
+
+
 @perf_app.command("model")
 def perf_model(
     json_path: Path = typer.Option(None, "--json", help="write the figures to this JSON file"),
     runs: int = typer.Option(50, min=1, help="timed steps per model (cpu preset)"),
     runs_paper: int = typer.Option(10, min=1, help="timed steps per model (paper preset)"),
+    overrides: list[str] = _set_option("cpu preset's"),
 ) -> None:
     """Latency of one closed-loop agent step (encode 4 cameras + queries), one CPU thread."""
     from nmr_agent.perf import measure_model
 
     _single_core()
-    figures = measure_model(runs, runs_paper)
+    figures = measure_model(runs, runs_paper, _model_overrides(overrides))
     for kind, presets in figures["models"].items():
         for name, f in presets.items():
             typer.echo(
@@ -87,11 +105,12 @@ def perf_train(
     data: Path = typer.Option(Path("data/nmr-train-v0"), help="dataset to read batches from"),
     batch_size: int = typer.Option(16, min=1, help="frames per step"),
     steps: int = typer.Option(20, min=1, help="timed steps per model"),
+    overrides: list[str] = _set_option("cpu preset's"),
 ) -> None:
     """Training samples/s of NMR and planar (cpu preset), loader throughput beside."""
     from nmr_agent.perf import measure_train
 
-    figures = measure_train(str(data), batch_size, steps)
+    figures = measure_train(str(data), batch_size, steps, overrides=_model_overrides(overrides))
     for k, v in figures.items():
         if isinstance(v, float):
             typer.echo(f"{k:34s} {v:10.2f}")
@@ -141,9 +160,7 @@ def train(
     val_frames: int = typer.Option(512, min=0, help="validation frames per epoch (0: all)"),
     checkpoint_every: int = typer.Option(200, min=0, help="steps between checkpoints"),
     resume: bool = typer.Option(False, "--resume", help="continue the run where it stopped"),
-    overrides: list[str] = typer.Option(
-        [], "--set", help="FIELD=VALUE change to the preset's model config (repeatable)"
-    ),
+    overrides: list[str] = _set_option("preset's"),
 ) -> None:
     """Behaviour cloning of NMR or the planar baseline (torchrun-ready)."""
     from nmr_agent.checkpoint import CheckpointError

@@ -19,9 +19,14 @@ from nmr_agent.model import build_model
 from nmr_agent.queries import agent_queries, lift_to_surface
 
 
-def step_latency(kind: str, preset_name: str, runs: int, warmup: int = 3) -> dict:
-    """Median and spread of one agent step [ms] for a freshly initialised model."""
-    cfg = preset(preset_name)
+def step_latency(
+    kind: str, preset_name: str, runs: int, warmup: int = 3, overrides: tuple[str, ...] = ()
+) -> dict:
+    """Median and spread of one agent step [ms] for a freshly initialised model.
+
+    ``overrides`` are ``FIELD=VALUE`` changes to the preset (``ModelConfig.with_overrides``).
+    """
+    cfg = preset(preset_name).with_overrides(overrides)
     torch.manual_seed(0)
     model = build_model(kind, cfg).eval()
     images = torch.randint(0, 256, (1, cfg.cameras, cfg.image_height, cfg.image_width, 3))
@@ -50,14 +55,20 @@ def step_latency(kind: str, preset_name: str, runs: int, warmup: int = 3) -> dic
     }
 
 
-def measure_model(runs: int = 50, runs_paper: int = 10) -> dict:
-    """Latency and parameters of both models in both presets."""
+def measure_model(runs: int = 50, runs_paper: int = 10, overrides: tuple[str, ...] = ()) -> dict:
+    """Latency and parameters of both models in both presets (``overrides`` change ``cpu``)."""
     torch.set_num_threads(1)
     models = {
-        kind: {p: step_latency(kind, p, runs if p == "cpu" else runs_paper) for p in PRESETS}
+        kind: {
+            p: step_latency(kind, p, runs, overrides=overrides)
+            if p == "cpu"
+            else step_latency(kind, p, runs_paper)
+            for p in PRESETS
+        }
         for kind in ("nmr", "planar")
     }
     return {
+        "overrides": list(overrides),
         "latency_ms": models["nmr"]["cpu"]["latency_ms"],
         "latency_ms_paper": models["nmr"]["paper"]["latency_ms"],
         "planar_latency_ms": models["planar"]["cpu"]["latency_ms"],
@@ -74,9 +85,14 @@ def measure_model(runs: int = 50, runs_paper: int = 10) -> dict:
 
 
 def measure_train(
-    data: str, batch_size: int = 16, steps: int = 20, threads: int = 2, warmup: int = 3
+    data: str,
+    batch_size: int = 16,
+    steps: int = 20,
+    threads: int = 2,
+    warmup: int = 3,
+    overrides: tuple[str, ...] = (),
 ) -> dict:
-    """Training samples/s of both models (``cpu`` preset) on ``data``.
+    """Training samples/s of both models (``cpu`` preset, with ``overrides``) on ``data``.
 
     ``{kind}_samples_per_s`` times optimizer steps on batches already in memory (the loader is
     not the bottleneck); ``loader_samples_per_s`` is one loader process alone (decode + query
@@ -87,7 +103,7 @@ def measure_train(
     from nmr_agent.losses import compute_losses
 
     torch.set_num_threads(threads)
-    cfg = preset("cpu")
+    cfg = preset("cpu").with_overrides(overrides)
     frames = TrainingFrames(data, cfg)
     order = torch.randperm(len(frames), generator=torch.Generator().manual_seed(0))
     n = batch_size * (steps + warmup)
@@ -98,7 +114,12 @@ def measure_train(
         torch.utils.data.default_collate(samples[k : k + batch_size])
         for k in range(0, n, batch_size)
     ]
-    out: dict = {"loader_samples_per_s": loader_rate, "batch_size": batch_size, "threads": threads}
+    out: dict = {
+        "loader_samples_per_s": loader_rate,
+        "batch_size": batch_size,
+        "threads": threads,
+        "overrides": list(overrides),
+    }
     for kind in ("nmr", "planar"):
         torch.manual_seed(0)
         model = build_model(kind, cfg)

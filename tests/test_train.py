@@ -103,3 +103,16 @@ def test_two_process_ddp_smoke_run(tiny_dataset, tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     ckpt = load_checkpoint(tmp_path / "nmr-cpu-edge-s0" / "model.pt")
     assert ckpt["step"] == 2
+
+
+def test_perf_train_measures_the_overridden_preset(tiny_dataset, tmp_path):
+    out = tmp_path / "perf.json"
+    args = ["perf", "train", "--data", str(tiny_dataset), "--batch-size", "2", "--steps", "1"]
+    result = runner.invoke(app, [*args, "--set", "tokens_per_image=4", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    figures = json.loads(out.read_text())
+    assert figures["overrides"] == ["tokens_per_image=4"]
+    for key in ("nmr_samples_per_s", "planar_samples_per_s", "loader_samples_per_s"):
+        assert figures[key] > 0
+    bad = runner.invoke(app, [*args, "--set", "hidden=wide"])
+    assert bad.exit_code != 0 and "hidden" in bad.output and "--set" in bad.output
