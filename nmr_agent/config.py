@@ -24,7 +24,8 @@ class ModelConfig:
         image_width: input image width [px].
         resnet_layers: residual blocks per ResNet stage.
         resnet_widths: channels per ResNet stage.
-        tokens_per_image: P, tokens each image contributes (a square number).
+        tokens_per_image: P, tokens each image contributes (a square number). The cpu preset's
+            36 (a 6 × 6 grid) is what the shipped files use; the first ones used 16.
         channels: C, token width.
         transformer_layers: encoder depth.
         transformer_heads: attention heads.
@@ -56,7 +57,7 @@ class ModelConfig:
     image_width: int = 128
     resnet_layers: tuple[int, ...] = (1, 1, 1, 1)
     resnet_widths: tuple[int, ...] = (16, 32, 64, 96)
-    tokens_per_image: int = 16
+    tokens_per_image: int = 36
     channels: int = 96
     transformer_layers: int = 2
     transformer_heads: int = 4
