@@ -4,13 +4,16 @@ On ``frames`` frames spread evenly over the dataset:
 
 * **semantic occupancy**: every cell of the 96 × 96 region at every label time is queried
   (NMR: at the height of its *predicted* surface); IoU per class and time, pooled over frames;
-  ``miou`` is the mean over the classes present;
+  ``miou`` is the mean over the classes present; beside them, per class, the IoU in the
+  :func:`near_region` and outside it (``iou_{class}_near`` / ``_far``) and the pooled
+  ``precision_{class}`` / ``recall_{class}`` (so ``1/IoU = 1/P + 1/R − 1``);
 * **waypoints** (frames whose next 2 s are inside the episode and unperturbed): the planner's
   waypoints (:func:`nmr_agent.planner.plan`) against the expert's, 3-D Euclidean [m]: ``ade_m``
   (mean over t = 1..4) and ``fde_m`` (t = 4, 2 s); ``ade_xy_m``/``fde_xy_m`` in the plan;
 * **surface** (NMR): ``ctrl_l1_m`` (control points), ``height_rmse_m`` (the predicted surface's
   height at the cell centres; for planar, the ego plane ``z = 0``), ``arclen_err_m`` (the arc-length
-  MLP on the predicted surface against quadrature on the true surface, at the cells);
+  MLP on the predicted surface against quadrature on the true surface, at the cells),
+  ``height_rmse_near_m`` over the near region;
 * **red light ahead** (frame-level, t = 0): is a red-light stop zone in the corridor ahead
   (X ∈ [0, 30] m, |Y| ≤ 2 m, at least :data:`RED_MIN_CELLS` cells)? ``red_light_precision``,
   ``red_light_recall`` of the predicted grid against the label.
@@ -34,6 +37,12 @@ RED_MIN_CELLS = 2
 CHUNK = 4608  # queries per model call
 
 
+def near_region() -> np.ndarray:
+    """Cells within −4 < X < 24 m, |Y| < 8 m of the ego, ``(96, 96)`` bool: where it drives next."""
+    x, y = bezier.cell_centres()
+    return (x > -4) & (x < 24) & (np.abs(y) < 8)
+
+
 def _corridor() -> np.ndarray:
     x, y = bezier.cell_centres()
     return (x >= 0) & (x <= 30) & (np.abs(y) <= 2.0)
@@ -50,15 +59,18 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
     n = min(frames, len(reader)) if frames else len(reader)
     picks = np.linspace(0, len(reader) - 1, n).round().astype(int)
     m, h = cfg.classes, cfg.horizon
-    inter = np.zeros((h + 1, m))
-    union = np.zeros((h + 1, m))
-    present = np.zeros(m, bool)
+    # cell counts per label time, class and region (near, far): hits, predicted, true
+    hits = np.zeros((h + 1, m, 2))
+    predicted = np.zeros((h + 1, m, 2))
+    true = np.zeros((h + 1, m, 2))
     cx, cy = bezier.cell_centres()
     cells = torch.tensor(
         np.stack([cx.ravel(), cy.ravel(), np.zeros(cx.size)], -1), dtype=torch.float32
     )
     corridor = _corridor()
-    disp, disp_xy, ctrl_err, h_err, arc_err = [], [], [], [], []
+    near = near_region().ravel()
+    region = np.where(near, 0, 1)
+    disp, disp_xy, ctrl_err, h_err, h_err_near, arc_err = [], [], [], [], [], []
     tp = fp = fn = 0
     for i in tqdm(picks, desc="eval", disable=not progress):
         f = reader[int(i)]
@@ -87,11 +99,12 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
                         (out["s"][0].double() - torch.stack(true_s, -1)[0]).abs().mean(-1)
                     )
             label = f["semantics"][t].ravel()
+            hit = pred[t] == label
             for k in range(m):
                 p, q = pred[t] == k, label == k
-                inter[t, k] += np.sum(p & q)
-                union[t, k] += np.sum(p | q)
-                present[k] |= q.any()
+                hits[t, k] += np.bincount(region[p & hit], minlength=2)
+                predicted[t, k] += np.bincount(region[p], minlength=2)
+                true[t, k] += np.bincount(region[q], minlength=2)
         # red light ahead, t = 0
         truth = np.sum((f["semantics"][0] == RED_LIGHT) & corridor) >= RED_MIN_CELLS
         guess = np.sum((pred[0].reshape(cx.shape) == RED_LIGHT) & corridor) >= RED_MIN_CELLS
@@ -107,24 +120,32 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
         else:
             z = np.zeros(cx.shape)
         h_err.append(float(np.mean((z - f["height"]) ** 2)))
+        h_err_near.append(float(np.mean((z - f["height"])[near.reshape(cx.shape)] ** 2)))
         # waypoints
         if f["label_valid"].all() and f["clean_future"]:
             w = plan(model, enc, target, float(f["speed"][0]))["waypoints"][0].numpy()
             d = np.linalg.norm(w - f["waypoints"], axis=-1)
             disp.append(d)
             disp_xy.append(np.linalg.norm(w[:, :2] - f["waypoints"][:, :2], axis=-1))
-    iou = np.where(union > 0, inter / np.maximum(union, 1), np.nan)
-    pooled = inter.sum(0) / np.maximum(union.sum(0), 1)
+    present = true.sum((0, 2)) > 0
+    pooled = _iou(hits.sum((0, 2)), predicted.sum((0, 2)), true.sum((0, 2)))
     out = {
         "checkpoint": str(ckpt),
         "model": model.kind,
         "frames": int(n),
         "miou": float(np.mean(pooled[present])),
     }
+    per_time = _iou(hits.sum(2), predicted.sum(2), true.sum(2))
+    per_region = _iou(hits.sum(0), predicted.sum(0), true.sum(0))
     for k, name in enumerate(CLASSES):
         out[f"iou_{name}"] = float(pooled[k]) if present[k] else None
         for t in range(h + 1):
-            out[f"iou_{name}_t{t}"] = None if np.isnan(iou[t, k]) else float(iou[t, k])
+            out[f"iou_{name}_t{t}"] = _opt(per_time[t, k])
+        out[f"iou_{name}_near"] = _opt(per_region[k, 0])
+        out[f"iou_{name}_far"] = _opt(per_region[k, 1])
+        n_hit, n_pred, n_true = hits[:, k].sum(), predicted[:, k].sum(), true[:, k].sum()
+        out[f"precision_{name}"] = float(n_hit / n_pred) if n_pred else None
+        out[f"recall_{name}"] = float(n_hit / n_true) if n_true else None
     disp = np.array(disp) if disp else np.full((0, h), np.nan)
     disp_xy = np.array(disp_xy) if disp_xy else np.full((0, h), np.nan)
     out.update(
@@ -136,6 +157,7 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
             "waypoint_frames": int(len(disp)),
             "ctrl_l1_m": float(np.mean(ctrl_err)) if ctrl_err else None,
             "height_rmse_m": float(np.sqrt(np.mean(h_err))),
+            "height_rmse_near_m": float(np.sqrt(np.mean(h_err_near))),
             "arclen_err_m": float(torch.cat(arc_err).mean()) if arc_err else None,
             "red_light_precision": float(tp / (tp + fp)) if tp + fp else None,
             "red_light_recall": float(tp / (tp + fn)) if tp + fn else None,
@@ -146,3 +168,13 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
         out[f"de_m_t{t + 1}"] = float(np.mean(disp[:, t])) if len(disp) else None
     out["train_step"] = int(meta.get("step", 0))
     return out
+
+
+def _iou(hits: np.ndarray, predicted: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """IoU from cell counts; NaN where the class is neither predicted nor true."""
+    union = predicted + true - hits
+    return np.where(union > 0, hits / np.maximum(union, 1), np.nan)
+
+
+def _opt(x: float) -> float | None:
+    return None if np.isnan(x) else float(x)

@@ -63,6 +63,14 @@ def test_cli_train_then_eval_writes_every_key(tiny_dataset, tmp_path):
             "red_light_precision", "red_light_recall"]  # fmt: skip
     assert set(keys) <= set(metrics)
     assert 0.0 <= metrics["miou"] <= 1.0
+    for name in ("none", "road"):  # present in every tiny frame
+        iou, p, r = (metrics[f"{k}_{name}"] for k in ("iou", "precision", "recall"))
+        if p and r:  # IoU = TP / (TP + FP + FN) = 1 / (1/P + 1/R − 1)
+            assert iou == pytest.approx(1 / (1 / p + 1 / r - 1), rel=1e-9)
+        near, far = metrics[f"iou_{name}_near"], metrics[f"iou_{name}_far"]
+        if near is not None and far is not None:  # the pooled ratio is their mediant
+            assert min(near, far) - 1e-12 <= iou <= max(near, far) + 1e-12
+    assert "height_rmse_near_m" in metrics
     # a rerun without --resume refuses to overwrite the run
     result = runner.invoke(app, args)
     assert result.exit_code != 0 and "--resume" in result.output
