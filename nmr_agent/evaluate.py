@@ -119,8 +119,9 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
             z = pts[0, :, 2].numpy().reshape(cx.shape)
         else:
             z = np.zeros(cx.shape)
-        h_err.append(float(np.mean((z - f["height"]) ** 2)))
-        h_err_near.append(float(np.mean((z - f["height"])[near.reshape(cx.shape)] ** 2)))
+        sq = (z - f["height"]) ** 2
+        h_err.append(float(np.mean(sq)))
+        h_err_near.append(float(np.mean(sq[near.reshape(cx.shape)])))
         # waypoints
         if f["label_valid"].all() and f["clean_future"]:
             w = plan(model, enc, target, float(f["speed"][0]))["waypoints"][0].numpy()

@@ -3,12 +3,15 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
 
+from expert.dataset import FrameReader
 from nmr_agent.checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint
 from nmr_agent.cli import app
+from nmr_agent.evaluate import near_region
 from nmr_agent.train import TrainConfig, train
 
 runner = CliRunner()
@@ -63,14 +66,20 @@ def test_cli_train_then_eval_writes_every_key(tiny_dataset, tmp_path):
             "red_light_precision", "red_light_recall"]  # fmt: skip
     assert set(keys) <= set(metrics)
     assert 0.0 <= metrics["miou"] <= 1.0
-    for name in ("none", "road"):  # present in every tiny frame
+    for name in ("none", "road"):  # present near and far in every tiny frame
         iou, p, r = (metrics[f"{k}_{name}"] for k in ("iou", "precision", "recall"))
-        if p and r:  # IoU = TP / (TP + FP + FN) = 1 / (1/P + 1/R − 1)
+        if p > 0 and r > 0:  # IoU = TP / (TP + FP + FN) = 1 / (1/P + 1/R − 1)
             assert iou == pytest.approx(1 / (1 / p + 1 / r - 1), rel=1e-9)
+        else:
+            assert iou == 0.0
         near, far = metrics[f"iou_{name}_near"], metrics[f"iou_{name}_far"]
-        if near is not None and far is not None:  # the pooled ratio is their mediant
-            assert min(near, far) - 1e-12 <= iou <= max(near, far) + 1e-12
-    assert "height_rmse_near_m" in metrics
+        assert min(near, far) - 1e-12 <= iou <= max(near, far) + 1e-12  # the pooled mediant
+    # planar's surface is the ego plane z = 0: its height error is the true height itself
+    reader = FrameReader(tiny_dataset)
+    picks = np.linspace(0, len(reader) - 1, 3).round().astype(int)
+    near = near_region()
+    sq = [np.mean(reader[int(i)]["height"][near] ** 2) for i in picks]
+    assert metrics["height_rmse_near_m"] == pytest.approx(np.sqrt(np.mean(sq)), rel=1e-6)
     # a rerun without --resume refuses to overwrite the run
     result = runner.invoke(app, args)
     assert result.exit_code != 0 and "--resume" in result.output
