@@ -18,6 +18,7 @@ Every function accepts numpy arrays or torch tensors (and returns the same kind)
 
 from __future__ import annotations
 
+from functools import lru_cache
 from math import comb
 from typing import Any
 
@@ -169,21 +170,27 @@ def arc_lengths(
     ``s_v`` integrates ``|∂S/∂v|`` from ``v0`` to ``v`` along the iso-u line through the point,
     ``s_u`` integrates ``|∂S/∂u|`` from ``u0`` to ``u`` along the iso-v line (Gauss-Legendre).
     """
-    xi, w = np.polynomial.legendre.leggauss(nodes)
+    xi, w = _gauss_legendre(nodes)
     xi, w = _like(u, xi), _like(u, w)
     half = (xi + 1) / 2  # (Q,)
-    # Quadrature points along v for each query: (..., N, Q).
-    vq = v0 + (v[..., None] - v0) * half
-    uq = u[..., None] + 0 * half
-    _, sv = partials(ctrl, uq.reshape(*uq.shape[:-2], -1), vq.reshape(*vq.shape[:-2], -1))
-    speed_v = _norm(sv).reshape(vq.shape)
-    s_v = (v - v0) / 2 * (speed_v * w).sum(-1)
+    e, f = ctrl.shape[-3], ctrl.shape[-2]
+    # Along the iso-u line the u-basis is constant: contract it first, (..., N, F, 3), then
+    # differentiate in v at the Q nodes only; s_u likewise with the roles swapped.
+    vq = v0 + (v[..., None] - v0) * half  # (..., N, Q)
+    along_u = _einsum("...ni,...ijc->...njc", bernstein(e - 1, u), ctrl)
+    dv = _einsum("...nqj,...njc->...nqc", bernstein_derivative(f - 1, vq), along_u)
+    s_v = (v - v0) / 2 * (_norm(dv) * w).sum(-1)
     uq = u0 + (u[..., None] - u0) * half
-    vq = v[..., None] + 0 * half
-    su, _ = partials(ctrl, uq.reshape(*uq.shape[:-2], -1), vq.reshape(*vq.shape[:-2], -1))
-    speed_u = _norm(su).reshape(uq.shape)
-    s_u = (u - u0) / 2 * (speed_u * w).sum(-1)
+    along_v = _einsum("...nj,...ijc->...nic", bernstein(f - 1, v), ctrl)
+    du = _einsum("...nqi,...nic->...nqc", bernstein_derivative(e - 1, uq), along_v)
+    s_u = (u - u0) / 2 * (_norm(du) * w).sum(-1)
     return s_u, s_v
+
+
+@lru_cache(maxsize=8)
+def _gauss_legendre(nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights on [−1, 1] (cached: callers must not modify them)."""
+    return np.polynomial.legendre.leggauss(nodes)
 
 
 def _norm(a: Any) -> Any:
