@@ -64,6 +64,25 @@ def test_torch_matches_numpy_and_is_differentiable():
     )
 
 
+def test_arc_lengths_on_a_curved_net_equal_the_polyline_length():
+    """On a bumpy, non-regular net, s_u and s_v are the lengths of the iso-lines to the point."""
+    rng = np.random.default_rng(2)
+    ctrl = np.concatenate([bezier.regular_net_xy(), rng.normal(0, 3.0, (5, 7, 1))], -1)
+    ctrl[..., :2] += rng.normal(0, 1.0, (5, 7, 2))
+    u, v = np.array([0.9, 0.1, 0.3]), np.array([0.05, 0.7, 1.0])
+    s_u, s_v = bezier.arc_lengths(ctrl, u, v)
+    line = np.linspace(0, 1, 20_001)
+    for k in range(len(u)):
+        along_v = bezier.V_EGO + (v[k] - bezier.V_EGO) * line
+        pts = bezier.evaluate(ctrl, np.full_like(line, u[k]), along_v)
+        length = np.linalg.norm(np.diff(pts, axis=0), axis=-1).sum()
+        assert s_v[k] == pytest.approx(np.sign(v[k] - bezier.V_EGO) * length, rel=1e-6)
+        along_u = bezier.U_EGO + (u[k] - bezier.U_EGO) * line
+        pts = bezier.evaluate(ctrl, along_u, np.full_like(line, v[k]))
+        length = np.linalg.norm(np.diff(pts, axis=0), axis=-1).sum()
+        assert s_u[k] == pytest.approx(np.sign(u[k] - bezier.U_EGO) * length, rel=1e-6)
+
+
 def test_partials_match_finite_differences():
     rng = np.random.default_rng(2)
     ctrl = np.concatenate([bezier.regular_net_xy(), rng.normal(0, 1, (5, 7, 1))], -1)
