@@ -102,7 +102,7 @@ def perf_model(
 @perf_app.command("train")
 def perf_train(
     json_path: Path = typer.Option(None, "--json", help="write the figures to this JSON file"),
-    data: Path = typer.Option(Path("data/nmr-train-v0"), help="dataset to read batches from"),
+    data: Path = typer.Option(Path("data/nmr-train-v1"), help="dataset to read batches from"),
     batch_size: int = typer.Option(16, min=1, help="frames per step"),
     steps: int = typer.Option(20, min=1, help="timed steps per model"),
     overrides: list[str] = _set_option("cpu preset's"),
@@ -145,7 +145,7 @@ def perf_collect(
 def train(
     model: str = typer.Option("nmr", help="nmr | planar"),
     preset: str = typer.Option("cpu", help="model preset: cpu | paper"),
-    data: Path = typer.Option(Path("data/nmr-train-v0"), help="training dataset"),
+    data: Path = typer.Option(Path("data/nmr-train-v1"), help="training dataset"),
     val: Path = typer.Option(Path("data/nmr-val-v0"), help="validation dataset ('' for none)"),
     out: Path = typer.Option(Path("runs/train"), help="directory of run directories"),
     run_name: str = typer.Option("", help="run directory name (default from the options)"),

@@ -61,7 +61,7 @@ class TrainConfig:
 
     model: str = "nmr"
     preset: str = "cpu"
-    data: str = "data/nmr-train-v0"
+    data: str = "data/nmr-train-v1"
     val: str | None = "data/nmr-val-v0"
     out: str = "runs/train"
     run_name: str = ""
