@@ -9,7 +9,8 @@ from nmr_env.labels import CLASSES, H_Z
 
 MODELS = ("nmr", "planar")
 #: Values of fields added after checkpoints were first shipped, for configs that lack them.
-LEGACY_DEFAULTS = {"surface_activation": "relu"}
+LEGACY_DEFAULTS = {"surface_activation": "relu", "surface_head": "mean"}
+SURFACE_HEADS = ("mean", "tokens")
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,11 @@ class ModelConfig:
             ``relu``. With ReLU the control-point head's second layer died (88–100 % of its units
             never active) and in 3 of 5 runs the surface stayed on the flat prior; configs saved
             before this field existed used ``relu``.
+        surface_head: what NMR's control-point MLP reads: ``mean``, the mean of the encoder's
+            tokens (where each token came from is lost), or ``tokens``, every token reduced to
+            :attr:`surface_token_channels` channels and flattened in camera/token order, beside
+            the mean. Configs saved before this field existed used ``mean``.
+        surface_token_channels: channels per token of the ``tokens`` surface head.
     """
 
     name: str = "cpu"
@@ -77,6 +83,8 @@ class ModelConfig:
     eta_arc: float = 1.0
     newton_iterations: int = 8
     surface_activation: str = "gelu"
+    surface_head: str = "tokens"
+    surface_token_channels: int = 16
 
     def __post_init__(self) -> None:
         side = int(round(self.tokens_per_image**0.5))
@@ -89,6 +97,14 @@ class ModelConfig:
         if self.surface_activation not in ("relu", "gelu"):
             raise ValueError(
                 f"surface_activation must be relu or gelu, got {self.surface_activation!r}"
+            )
+        if self.surface_head not in SURFACE_HEADS:
+            raise ValueError(
+                f"surface_head must be one of {SURFACE_HEADS}, got {self.surface_head!r}"
+            )
+        if self.surface_token_channels < 1:
+            raise ValueError(
+                f"surface_token_channels must be >= 1, got {self.surface_token_channels}"
             )
         if self.iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")

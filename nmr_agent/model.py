@@ -1,11 +1,11 @@
 """The NMR model and the planar-BEV baseline: same encoder, same attention field.
 
-**NMR** predicts the road surface as a ``E × F`` Bézier net (an MLP on the pooled tokens, as a
-residual on the flat regular net), inverts every query point onto it with the declarative layer
-(:mod:`nmr_agent.declarative`), maps the closest point's ``(u, v)`` to arc-length coordinates
-``(s_u, s_v)`` with an MLP conditioned on the surface, and predicts at every attention-field
-iteration the class of the query point and the offset from it to the waypoint of time ``t`` in
-``(s_u, s_v)`` [m].
+**NMR** predicts the road surface as a ``E × F`` Bézier net (an MLP on the tokens, flattened
+beside their mean so it knows which camera saw what, as a residual on the flat regular net),
+inverts every query point onto it with the declarative layer (:mod:`nmr_agent.declarative`),
+maps the closest point's ``(u, v)`` to arc-length coordinates ``(s_u, s_v)`` with an MLP
+conditioned on the surface, and predicts at every attention-field iteration the class of the
+query point and the offset from it to the waypoint of time ``t`` in ``(s_u, s_v)`` [m].
 
 **Planar** (NEAT's coplanar design, the control): queries ``(x, y, t, x', y')`` on the ego plane,
 no surface; class and offset in ``(x, y)`` [m].
@@ -96,7 +96,11 @@ class NMRModel(_Base):
         prior[..., :2] = torch.as_tensor(bezier.regular_net_xy(e, f), dtype=torch.float32)
         self.register_buffer("prior", prior, persistent=False)
         act = cfg.surface_activation
-        self.ctrl_head = mlp([cfg.channels, cfg.hidden, cfg.hidden, e * f * 3], act)
+        width = cfg.channels
+        if cfg.surface_head == "tokens":
+            self.ctrl_reduce = nn.Linear(cfg.channels, cfg.surface_token_channels)
+            width += cfg.tokens * cfg.surface_token_channels
+        self.ctrl_head = mlp([width, cfg.hidden, cfg.hidden, e * f * 3], act)
         nn.init.zeros_(self.ctrl_head[-1].weight)
         nn.init.zeros_(self.ctrl_head[-1].bias)
         self.arc_uv = Fourier(2, cfg.fourier_bands)
@@ -105,8 +109,15 @@ class NMRModel(_Base):
     def encode(self, images: torch.Tensor, speed: torch.Tensor) -> dict:
         """Tokens and the predicted surface ``ctrl`` ``(B, E, F, 3)`` [m] of a frame."""
         tokens = self.encoder(images, speed)
-        residual = self.ctrl_head(tokens.mean(1)).view(-1, self.cfg.net_e, self.cfg.net_f, 3)
-        return {"tokens": tokens, "ctrl": self.prior + residual}
+        return {"tokens": tokens, "ctrl": self.surface(tokens)}
+
+    def surface(self, tokens: torch.Tensor) -> torch.Tensor:
+        """Control points ``(B, E, F, 3)`` [m, ego frame] from the tokens ``(B, S·T·P, C)``."""
+        features = tokens.mean(1)
+        if self.cfg.surface_head == "tokens":
+            features = torch.cat([features, self.ctrl_reduce(tokens).flatten(1)], -1)
+        residual = self.ctrl_head(features).view(-1, self.cfg.net_e, self.cfg.net_f, 3)
+        return self.prior + residual
 
     def arc_length(self, uv: torch.Tensor, ctrl: torch.Tensor) -> torch.Tensor:
         """``(s_u, s_v)`` [m] of parameters ``uv`` ``(B, Q, 2)`` on surfaces ``ctrl``.

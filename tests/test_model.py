@@ -66,6 +66,31 @@ def test_configs_saved_before_surface_activation_existed_keep_relu():
         ModelConfig(surface_activation="tanh")
 
 
+def test_configs_saved_before_surface_head_existed_read_the_mean_token():
+    old = preset("cpu").to_dict()
+    del old["surface_head"]
+    assert ModelConfig.from_dict(old).surface_head == "mean"
+    assert not hasattr(build_model("nmr", ModelConfig.from_dict(old)), "ctrl_reduce")
+    with pytest.raises(ValueError, match="surface_head"):
+        ModelConfig(surface_head="max")
+
+
+def test_the_tokens_surface_head_knows_where_a_token_came_from():
+    """Swapping two cameras' tokens leaves their mean alone but moves the tokens head's surface."""
+    torch.manual_seed(0)
+    heads = {}
+    for kind in ("mean", "tokens"):
+        model = build_model("nmr", preset("cpu").with_overrides([f"surface_head={kind}"]))
+        torch.nn.init.normal_(model.ctrl_head[-1].weight, std=0.1)  # zero-initialised
+        heads[kind] = model
+    p = preset("cpu").tokens_per_image
+    tokens = torch.randn(1, preset("cpu").tokens, preset("cpu").channels)
+    swapped = torch.cat([tokens[:, p : 2 * p], tokens[:, :p], tokens[:, 2 * p :]], 1)
+    for kind, model in heads.items():
+        a, b = model.surface(tokens), model.surface(swapped)
+        assert torch.allclose(a, b, atol=1e-6) == (kind == "mean"), kind
+
+
 def test_config_overrides_parse_as_the_field_types_and_name_bad_fields():
     cfg = preset("cpu").with_overrides(
         ["tokens_per_image=36", "eta_pc=10", "resnet_widths=8,16,32,64"]
