@@ -52,7 +52,9 @@ class ModelConfig:
         surface_head: what NMR's control-point MLP reads: ``mean``, the mean of the encoder's
             tokens (where each token came from is lost), or ``tokens``, every token reduced to
             :attr:`surface_token_channels` channels and flattened in camera/token order, beside
-            the mean. Configs saved before this field existed used ``mean``.
+            the mean, layer-normalised, into the MLP plus a linear path (an MLP alone died:
+            its first GELU layer's inputs all went to about −10 within 2500 steps). Configs
+            saved before this field existed used ``mean``.
         surface_token_channels: channels per token of the ``tokens`` surface head.
     """
 

@@ -100,6 +100,12 @@ class NMRModel(_Base):
         if cfg.surface_head == "tokens":
             self.ctrl_reduce = nn.Linear(cfg.channels, cfg.surface_token_channels)
             width += cfg.tokens * cfg.surface_token_channels
+            self.ctrl_norm = nn.LayerNorm(width)
+            # A linear path beside the MLP: it cannot die, so the surface loss always reaches
+            # the encoder (without it the MLP's first GELU layer went all-negative in training).
+            self.ctrl_linear = nn.Linear(width, e * f * 3)
+            nn.init.zeros_(self.ctrl_linear.weight)
+            nn.init.zeros_(self.ctrl_linear.bias)
         self.ctrl_head = mlp([width, cfg.hidden, cfg.hidden, e * f * 3], act)
         nn.init.zeros_(self.ctrl_head[-1].weight)
         nn.init.zeros_(self.ctrl_head[-1].bias)
@@ -116,8 +122,11 @@ class NMRModel(_Base):
         features = tokens.mean(1)
         if self.cfg.surface_head == "tokens":
             features = torch.cat([features, self.ctrl_reduce(tokens).flatten(1)], -1)
-        residual = self.ctrl_head(features).view(-1, self.cfg.net_e, self.cfg.net_f, 3)
-        return self.prior + residual
+            features = self.ctrl_norm(features)
+            residual = self.ctrl_head(features) + self.ctrl_linear(features)
+        else:
+            residual = self.ctrl_head(features)
+        return self.prior + residual.view(-1, self.cfg.net_e, self.cfg.net_f, 3)
 
     def arc_length(self, uv: torch.Tensor, ctrl: torch.Tensor) -> torch.Tensor:
         """``(s_u, s_v)`` [m] of parameters ``uv`` ``(B, Q, 2)`` on surfaces ``ctrl``.
