@@ -244,7 +244,7 @@ def results(
     """Expert, NMR and planar on the Graded, Flat and Steep suites: table, JSON and bar plot."""
     from nmr_agent.agents import AGENTS
     from nmr_agent.bench import SUITES
-    from nmr_agent.results import analysis_table, markdown_table, run_results
+    from nmr_agent.results import report, run_results
 
     chosen = tuple(a.strip() for a in agents.split(",") if a.strip())
     names = tuple(s.strip() for s in suites.split(",") if s.strip())
@@ -258,7 +258,7 @@ def results(
     payload = run_results(
         out, routes, seed, route_length, workers or None, chosen, names, ckpts, max_steps
     )
-    typer.echo(markdown_table(payload["runs"]) + "\n" + analysis_table(payload["runs"]))
+    typer.echo(report(payload["runs"]))
     typer.echo(f"written: {out / 'results.json'}, {out / 'results.md'}, {out / 'results.png'}")
 
 

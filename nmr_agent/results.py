@@ -57,7 +57,7 @@ def run_results(
             # after every run, keeping the earlier runs made with these parameters
             write_json_atomic(out / "results.json", {**params, "runs": {**done, **runs}})
     payload = {**params, "runs": runs}
-    (out / "results.md").write_text(markdown_table(runs) + "\n" + analysis_table(runs))
+    (out / "results.md").write_text(report(runs))
     plot(runs, out / "results.png")
     return payload
 
@@ -85,6 +85,11 @@ def _previous_runs(path: Path, params: dict) -> dict:
     return old.get("runs", {})
 
 
+def report(runs: dict) -> str:
+    """The Markdown of ``results.md``: scores, how routes ended, and the paired differences."""
+    return "\n".join([markdown_table(runs), analysis_table(runs), paired_table(runs)])
+
+
 def markdown_table(runs: dict) -> str:
     """One row per agent and suite: DS, RC, IS, infractions per km, clean routes."""
     rows = [
@@ -108,12 +113,13 @@ def analysis_table(runs: dict) -> str:
     """Why the scores differ: how routes ended, and DS on the gentler vs the steeper routes.
 
     A route's steepness is the max |pitch| the expert met on it (the agent's own where the
-    expert did not drive the suite); routes are split at the suite's median.
+    expert did not drive the suite); routes are split at the suite's median. Mean speed is the
+    distance driven along the routes over the simulated time [m/s].
     """
     rows = [
         "| suite | agent | completed | blocked | timeout | other | DS gentler half | "
-        "DS steeper half | max pitch split [°] |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "DS steeper half | max pitch split [°] | mean speed [m/s] |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for key, r in runs.items():
         agent, suite = key.split("/")
@@ -126,10 +132,44 @@ def analysis_table(runs: dict) -> str:
         gentle = f"{ds[~upper].mean():.1f}" if (~upper).any() else "–"
         steeper = f"{ds[upper].mean():.1f}" if upper.any() else "–"
         n = {e: ends.count(e) for e in ("completed", "blocked", "timeout")}
+        driven = sum(x["route_completion"] / 100 * x["length"] for x in r["routes"])
+        speed = driven / max(sum(x["sim_time_s"] for x in r["routes"]), 1e-9)
         rows.append(
             f"| {suite} | {agent} | {n['completed']} | {n['blocked']} | {n['timeout']} | "
-            f"{len(ends) - sum(n.values())} | {gentle} | {steeper} | {np.degrees(split):.1f} |"
+            f"{len(ends) - sum(n.values())} | {gentle} | {steeper} | {np.degrees(split):.1f} | "
+            f"{speed:.2f} |"
         )
+    return "\n".join(rows) + "\n"
+
+
+def paired_differences(a: list[dict], b: list[dict]) -> dict:
+    """Route-by-route DS of ``a`` minus ``b`` (the same routes, in order).
+
+    Returns ``mean``, its standard error ``se`` (sample standard deviation / √n; 0 for one
+    route), ``better`` / ``worse`` (routes where ``a`` scores higher / lower) and ``n``.
+    """
+    if [x["index"] for x in a] != [x["index"] for x in b]:
+        raise ValueError("paired differences need the same routes in the same order")
+    d = np.array([x["driving_score"] for x in a]) - np.array([y["driving_score"] for y in b])
+    se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
+    return {"mean": float(d.mean()), "se": se, "better": int(np.sum(d > 0)),
+            "worse": int(np.sum(d < 0)), "n": len(d)}  # fmt: skip
+
+
+def paired_table(runs: dict) -> str:
+    """NMR − planar DS paired over each suite's routes (where both drove it)."""
+    rows = [
+        "| suite | NMR − planar DS (± s.e.) | NMR better / worse / routes |",
+        "|---|---:|---:|",
+    ]
+    for suite in dict.fromkeys(k.split("/")[1] for k in runs):
+        if f"nmr/{suite}" in runs and f"planar/{suite}" in runs:
+            nmr, planar = runs[f"nmr/{suite}"]["routes"], runs[f"planar/{suite}"]["routes"]
+            p = paired_differences(nmr, planar)
+            rows.append(
+                f"| {suite} | {p['mean']:+.1f} ± {p['se']:.1f} | "
+                f"{p['better']} / {p['worse']} / {p['n']} |"
+            )
     return "\n".join(rows) + "\n"
 
 

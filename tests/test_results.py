@@ -7,6 +7,7 @@ from typer.testing import CliRunner
 
 from nmr_agent.cli import app
 from nmr_agent.figures import flat_error, ray_plane, ray_surface
+from nmr_agent.results import paired_differences
 from nmr_agent.train import TrainConfig, train
 from nmr_env import bezier
 
@@ -56,6 +57,7 @@ def test_results_on_two_short_routes_per_suite_writes_its_table(tiny_checkpoints
     for suite in ("graded", "flat", "steep"):
         for agent in ("expert", "nmr", "planar"):
             assert table.count(f"| {suite} | {agent} |") == 2  # scores and the analysis
+        assert f"| {suite} | " in table.split("NMR − planar")[1]  # the paired differences
     data = json.loads((tmp_path / "results.json").read_text())
     assert len(data["runs"]["nmr/steep"]["routes"]) == 2
     assert data["runs"]["nmr/steep"]["routes"][0]["grades"]["max_abs_pitch"] >= 0
@@ -93,3 +95,15 @@ def test_figures_command_writes_the_steep_sample_and_rejects_other_suites(tmp_pa
     assert (tmp_path / "coplanarity_steep.png").stat().st_size > 1000
     bad = runner.invoke(app, ["figures", "--suite", "flat", "--out", str(tmp_path)])
     assert bad.exit_code != 0 and "--suite" in bad.output
+
+
+def test_paired_differences_by_hand():
+    a = [{"index": i, "driving_score": v} for i, v in enumerate([50.0, 30.0, 40.0])]
+    b = [{"index": i, "driving_score": v} for i, v in enumerate([40.0, 30.0, 46.0])]
+    p = paired_differences(a, b)
+    # d = (10, 0, -6): mean 4/3, sample sd sqrt(((26/3)² + (4/3)² + (22/3)²) / 2)
+    sd = np.sqrt(((26 / 3) ** 2 + (4 / 3) ** 2 + (22 / 3) ** 2) / 2)
+    assert p["mean"] == pytest.approx(4 / 3) and p["se"] == pytest.approx(sd / np.sqrt(3))
+    assert (p["better"], p["worse"], p["n"]) == (1, 1, 3)
+    with pytest.raises(ValueError, match="same routes"):
+        paired_differences(a, b[::-1])
