@@ -1,7 +1,8 @@
 """The NMR model and the planar-BEV baseline: same encoder, same attention field.
 
-**NMR** predicts the road surface as a ``E × F`` Bézier net (an MLP on the tokens, flattened
-beside their mean so it knows which camera saw what, as a residual on the flat regular net),
+**NMR** predicts the road surface as a ``E × F`` Bézier net (an MLP on the tokens' mean, or with
+``surface_head="tokens"`` on every token flattened beside it, so it knows which camera saw what;
+a residual on the flat regular net),
 inverts every query point onto it with the declarative layer (:mod:`nmr_agent.declarative`),
 maps the closest point's ``(u, v)`` to arc-length coordinates ``(s_u, s_v)`` with an MLP
 conditioned on the surface, and predicts at every attention-field iteration the class of the
