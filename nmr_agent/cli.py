@@ -68,15 +68,30 @@ def _set_option(what: str):
     )
 
 
-def _model_overrides(items: list[str]) -> tuple[str, ...]:
-    """``--set`` items, checked against the cpu preset (``BadParameter`` naming the field)."""
+def _model_overrides(items: list[str], presets: tuple[str, ...] = ("cpu",)) -> tuple[str, ...]:
+    """``--set`` items, checked against each of ``presets`` (``BadParameter`` naming the field)."""
     from nmr_agent.config import preset
 
     try:
-        preset("cpu").with_overrides(items)
+        for name in presets:
+            preset(name).with_overrides(items)
     except ValueError as err:
         raise typer.BadParameter(str(err), param_hint="--set") from None
     return tuple(items)
+
+
+def _preset_names(text: str) -> tuple[str, ...]:
+    """Comma-separated preset names of ``--presets`` (``BadParameter`` naming an unknown one)."""
+    from nmr_agent.config import PRESETS
+
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in PRESETS]
+    if not names or unknown:
+        raise typer.BadParameter(
+            f"{text!r} names no preset or an unknown one; valid: {', '.join(PRESETS)}",
+            param_hint="--presets",
+        )
+    return names
 
 
 @perf_app.command("model")
@@ -84,13 +99,16 @@ def perf_model(
     json_path: Path = typer.Option(None, "--json", help="write the figures to this JSON file"),
     runs: int = typer.Option(50, min=1, help="timed steps per model (cpu preset)"),
     runs_paper: int = typer.Option(10, min=1, help="timed steps per model (paper preset)"),
-    overrides: list[str] = _set_option("cpu preset's"),
+    presets: str = typer.Option("cpu,paper", help="comma-separated presets to measure"),
+    overrides: list[str] = _set_option("measured presets'"),
 ) -> None:
     """Latency of one closed-loop agent step (encode 4 cameras + queries), one CPU thread."""
     from nmr_agent.perf import measure_model
 
+    names = _preset_names(presets)
+    changes = _model_overrides(overrides, names)
     _single_core()
-    figures = measure_model(runs, runs_paper, _model_overrides(overrides))
+    figures = measure_model(runs, runs_paper, changes, names)
     for kind, presets in figures["models"].items():
         for name, f in presets.items():
             typer.echo(

@@ -55,24 +55,33 @@ def step_latency(
     }
 
 
-def measure_model(runs: int = 50, runs_paper: int = 10, overrides: tuple[str, ...] = ()) -> dict:
-    """Latency and parameters of both models in both presets (``overrides`` change ``cpu``)."""
+def measure_model(
+    runs: int = 50,
+    runs_paper: int = 10,
+    overrides: tuple[str, ...] = (),
+    presets: tuple[str, ...] = tuple(PRESETS),
+) -> dict:
+    """Latency and parameters of both models in each of ``presets``.
+
+    ``overrides`` change every preset measured; ``runs_paper`` steps are timed for ``paper``
+    (about 0.3 s each), ``runs`` for the others.
+    """
     torch.set_num_threads(1)
     models = {
         kind: {
-            p: step_latency(kind, p, runs, overrides=overrides)
-            if p == "cpu"
-            else step_latency(kind, p, runs_paper)
-            for p in PRESETS
+            p: step_latency(kind, p, runs_paper if p == "paper" else runs, overrides=overrides)
+            for p in presets
         }
         for kind in ("nmr", "planar")
     }
+    headline = {
+        f"{prefix}latency_ms{'' if p == 'cpu' else '_' + p}": models[kind][p]["latency_ms"]
+        for kind, prefix in (("nmr", ""), ("planar", "planar_"))
+        for p in presets
+    }
     return {
         "overrides": list(overrides),
-        "latency_ms": models["nmr"]["cpu"]["latency_ms"],
-        "latency_ms_paper": models["nmr"]["paper"]["latency_ms"],
-        "planar_latency_ms": models["planar"]["cpu"]["latency_ms"],
-        "planar_latency_ms_paper": models["planar"]["paper"]["latency_ms"],
+        **headline,
         "models": models,
         "threads": torch.get_num_threads(),
         "machine": {

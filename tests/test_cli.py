@@ -39,3 +39,17 @@ def test_perf_env_writes_figures(tmp_path):
     figures = json.loads(out.read_text())
     for key in ("steps_per_s", "steps_per_s_no_cameras", "reset_s"):
         assert figures[key] > 0
+
+
+def test_perf_model_applies_set_to_every_measured_preset():
+    from nmr_agent.perf import measure_model
+
+    figures = measure_model(1, 1, ("tokens_per_image=16",), ("cpu",))
+    assert set(figures["models"]["nmr"]) == {"cpu"}
+    assert figures["latency_ms"] > 0 and figures["planar_latency_ms"] > 0
+    assert "latency_ms_paper" not in figures
+    assert figures["models"]["nmr"]["cpu"]["params"] == 571_810  # README: tokens_per_image=16
+    bad = runner.invoke(app, ["perf", "model", "--presets", "cpu,huge"])
+    assert bad.exit_code != 0 and "--presets" in bad.output and "huge" in bad.output
+    bad = runner.invoke(app, ["perf", "model", "--presets", "paper", "--set", "hidden=wide"])
+    assert bad.exit_code != 0 and "--set" in bad.output and "hidden" in bad.output
