@@ -76,11 +76,18 @@ class TrainingFrames(torch.utils.data.Dataset):
         u_q, v_q = bezier.xy_to_uv(points[:, 0].astype(np.float64), points[:, 1].astype(np.float64))
         w4 = f["waypoints"].astype(np.float64)  # the 4 waypoints: arc lengths once each
         u_w, v_w = bezier.xy_to_uv(w4[:, 0], w4[:, 1])
-        su_q, sv_q = bezier.arc_lengths(ctrl, np.clip(u_q, 0, 1), np.clip(v_q, 0, 1))
-        su_w4, sv_w4 = bezier.arc_lengths(ctrl, np.clip(u_w, 0, 1), np.clip(v_w, 0, 1))
-        su_w, sv_w = su_w4[np.clip(t - 1, 0, None)], sv_w4[np.clip(t - 1, 0, None)]
         arc_uv = rng.random((ARC_POINTS, 2))
-        arc_s = np.stack(bezier.arc_lengths(ctrl, arc_uv[:, 0], arc_uv[:, 1]), -1)
+        # One quadrature for the queries, the 4 waypoints and the arc-supervision points.
+        su, sv = bezier.arc_lengths(
+            ctrl,
+            np.concatenate([np.clip(u_q, 0, 1), np.clip(u_w, 0, 1), arc_uv[:, 0]]),
+            np.concatenate([np.clip(v_q, 0, 1), np.clip(v_w, 0, 1), arc_uv[:, 1]]),
+        )
+        nq, nw = len(u_q), len(u_w)
+        su_q, sv_q = su[:nq], sv[:nq]
+        tw = nq + np.clip(t - 1, 0, None)  # each query's waypoint
+        su_w, sv_w = su[tw], sv[tw]
+        arc_s = np.stack([su[nq + nw :], sv[nq + nw :]], -1)
         return {
             "images": torch.from_numpy(f["images"]),
             "speed": torch.from_numpy(f["speed"]),

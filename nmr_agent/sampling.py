@@ -64,7 +64,7 @@ def sample_queries(
     times = np.nonzero(label_valid)[0]
     nx, ny = semantics.shape[1:]
     cells = nx * ny
-    dist = {}
+    decay = {}  # per label time: exp(−d / edge_scale) of every cell, shared by the classes
     out_idx, out_t = [], []
     for k in range(classes):
         t_k = rng.choice(times, per_class)
@@ -73,18 +73,18 @@ def sample_queries(
         idx[:n_cover] = rng.integers(0, cells, n_cover)
         for t in np.unique(t_k[n_cover:]):
             slots = n_cover + np.nonzero(t_k[n_cover:] == t)[0]
-            mask = (semantics[t] == k).ravel()
-            if not mask.any():
+            support = np.flatnonzero(semantics[t].ravel() == k)  # the class's cells
+            if not len(support):
                 idx[slots] = rng.integers(0, cells, len(slots))
                 continue
-            w = mask.astype(np.float64)
+            w = np.ones(len(support))
             if sampler == "edge":
-                if t not in dist:
-                    dist[t] = boundary_distance(semantics[t]).ravel()
-                w = w * np.exp(-dist[t] / edge_scale)
+                if t not in decay:
+                    decay[t] = np.exp(-boundary_distance(semantics[t]).ravel() / edge_scale)
+                w = decay[t][support]
                 if w.sum() <= 0:
-                    w = mask.astype(np.float64)
-            idx[slots] = _draw(w, len(slots), rng)
+                    w = np.ones(len(support))
+            idx[slots] = support[_draw(w, len(slots), rng)]
         out_idx.append(idx)
         out_t.append(t_k)
     flat = np.concatenate(out_idx)
