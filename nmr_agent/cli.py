@@ -80,17 +80,14 @@ def _model_overrides(items: list[str], presets: tuple[str, ...] = ("cpu",)) -> t
     return tuple(items)
 
 
-def _preset_names(text: str) -> tuple[str, ...]:
-    """Comma-separated preset names of ``--presets`` (``BadParameter`` naming an unknown one)."""
-    from nmr_agent.config import PRESETS
-
+def _names(text: str, valid, what: str, option: str) -> tuple[str, ...]:
+    """Comma-separated names of ``option``, each one of ``valid`` (``BadParameter`` naming it)."""
     names = tuple(n.strip() for n in text.split(",") if n.strip())
-    unknown = [n for n in names if n not in PRESETS]
-    if not names or unknown:
-        raise typer.BadParameter(
-            f"{text!r} names no preset or an unknown one; valid: {', '.join(PRESETS)}",
-            param_hint="--presets",
-        )
+    for name in names:
+        if name not in valid:
+            raise typer.BadParameter(
+                f"unknown {what} {name!r}; valid: {', '.join(valid)}", param_hint=option
+            )
     return names
 
 
@@ -103,14 +100,17 @@ def perf_model(
     overrides: list[str] = _set_option("measured presets'"),
 ) -> None:
     """Latency of one closed-loop agent step (encode 4 cameras + queries), one CPU thread."""
+    from nmr_agent.config import PRESETS
     from nmr_agent.perf import measure_model
 
-    names = _preset_names(presets)
+    names = _names(presets, PRESETS, "preset", "--presets")
+    if not names:
+        raise typer.BadParameter("names no preset", param_hint="--presets")
     changes = _model_overrides(overrides, names)
     _single_core()
     figures = measure_model(runs, runs_paper, changes, names)
-    for kind, presets in figures["models"].items():
-        for name, f in presets.items():
+    for kind, by_preset in figures["models"].items():
+        for name, f in by_preset.items():
             typer.echo(
                 f"{kind:7s} {name:6s} median {f['latency_ms']:8.2f} ms  "
                 f"p90 {f['latency_p90_ms']:8.2f} ms  params {f['params']:>10,d}"
@@ -275,14 +275,8 @@ def results(
     from nmr_agent.bench import SUITES
     from nmr_agent.results import report, run_results
 
-    chosen = tuple(a.strip() for a in agents.split(",") if a.strip())
-    names = tuple(s.strip() for s in suites.split(",") if s.strip())
-    for a in chosen:
-        if a not in AGENTS:
-            raise typer.BadParameter(f"unknown agent {a!r}", param_hint="--agents")
-    for s in names:
-        if s not in SUITES:
-            raise typer.BadParameter(f"unknown suite {s!r}", param_hint="--suites")
+    chosen = _names(agents, AGENTS, "agent", "--agents")
+    names = _names(suites, SUITES, "suite", "--suites")
     ckpts = {k: str(v) for k, v in (("nmr", nmr_ckpt), ("planar", planar_ckpt)) if v}
     payload = run_results(
         out, routes, seed, route_length, workers or None, chosen, names, ckpts, max_steps
