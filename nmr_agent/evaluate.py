@@ -6,7 +6,11 @@ On ``frames`` frames spread evenly over the dataset:
   (NMR: at the height of its *predicted* surface); IoU per class and time, pooled over frames;
   ``miou`` is the mean over the classes present; beside them, per class, the IoU in the
   :func:`near_region` and outside it (``iou_{class}_near`` / ``_far``) and the pooled
-  ``precision_{class}`` / ``recall_{class}`` (so ``1/IoU = 1/P + 1/R − 1``);
+  ``precision_{class}`` / ``recall_{class}`` (so ``1/IoU = 1/P + 1/R − 1``); and the IoU over
+  the cells the recording rig resolves (``iou_{class}_resolved``: a cell of the flat ego plane
+  covers at least :data:`RESOLVED_PX2` px² in its best camera, :meth:`CameraRig.ground_footprint`)
+  and over the rest (``_subpixel``), with ``resolved_cell_share`` the share of the region's
+  cells that are resolved and ``resolved_share_{class}`` that of the class's labelled cells;
 * **waypoints** (frames whose next 2 s are inside the episode and unperturbed): the planner's
   waypoints (:func:`nmr_agent.planner.plan`) against the expert's, 3-D Euclidean [m]: ``ade_m``
   (mean over t = 1..4) and ``fde_m`` (t = 4, 2 s); ``ade_xy_m``/``fde_xy_m`` in the plan;
@@ -21,26 +25,48 @@ On ``frames`` frames spread evenly over the dataset:
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from expert.dataset import FrameReader
+from expert.dataset import FrameReader, data_dir_of, read_metadata
 from nmr_agent.checkpoint import model_from_checkpoint
 from nmr_agent.planner import plan
 from nmr_agent.queries import lift_to_surface
 from nmr_env import bezier
+from nmr_env.config import EnvConfig
 from nmr_env.labels import CLASSES, RED_LIGHT
+from nmr_env.world import CameraRig
 
 RED_MIN_CELLS = 2
 CHUNK = 4608  # queries per model call
+RESOLVED_PX2 = 1.0  # [px²] image area from which a ground cell counts as resolved
+#: The cell subsets reported beside the whole region (rows 1, 2, … of :func:`_regions`).
+REGIONS = ("near", "far", "resolved", "subpixel")
 
 
 def near_region() -> np.ndarray:
     """Cells within −4 < X < 24 m, |Y| < 8 m of the ego, ``(96, 96)`` bool: where it drives next."""
     x, y = bezier.cell_centres()
     return (x > -4) & (x < 24) & (np.abs(y) < 8)
+
+
+def recording_rig(data: Path) -> CameraRig:
+    """The camera rig that recorded the dataset ``data`` (its env spec's options, else defaults)."""
+    spec = read_metadata(data_dir_of(Path(data))).get("env_spec")
+    kwargs = json.loads(spec).get("kwargs", {}) if spec else {}
+    return CameraRig.of(EnvConfig.from_kwargs(**kwargs))
+
+
+def _regions(rig: CameraRig) -> np.ndarray:
+    """``(1 + len(REGIONS), 96·96)`` bool: every cell, then the cells of each of :data:`REGIONS`."""
+    near = near_region().ravel()
+    x_edges = bezier.X_MIN + bezier.CELL * np.arange(bezier.GRID_X + 1)
+    y_edges = bezier.Y_MIN + bezier.CELL * np.arange(bezier.GRID_Y + 1)
+    resolved = (rig.ground_footprint(x_edges, y_edges) >= RESOLVED_PX2).ravel()
+    return np.stack([np.ones_like(near), near, ~near, resolved, ~resolved])
 
 
 def _corridor() -> np.ndarray:
@@ -59,17 +85,18 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
     n = min(frames, len(reader)) if frames else len(reader)
     picks = np.linspace(0, len(reader) - 1, n).round().astype(int)
     m, h = cfg.classes, cfg.horizon
-    # cell counts per label time, class and region (near, far): hits, predicted, true
-    hits = np.zeros((h + 1, m, 2))
-    predicted = np.zeros((h + 1, m, 2))
-    true = np.zeros((h + 1, m, 2))
+    # cell counts per label time, class and cell set (the whole region, then REGIONS): hits,
+    # predicted, true
+    regions = _regions(recording_rig(data)).astype(np.int64)
+    hits = np.zeros((h + 1, m, len(regions)))
+    predicted = np.zeros((h + 1, m, len(regions)))
+    true = np.zeros((h + 1, m, len(regions)))
     cx, cy = bezier.cell_centres()
     cells = torch.tensor(
         np.stack([cx.ravel(), cy.ravel(), np.zeros(cx.size)], -1), dtype=torch.float32
     )
     corridor = _corridor()
     near = near_region().ravel()
-    region = np.where(near, 0, 1)
     disp, disp_xy, ctrl_err, h_err, h_err_near, arc_err = [], [], [], [], [], []
     tp = fp = fn = 0
     for i in tqdm(picks, desc="eval", disable=not progress):
@@ -102,9 +129,9 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
             hit = pred[t] == label
             for k in range(m):
                 p, q = pred[t] == k, label == k
-                hits[t, k] += np.bincount(region[p & hit], minlength=2)
-                predicted[t, k] += np.bincount(region[p], minlength=2)
-                true[t, k] += np.bincount(region[q], minlength=2)
+                hits[t, k] += regions @ (p & hit)
+                predicted[t, k] += regions @ p
+                true[t, k] += regions @ q
         # red light ahead, t = 0
         truth = np.sum((f["semantics"][0] == RED_LIGHT) & corridor) >= RED_MIN_CELLS
         guess = np.sum((pred[0].reshape(cx.shape) == RED_LIGHT) & corridor) >= RED_MIN_CELLS
@@ -128,23 +155,27 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
             d = np.linalg.norm(w - f["waypoints"], axis=-1)
             disp.append(d)
             disp_xy.append(np.linalg.norm(w[:, :2] - f["waypoints"][:, :2], axis=-1))
-    present = true.sum((0, 2)) > 0
-    pooled = _iou(hits.sum((0, 2)), predicted.sum((0, 2)), true.sum((0, 2)))
+    present = true[..., 0].sum(0) > 0
+    pooled = _iou(hits[..., 0].sum(0), predicted[..., 0].sum(0), true[..., 0].sum(0))
+    resolved = 1 + REGIONS.index("resolved")  # its row in ``regions`` and the count arrays
     out = {
         "checkpoint": str(ckpt),
         "model": model.kind,
         "frames": int(n),
         "miou": float(np.mean(pooled[present])),
+        "resolved_cell_share": float(regions[resolved].mean()),
     }
-    per_time = _iou(hits.sum(2), predicted.sum(2), true.sum(2))
+    per_time = _iou(hits[..., 0], predicted[..., 0], true[..., 0])
     per_region = _iou(hits.sum(0), predicted.sum(0), true.sum(0))
     for k, name in enumerate(CLASSES):
         out[f"iou_{name}"] = float(pooled[k]) if present[k] else None
         for t in range(h + 1):
             out[f"iou_{name}_t{t}"] = _opt(per_time[t, k])
-        out[f"iou_{name}_near"] = _opt(per_region[k, 0])
-        out[f"iou_{name}_far"] = _opt(per_region[k, 1])
-        n_hit, n_pred, n_true = hits[:, k].sum(), predicted[:, k].sum(), true[:, k].sum()
+        for r, region_name in enumerate(REGIONS):
+            out[f"iou_{name}_{region_name}"] = _opt(per_region[k, 1 + r])
+        n_hit, n_pred, n_true = hits[:, k, 0].sum(), predicted[:, k, 0].sum(), true[:, k, 0].sum()
+        n_resolved = true[:, k, resolved].sum()
+        out[f"resolved_share_{name}"] = float(n_resolved / n_true) if n_true else None
         out[f"precision_{name}"] = float(n_hit / n_pred) if n_pred else None
         out[f"recall_{name}"] = float(n_hit / n_true) if n_true else None
     disp = np.array(disp) if disp else np.full((0, h), np.nan)

@@ -119,9 +119,7 @@ class NMRDrivingEnv(gym.Env):
         cfg = self.config
         self.rig = None
         if cfg.cameras is not None:
-            self.rig = CameraRig.surround(
-                cfg.cameras, cfg.camera_width, cfg.camera_height, np.radians(cfg.camera_fov_deg)
-            )
+            self.rig = CameraRig.of(cfg)
         self.town_config = TownConfig(
             grid=cfg.grid,
             lanes_per_direction=cfg.lanes_per_direction,

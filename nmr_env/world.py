@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import pybullet as p
 
+from nmr_env.config import EnvConfig
 from nmr_env.town import LIGHT_POLE_SIZE, TEXTURE_RESOLUTION, Town, draw_ground
 
 LIGHT_POLE_HEIGHT = LIGHT_POLE_SIZE[2]  # [m]
@@ -73,6 +74,15 @@ class CameraRig:
         yaws = table.get(count, tuple(2 * np.pi * k / count for k in range(count)))
         return CameraRig(tuple(float(y) for y in yaws), width, height, fov)
 
+    @staticmethod
+    def of(cfg: EnvConfig) -> CameraRig:
+        """The surround rig an env with options ``cfg`` renders with (``cfg.cameras`` ≥ 1)."""
+        if cfg.cameras is None:
+            raise ValueError("cameras is None: this env config renders no images")
+        return CameraRig.surround(
+            cfg.cameras, cfg.camera_width, cfg.camera_height, np.radians(cfg.camera_fov_deg)
+        )
+
     @property
     def vertical_fov(self) -> float:
         """Vertical field of view [rad] for the image's aspect ratio."""
@@ -82,6 +92,48 @@ class CameraRig:
         """Pinhole matrix ``K`` (3×3) [px] of every camera of the rig."""
         f = self.width / 2 / np.tan(self.fov / 2)
         return np.array([[f, 0, self.width / 2], [0, f, self.height / 2], [0, 0, 1.0]])
+
+    def ground_footprint(self, x_edges: np.ndarray, y_edges: np.ndarray) -> np.ndarray:
+        """Image area [px²] of each ground cell in the camera that shows it largest.
+
+        The cells are the rectangles between consecutive ``x_edges`` and ``y_edges`` [m, ego
+        frame] on the plane ``Z = 0``. A camera counts for a cell when the cell's four corners
+        lie beyond its near plane and the cell's centre projects inside its image; the area is
+        that of the projected quadrilateral (exact: a pinhole maps the rectangle to one). Flat
+        ground and no occlusion, so this bounds what the images can resolve at each cell; it is
+        not visibility. Cells no camera shows get 0. Returns ``(len(x_edges) − 1,
+        len(y_edges) − 1)``.
+        """
+        gx, gy = np.meshgrid(np.asarray(x_edges, float), np.asarray(y_edges, float), indexing="ij")
+        corners = np.stack([gx, gy, np.zeros_like(gx), np.ones_like(gx)], -1)
+        centres = (corners[:-1, :-1] + corners[1:, 1:]) / 2
+        k = self.intrinsics()
+        best = np.zeros((gx.shape[0] - 1, gx.shape[1] - 1))
+        for ego_to_cam in np.linalg.inv(self.extrinsics()):
+            cam, c = corners @ ego_to_cam.T, centres @ ego_to_cam.T
+            depth = cam[..., 2]
+            # points on the camera plane divide by zero; such cells are not shown (below)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u, v = (cam[..., :3] @ k[0]) / depth, (cam[..., :3] @ k[1]) / depth
+                cu, cv = (c[..., :3] @ k[0]) / c[..., 2], (c[..., :3] @ k[1]) / c[..., 2]
+                # shoelace on the diagonals: ½ |(p11 − p00) × (p01 − p10)|
+                area = 0.5 * np.abs(
+                    (u[1:, 1:] - u[:-1, :-1]) * (v[:-1, 1:] - v[1:, :-1])
+                    - (v[1:, 1:] - v[:-1, :-1]) * (u[:-1, 1:] - u[1:, :-1])
+                )
+            front = np.minimum.reduce(
+                [depth[:-1, :-1], depth[1:, :-1], depth[:-1, 1:], depth[1:, 1:]]
+            )
+            shown = (
+                (front > self.near)
+                & (c[..., 2] > self.near)
+                & (cu >= 0)
+                & (cu < self.width)
+                & (cv >= 0)
+                & (cv < self.height)
+            )
+            best = np.maximum(best, np.where(shown, area, 0.0))
+        return best
 
     def extrinsics(self) -> np.ndarray:
         """``(S, 4, 4)`` camera → ego transforms; camera axes x right, y down, z forward."""

@@ -90,8 +90,14 @@ def test_cli_train_then_eval_writes_every_key(tiny_dataset, tmp_path):
             assert iou == pytest.approx(1 / (1 / p + 1 / r - 1), rel=1e-9)
         else:
             assert iou == 0.0
-        near, far = metrics[f"iou_{name}_near"], metrics[f"iou_{name}_far"]
-        assert min(near, far) - 1e-12 <= iou <= max(near, far) + 1e-12  # the pooled mediant
+        for part in (("near", "far"), ("resolved", "subpixel")):  # two partitions of the cells
+            a, b = (metrics[f"iou_{name}_{k}"] for k in part)
+            if a is None or b is None:  # one side holds none of the class
+                assert iou == (b if a is None else a)
+            else:
+                assert min(a, b) - 1e-12 <= iou <= max(a, b) + 1e-12  # the pooled mediant
+    # the default rig (four 128 × 96 cameras, 100°) shows 1590 of the 9216 cells at ≥ 1 px²
+    assert metrics["resolved_cell_share"] == pytest.approx(1590 / 9216, abs=1e-12)
     # planar's surface is the ego plane z = 0: its height error is the true height itself
     reader = FrameReader(tiny_dataset)
     picks = np.linspace(0, len(reader) - 1, 3).round().astype(int)

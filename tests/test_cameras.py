@@ -1,0 +1,36 @@
+import numpy as np
+import pytest
+
+from nmr_env.config import EnvConfig
+from nmr_env.world import CameraRig
+
+
+def test_ground_footprint_is_the_projected_trapezoid():
+    # One level camera at height h: a cell X ∈ [x1, x2], |Y| ≤ a straight ahead projects to a
+    # trapezoid of height f·h·(1/x1 − 1/x2) and parallel sides 2·a·f/x1, 2·a·f/x2.
+    h, a, x1, x2 = 1.6, 0.25, 10.0, 10.5
+    rig = CameraRig((0.0,), 128, 96, np.radians(100.0), mount=(0.0, 0.0, h), tilt=0.0)
+    f = rig.intrinsics()[0, 0]
+    area = rig.ground_footprint(np.array([x1, x2]), np.array([-a, a]))
+    assert area.shape == (1, 1)
+    assert area[0, 0] == pytest.approx(a * f**2 * h * (1 / x1**2 - 1 / x2**2), rel=1e-9)
+    # behind the camera, and below its field of view right under it: no camera shows the cell
+    assert rig.ground_footprint(np.array([-x2, -x1]), np.array([-a, a]))[0, 0] == 0.0
+    assert rig.ground_footprint(np.array([0.0, 0.5]), np.array([-a, a]))[0, 0] == 0.0
+
+
+def test_ground_footprint_of_the_surround_rig_is_symmetric_and_shrinks_with_distance():
+    rig = CameraRig.of(EnvConfig())
+    edges = np.arange(-20.0, 20.5, 0.5)
+    x0 = rig.mount[0]  # the cameras' common centre is x0 ahead of the ego origin
+    area = rig.ground_footprint(x0 + edges, edges)
+    # four cameras 90° apart on one centre: a quarter turn about it maps the grid to itself
+    assert np.allclose(area, np.rot90(area), rtol=1e-9, atol=1e-12)
+    ahead = area[edges[:-1] >= 4.0, 40]  # straight ahead (0 ≤ Y ≤ 0.5 m), from 4 m out
+    assert np.all(np.diff(ahead) < 0)
+    assert ahead[0] > 1.0 > ahead[-1] > 0.0  # resolved at 4 m, sub-pixel at 20 m
+
+
+def test_rig_of_an_imageless_config_fails_clearly():
+    with pytest.raises(ValueError, match="cameras"):
+        CameraRig.of(EnvConfig(cameras=None))
