@@ -46,7 +46,9 @@ class ModelConfig:
         eta_off: weight of the waypoint-offset L1 loss [1/m].
         eta_ce: weight of the semantic cross-entropy.
         eta_arc: weight of the arc-length supervision [1/m].
-        newton_iterations: iterations of the declarative layer's forward solve.
+        newton_iterations: iterations of the declarative layer's forward solve. The shipped NMR
+            file uses 3 (on training queries the solve had converged to last-bit steps after
+            2); the presets keep 8, what the earlier files ran.
         surface_activation: activation of NMR's control-point and arc-length MLPs, ``gelu`` or
             ``relu``. With ReLU the control-point head's second layer died (88–100 % of its units
             never active) and in 3 of 5 runs the surface stayed on the flat prior; configs saved
