@@ -20,6 +20,9 @@ from nmr_agent.model import build_model
 
 FORMAT = "nmr-checkpoint"
 VERSION = 1
+#: Buffers added after checkpoints were first written; a state dict without one loads the
+#: model's initial value (what the older file computed: ``class_bias`` zeros).
+LEGACY_BUFFERS = ("class_bias",)
 
 
 class CheckpointError(ValueError):
@@ -57,6 +60,13 @@ def load_checkpoint(path: Path | str, kind: str | None = None) -> dict:
     return ckpt
 
 
+def load_weights(model: torch.nn.Module, state_dict: dict) -> None:
+    """``model.load_state_dict(state_dict)``, the :data:`LEGACY_BUFFERS` it lacks kept as built."""
+    own = model.state_dict()
+    missing = {k: own[k] for k in own if k not in state_dict and k.split(".")[-1] in LEGACY_BUFFERS}
+    model.load_state_dict({**state_dict, **missing})
+
+
 def model_from_checkpoint(
     path: Path | str, kind: str | None = None
 ) -> tuple[torch.nn.Module, dict]:
@@ -68,7 +78,7 @@ def model_from_checkpoint(
         raise CheckpointError(f"{path}: bad model config ({err})") from None
     model = build_model(ckpt["model"], cfg)
     try:
-        model.load_state_dict(ckpt["state_dict"])
+        load_weights(model, ckpt["state_dict"])
     except (KeyError, RuntimeError) as err:
         first = str(err).strip().splitlines()[0]
         raise CheckpointError(f"{path}: weights do not fit the config ({first})") from None

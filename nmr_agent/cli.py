@@ -261,6 +261,37 @@ def eval_(
 
 
 @app.command()
+def calibrate(
+    ckpt: Path = typer.Option(..., help="checkpoint to calibrate (model.pt of a run)"),
+    out: Path = typer.Option(..., help="the calibrated checkpoint to write"),
+    data: Path = typer.Option(Path(TRAIN_DATA), help="the checkpoint's training dataset"),
+    frames: int = typer.Option(200, min=0, help="frames, spread over the dataset (0: all)"),
+    json_path: Path = typer.Option(None, "--json", help="write the fit to this JSON file"),
+) -> None:
+    """Fit per-class logit offsets on training frames (mIoU of the full grid); write a copy."""
+    from expert.dataset import DatasetError
+    from nmr_agent.calibration import calibrate as run
+    from nmr_agent.checkpoint import CheckpointError
+
+    if out.resolve() == ckpt.resolve():
+        raise typer.BadParameter("--out must differ from --ckpt (the source is kept)")
+    try:
+        fit = run(ckpt, data, frames, out)
+    except (CheckpointError, DatasetError, ValueError) as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    names = list(fit["iou_after"])
+    pairs = zip(names, fit["class_bias"], strict=True)
+    typer.echo("class_bias " + " ".join(f"{c} {b:+.3f}" for c, b in pairs))
+    for c in names:
+        before, after = fit["iou_before"][c], fit["iou_after"][c]
+        if before is not None:
+            typer.echo(f"iou_{c:14s} {before:.4f} -> {after:.4f}")
+    typer.echo(f"miou {fit['miou_before']:.4f} -> {fit['miou_after']:.4f} (training frames); {out}")
+    _write_json(json_path, fit)
+
+
+@app.command()
 def results(
     out: Path = typer.Option(Path("results"), help="directory for results.{json,md,png}"),
     routes: int = typer.Option(20, min=1, help="routes per suite"),

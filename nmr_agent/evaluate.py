@@ -74,6 +74,44 @@ def _corridor() -> np.ndarray:
     return (x >= 0) & (x <= 30) & (np.abs(y) <= 2.0)
 
 
+def frame_picks(total: int, frames: int) -> np.ndarray:
+    """Indices of ``frames`` frames spread evenly over ``total`` (0: all of them)."""
+    n = min(frames, total) if frames else total
+    return np.linspace(0, total - 1, n).round().astype(int)
+
+
+def encode_frame(model, f: dict) -> tuple[dict, torch.Tensor, torch.Tensor]:
+    """Encode the dataset frame ``f``: encoding, route target ``(1, 3)`` and cell points.
+
+    The points are the region's cell centres ``(1, 96·96, 3)`` [m, ego frame], lifted onto the
+    predicted surface for NMR (on the ego plane for planar).
+    """
+    cx, cy = bezier.cell_centres()
+    pts = torch.tensor(
+        np.stack([cx.ravel(), cy.ravel(), np.zeros(cx.size)], -1), dtype=torch.float32
+    )[None]
+    enc = model.encode(torch.from_numpy(f["images"])[None], torch.from_numpy(f["speed"])[None])
+    if model.kind == "nmr":
+        pts = lift_to_surface(pts, enc["ctrl"])
+    return enc, torch.from_numpy(f["target_point"])[None], pts
+
+
+def query_cells(model, enc: dict, target: torch.Tensor, pts: torch.Tensor, t: int) -> dict:
+    """Query ``pts`` ``(1, Q, 3)`` [m] at label time ``t``, :data:`CHUNK` points per call.
+
+    Returns the last iteration's ``logits`` ``(Q, M)`` and, for NMR, the arc lengths ``s``
+    ``(Q, 2)`` [m].
+    """
+    logits, arc = [], []
+    for a in range(0, pts.shape[1], CHUNK):
+        chunk = pts[:, a : a + CHUNK]
+        out = model.query(enc, target, chunk, torch.full(chunk.shape[:2], t))
+        logits.append(out["logits"][-1][0])
+        if "s" in out:
+            arc.append(out["s"][0])
+    return {"logits": torch.cat(logits), **({"s": torch.cat(arc)} if arc else {})}
+
+
 @torch.no_grad()
 def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -> dict:
     """The metrics of the checkpoint ``ckpt`` on the dataset ``data``."""
@@ -82,8 +120,8 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
     model, meta = model_from_checkpoint(ckpt)
     cfg = model.cfg
     reader = FrameReader(data)
-    n = min(frames, len(reader)) if frames else len(reader)
-    picks = np.linspace(0, len(reader) - 1, n).round().astype(int)
+    picks = frame_picks(len(reader), frames)
+    n = len(picks)
     m, h = cfg.classes, cfg.horizon
     # cell counts per label time, class and cell set (the whole region, then REGIONS): hits,
     # predicted, true
@@ -92,39 +130,25 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
     predicted = np.zeros((h + 1, m, len(regions)))
     true = np.zeros((h + 1, m, len(regions)))
     cx, cy = bezier.cell_centres()
-    cells = torch.tensor(
-        np.stack([cx.ravel(), cy.ravel(), np.zeros(cx.size)], -1), dtype=torch.float32
-    )
     corridor = _corridor()
     near = near_region().ravel()
     disp, disp_xy, ctrl_err, h_err, h_err_near, arc_err = [], [], [], [], [], []
     tp = fp = fn = 0
     for i in tqdm(picks, desc="eval", disable=not progress):
         f = reader[int(i)]
-        images = torch.from_numpy(f["images"])[None]
-        speed = torch.from_numpy(f["speed"])[None]
-        target = torch.from_numpy(f["target_point"])[None]
-        enc = model.encode(images, speed)
-        pts = cells[None]
-        if model.kind == "nmr":
-            pts = lift_to_surface(pts, enc["ctrl"])
+        enc, target, pts = encode_frame(model, f)
         pred = np.zeros((h + 1, cx.size), np.int64)
         for t in range(h + 1):
             if not f["label_valid"][t]:
                 continue
-            for a in range(0, cx.size, CHUNK):
-                chunk = pts[:, a : a + CHUNK]
-                tt = torch.full(chunk.shape[:2], t)
-                out = model.query(enc, target, chunk, tt)
-                pred[t, a : a + CHUNK] = out["logits"][-1][0].argmax(-1).numpy()
-                if model.kind == "nmr" and t == 0:
-                    true_s = bezier.arc_lengths(
-                        torch.from_numpy(f["surface_ctrl"]).double()[None],
-                        *bezier.xy_to_uv(chunk[..., 0].double(), chunk[..., 1].double()),
-                    )
-                    arc_err.append(
-                        (out["s"][0].double() - torch.stack(true_s, -1)[0]).abs().mean(-1)
-                    )
+            out = query_cells(model, enc, target, pts, t)
+            pred[t] = out["logits"].argmax(-1).numpy()
+            if model.kind == "nmr" and t == 0:
+                true_s = bezier.arc_lengths(
+                    torch.from_numpy(f["surface_ctrl"]).double()[None],
+                    *bezier.xy_to_uv(pts[..., 0].double(), pts[..., 1].double()),
+                )
+                arc_err.append((out["s"].double() - torch.stack(true_s, -1)[0]).abs().mean(-1))
             label = f["semantics"][t].ravel()
             hit = pred[t] == label
             for k in range(m):

@@ -52,6 +52,10 @@ class _Base(nn.Module):
         width = cfg.hidden + self.coords.out_dim + 1
         self.cls_head = mlp([width, cfg.hidden, cfg.classes])
         self.off_head = mlp([width, cfg.hidden, 2])
+        # Per-class logit offsets of the decision rule: zeros in training, fitted afterwards on
+        # training frames by ``nmr calibrate`` (:mod:`nmr_agent.calibration`). A buffer, so it
+        # travels in the state dict and every consumer of the logits (eval, planner) sees it.
+        self.register_buffer("class_bias", torch.zeros(cfg.classes))
 
     def _heads(self, field_out, coords: torch.Tensor, t: torch.Tensor) -> dict:
         enc = self.coords(coords)
@@ -59,7 +63,7 @@ class _Base(nn.Module):
         logits, offsets, attention = [], [], []
         for hidden, att in field_out:
             x = torch.cat([hidden, enc, tt], -1)
-            logits.append(self.cls_head(x))
+            logits.append(self.cls_head(x) + self.class_bias)
             offsets.append(self.off_head(x) * POS_SCALE / 4)
             attention.append(att)
         return {

@@ -23,7 +23,12 @@ from pathlib import Path
 import torch
 import torch.distributed as dist
 
-from nmr_agent.checkpoint import dataset_fingerprint, load_checkpoint, save_checkpoint
+from nmr_agent.checkpoint import (
+    dataset_fingerprint,
+    load_checkpoint,
+    load_weights,
+    save_checkpoint,
+)
 from nmr_agent.config import MODELS, ModelConfig, preset
 from nmr_agent.data import TrainingFrames, model_inputs
 from nmr_agent.losses import compute_losses
@@ -198,7 +203,7 @@ def train(
             raise ValueError(f"{last}: saved with other options ({', '.join(diff)})")
         if ckpt["dataset_fingerprint"] != fingerprint:
             raise ValueError(f"{last}: trained on another dataset than {cfg.data}")
-        model.load_state_dict(ckpt["state_dict"])
+        load_weights(model, ckpt["state_dict"])
         opt.load_state_dict(ckpt["optimizer"])
         sched.load_state_dict(ckpt["scheduler"])
         step = int(ckpt["step"])
