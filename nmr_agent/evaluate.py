@@ -21,6 +21,9 @@ On ``frames`` frames spread evenly over the dataset:
 * **red light ahead** (frame-level, t = 0): is a red-light stop zone in the corridor ahead
   (X ∈ [0, 30] m, |Y| ≤ 2 m, at least :data:`RED_MIN_CELLS` cells)? ``red_light_precision``,
   ``red_light_recall`` of the predicted grid against the label.
+
+Classes are the ``argmax`` of the logits with the checkpoint's ``class_bias`` (zeros unless
+``nmr calibrate`` fitted them), reported as ``class_bias``.
 """
 
 from __future__ import annotations
@@ -223,6 +226,7 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
     for t in range(h):
         out[f"de_m_t{t + 1}"] = float(np.mean(disp[:, t])) if len(disp) else None
     out["train_step"] = int(meta.get("step", 0))
+    out["class_bias"] = model.class_bias.tolist()  # zeros unless ``nmr calibrate`` fitted them
     return out
 
 
