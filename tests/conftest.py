@@ -54,3 +54,22 @@ def tiny_dataset(tmp_path_factory):
     )
     assert result.exit_code == 0, result.output
     return out
+
+
+@pytest.fixture
+def cli_eval(tmp_path):
+    """``cli_eval(ckpt, data, frames)``: the metrics ``nmr eval --json`` writes (asserts exit 0)."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from nmr_agent.cli import app
+
+    def run(ckpt, data, frames: int = 3) -> dict:
+        out = tmp_path / f"eval-{frames}.json"
+        args = ["eval", "--ckpt", str(ckpt), "--data", str(data), "--frames", str(frames)]
+        result = CliRunner().invoke(app, [*args, "--json", str(out)])
+        assert result.exit_code == 0, result.output
+        return json.loads(out.read_text())
+
+    return run

@@ -54,7 +54,7 @@ def test_class_bias_shifts_every_logit_and_old_state_dicts_load_with_zeros():
     assert torch.equal(fresh.class_bias, torch.zeros(cfg.classes))
 
 
-def test_cli_calibrate_writes_offsets_that_eval_applies(tiny_dataset, tmp_path):
+def test_cli_calibrate_writes_offsets_that_eval_applies(tiny_dataset, tmp_path, cli_eval):
     args = ["train", "--model", "planar", "--data", str(tiny_dataset), "--val", "", "--out"]
     args += [str(tmp_path), "--batch-size", "4", "--max-steps", "2", "--workers", "0"]
     args += ["--set", "tokens_per_image=4", "--set", "hidden=64", "--run-name", "p"]
@@ -70,13 +70,7 @@ def test_cli_calibrate_writes_offsets_that_eval_applies(tiny_dataset, tmp_path):
     assert ckpt["state_dict"]["class_bias"].tolist() == pytest.approx(fit["class_bias"])
     assert ckpt["calibration"]["frames"] == 3 and fit["miou_after"] >= fit["miou_before"]
     # eval on the same three frames pools the same cells: its IoUs are the fit's
-    ev = tmp_path / "eval.json"
-    result = runner.invoke(
-        app, ["eval", "--ckpt", str(out), "--data", str(tiny_dataset), "--frames", "3",
-              "--json", str(ev)]
-    )  # fmt: skip
-    assert result.exit_code == 0, result.output
-    metrics = json.loads(ev.read_text())
+    metrics = cli_eval(out, tiny_dataset, 3)
     for name, iou in fit["iou_after"].items():
         if iou is not None:
             assert metrics[f"iou_{name}"] == pytest.approx(iou, abs=1e-3), name

@@ -60,7 +60,7 @@ def test_a_run_saved_before_the_precision_option_resumes_only_in_fp32(tiny_datas
     assert train(fp32, resume=True, progress=False)["precision"] == "fp32"
 
 
-def test_cli_train_then_eval_writes_every_key(tiny_dataset, tmp_path):
+def test_cli_train_then_eval_writes_every_key(tiny_dataset, tmp_path, cli_eval):
     args = ["train", "--model", "planar", "--data", str(tiny_dataset), "--val", str(tiny_dataset)]
     args += ["--out", str(tmp_path), "--batch-size", "4", "--max-steps", "3", "--workers", "0"]
     args += ["--set", "tokens_per_image=4", "--set", "hidden=64"]
@@ -72,13 +72,7 @@ def test_cli_train_then_eval_writes_every_key(tiny_dataset, tmp_path):
     assert model_from_checkpoint(ckpt)[0].cfg.tokens == 16
     bad = runner.invoke(app, [*args[:-4], "--set", "tokens_per_image=four"])
     assert bad.exit_code != 0 and "tokens_per_image" in bad.output
-    out = tmp_path / "eval.json"
-    result = runner.invoke(
-        app, ["eval", "--ckpt", str(ckpt), "--data", str(tiny_dataset), "--frames", "3",
-              "--json", str(out)]
-    )  # fmt: skip
-    assert result.exit_code == 0, result.output
-    metrics = json.loads(out.read_text())
+    metrics = cli_eval(ckpt, tiny_dataset, 3)
     keys = ["miou", "iou_none", "iou_road", "iou_obstacle", "iou_red_light", "iou_green_light",
             "ade_m", "fde_m", "ctrl_l1_m", "height_rmse_m", "arclen_err_m",
             "red_light_precision", "red_light_recall"]  # fmt: skip
