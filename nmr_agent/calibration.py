@@ -98,24 +98,49 @@ def fit_class_bias(logits: np.ndarray, labels: np.ndarray) -> dict:
     for _ in range(MAX_SWEEPS):
         changed = False
         for k in range(1, m):
-            # the best of the other classes does not depend on b_k: the trials only compare
-            others = flat + bias.astype(np.float32)
-            others[:, k] = -np.inf
-            rival, runner_up = others.max(-1), others.argmax(-1)
-            for v in BIAS_GRID:
-                s, _ = miou(np.where(flat[:, k] + np.float32(v) > rival, k, runner_up))
-                if s > best + 1e-9:
-                    best, bias[k], changed = s, v, True
+            scores = _trial_mious(flat, y, bias, k, present)
+            j = int(np.argmax(scores))
+            if scores[j] > best + 1e-9:
+                best, bias[k], changed = float(scores[j]), BIAS_GRID[j], True
         if not changed:
             break
-    _, after = miou((flat + bias.astype(np.float32)).argmax(-1))
+    score, after = miou((flat + bias.astype(np.float32)).argmax(-1))
     return {
         "class_bias": bias.tolist(),
         "miou_before": float(np.mean(before[present])),
-        "miou_after": best,
+        "miou_after": score,
         "iou_before": {c: _opt(v) for c, v in zip(CLASSES, before, strict=True)},
         "iou_after": {c: _opt(v) for c, v in zip(CLASSES, after, strict=True)},
     }
+
+
+def _trial_mious(
+    flat: np.ndarray, y: np.ndarray, bias: np.ndarray, k: int, present: np.ndarray
+) -> np.ndarray:
+    """The mIoU of every offset of :data:`BIAS_GRID` for class ``k``, the others fixed.
+
+    The best of the other classes (``rival``, class ``runner_up``) does not depend on ``b_k``: a
+    cell is predicted ``k`` iff its margin ``logit_k − rival`` exceeds ``−b_k``. So one sort of
+    the margins per (label, runner-up) pair counts the cells that move to column ``k`` of the
+    confusion matrix for all trial offsets at once.
+    """
+    m = flat.shape[1]
+    others = flat + bias.astype(np.float32)
+    others[:, k] = -np.inf
+    runner_up = others.argmax(-1)
+    margin = flat[:, k] - others[np.arange(len(flat)), runner_up]
+    pair = y * m + runner_up
+    base = np.bincount(pair, minlength=m * m).reshape(m, m)  # k never predicted
+    moved = np.zeros((len(BIAS_GRID), m, m))
+    for p in np.flatnonzero(base.ravel()):
+        above = np.sort(margin[pair == p])
+        moved[:, p // m, p % m] = len(above) - np.searchsorted(above, -BIAS_GRID, side="right")
+    confusion = base[None] - moved
+    confusion[:, :, k] += moved.sum(-1)
+    hits = np.diagonal(confusion, axis1=1, axis2=2)
+    union = confusion.sum(1) + confusion.sum(2) - hits
+    iou = np.where(union > 0, hits / np.maximum(union, 1), np.nan)
+    return np.mean(iou[:, present], axis=1)
 
 
 def calibrate(ckpt: Path, data: Path, frames: int, out: Path, progress: bool = True) -> dict:
