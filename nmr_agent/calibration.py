@@ -38,20 +38,19 @@ MAX_SWEEPS = 6
 
 
 @torch.no_grad()
-def collect_logits(model, data: Path, frames: int, progress: bool = True) -> tuple:
+def collect_logits(model, reader: FrameReader, picks: np.ndarray, progress: bool = True) -> tuple:
     """The model's raw logits (its ``class_bias`` left out) at every cell and valid label time.
 
     Returns ``logits`` ``(R, 96·96, M)`` float32 and ``labels`` ``(R, 96·96)`` uint8, one row
-    per (frame, valid label time) of ``frames`` frames spread over ``data``.
+    per (frame, valid label time) of the frames ``picks`` of ``reader``.
     """
     from tqdm import tqdm
 
-    reader = FrameReader(data)
     bias = model.class_bias.clone()
     model.class_bias.zero_()
     logits, labels = [], []
     try:
-        for i in tqdm(frame_picks(len(reader), frames), desc="calibrate", disable=not progress):
+        for i in tqdm(picks, desc="calibrate", disable=not progress):
             f = reader[int(i)]
             enc, target, pts = encode_frame(model, f)
             for t in range(model.cfg.horizon + 1):
@@ -156,7 +155,8 @@ def calibrate(ckpt: Path, data: Path, frames: int, out: Path, progress: bool = T
         raise ValueError(
             f"{data}: not the dataset {ckpt} was trained on; calibrate on its training data"
         )
-    logits, labels = collect_logits(model, data, frames, progress)
+    picks = frame_picks(len(reader), frames)
+    logits, labels = collect_logits(model, reader, picks, progress)
     fit = fit_class_bias(logits, labels)
     payload = {k: v for k, v in load_checkpoint(ckpt).items() if k not in ("format", "version")}
     state = dict(payload["state_dict"])
@@ -166,7 +166,7 @@ def calibrate(ckpt: Path, data: Path, frames: int, out: Path, progress: bool = T
         {
             "data": str(data),
             "dataset_fingerprint": fingerprint,
-            "frames": int(min(frames, len(reader)) if frames else len(reader)),
+            "frames": int(len(picks)),
             "label_times": int(len(labels)),
             "source": str(ckpt),
             "source_sha256": hashlib.sha256(Path(ckpt).read_bytes()).hexdigest(),
