@@ -23,13 +23,14 @@ import numpy as np
 import torch
 
 from expert.dataset import FrameReader
-from nmr_agent.checkpoint import (
-    dataset_fingerprint,
-    load_checkpoint,
-    model_from_checkpoint,
-    save_checkpoint,
+from nmr_agent.checkpoint import dataset_fingerprint, model_from_checkpoint, save_checkpoint
+from nmr_agent.evaluate import (
+    encode_frame,
+    finite_or_none,
+    frame_picks,
+    iou_from_counts,
+    query_cells,
 )
-from nmr_agent.evaluate import encode_frame, frame_picks, query_cells
 from nmr_env.labels import CLASSES
 
 #: Offsets tried for each class [logit units]: −3 … 3 in steps of 0.125.
@@ -68,9 +69,7 @@ def class_ious(pred: np.ndarray, labels: np.ndarray, classes: int) -> np.ndarray
     confusion = np.bincount(
         labels.ravel().astype(np.int64) * classes + pred.ravel(), minlength=classes * classes
     ).reshape(classes, classes)
-    hits = np.diag(confusion)
-    union = confusion.sum(0) + confusion.sum(1) - hits
-    return np.where(union > 0, hits / np.maximum(union, 1), np.nan)
+    return iou_from_counts(np.diag(confusion), confusion.sum(0), confusion.sum(1))
 
 
 def fit_class_bias(logits: np.ndarray, labels: np.ndarray) -> dict:
@@ -108,8 +107,8 @@ def fit_class_bias(logits: np.ndarray, labels: np.ndarray) -> dict:
         "class_bias": bias.tolist(),
         "miou_before": float(np.mean(before[present])),
         "miou_after": score,
-        "iou_before": {c: _opt(v) for c, v in zip(CLASSES, before, strict=True)},
-        "iou_after": {c: _opt(v) for c, v in zip(CLASSES, after, strict=True)},
+        "iou_before": {c: finite_or_none(v) for c, v in zip(CLASSES, before, strict=True)},
+        "iou_after": {c: finite_or_none(v) for c, v in zip(CLASSES, after, strict=True)},
     }
 
 
@@ -137,8 +136,7 @@ def _trial_mious(
     confusion = base[None] - moved
     confusion[:, :, k] += moved.sum(-1)
     hits = np.diagonal(confusion, axis1=1, axis2=2)
-    union = confusion.sum(1) + confusion.sum(2) - hits
-    iou = np.where(union > 0, hits / np.maximum(union, 1), np.nan)
+    iou = iou_from_counts(hits, confusion.sum(1), confusion.sum(2))
     return np.mean(iou[:, present], axis=1)
 
 
@@ -158,7 +156,7 @@ def calibrate(ckpt: Path, data: Path, frames: int, out: Path, progress: bool = T
     picks = frame_picks(len(reader), frames)
     logits, labels = collect_logits(model, reader, picks, progress)
     fit = fit_class_bias(logits, labels)
-    payload = {k: v for k, v in load_checkpoint(ckpt).items() if k not in ("format", "version")}
+    payload = {k: v for k, v in meta.items() if k not in ("format", "version")}
     state = dict(payload["state_dict"])
     state["class_bias"] = torch.tensor(fit["class_bias"], dtype=torch.float32)
     payload["state_dict"] = state
@@ -175,7 +173,3 @@ def calibrate(ckpt: Path, data: Path, frames: int, out: Path, progress: bool = T
     payload["calibration"] = fit
     save_checkpoint(Path(out), payload)
     return fit
-
-
-def _opt(x: float) -> float | None:
-    return None if np.isnan(x) else float(x)

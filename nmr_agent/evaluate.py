@@ -37,7 +37,7 @@ import torch
 from expert.dataset import FrameReader, data_dir_of, read_metadata
 from nmr_agent.checkpoint import model_from_checkpoint
 from nmr_agent.planner import plan
-from nmr_agent.queries import lift_to_surface
+from nmr_agent.queries import cell_points, lift_to_surface
 from nmr_env import bezier
 from nmr_env.config import EnvConfig
 from nmr_env.labels import CLASSES, RED_LIGHT
@@ -89,10 +89,7 @@ def encode_frame(model, f: dict) -> tuple[dict, torch.Tensor, torch.Tensor]:
     The points are the region's cell centres ``(1, 96·96, 3)`` [m, ego frame], lifted onto the
     predicted surface for NMR (on the ego plane for planar).
     """
-    cx, cy = bezier.cell_centres()
-    pts = torch.tensor(
-        np.stack([cx.ravel(), cy.ravel(), np.zeros(cx.size)], -1), dtype=torch.float32
-    )[None]
+    pts = cell_points()
     enc = model.encode(torch.from_numpy(f["images"])[None], torch.from_numpy(f["speed"])[None])
     if model.kind == "nmr":
         pts = lift_to_surface(pts, enc["ctrl"])
@@ -183,7 +180,7 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
             disp.append(d)
             disp_xy.append(np.linalg.norm(w[:, :2] - f["waypoints"][:, :2], axis=-1))
     present = true[..., 0].sum(0) > 0
-    pooled = _iou(hits[..., 0].sum(0), predicted[..., 0].sum(0), true[..., 0].sum(0))
+    pooled = iou_from_counts(hits[..., 0].sum(0), predicted[..., 0].sum(0), true[..., 0].sum(0))
     resolved = 1 + REGIONS.index("resolved")  # its row in ``regions`` and the count arrays
     out = {
         "checkpoint": str(ckpt),
@@ -192,14 +189,14 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
         "miou": float(np.mean(pooled[present])),
         "resolved_cell_share": float(regions[resolved].mean()),
     }
-    per_time = _iou(hits[..., 0], predicted[..., 0], true[..., 0])
-    per_region = _iou(hits.sum(0), predicted.sum(0), true.sum(0))
+    per_time = iou_from_counts(hits[..., 0], predicted[..., 0], true[..., 0])
+    per_region = iou_from_counts(hits.sum(0), predicted.sum(0), true.sum(0))
     for k, name in enumerate(CLASSES):
         out[f"iou_{name}"] = float(pooled[k]) if present[k] else None
         for t in range(h + 1):
-            out[f"iou_{name}_t{t}"] = _opt(per_time[t, k])
+            out[f"iou_{name}_t{t}"] = finite_or_none(per_time[t, k])
         for r, region_name in enumerate(REGIONS):
-            out[f"iou_{name}_{region_name}"] = _opt(per_region[k, 1 + r])
+            out[f"iou_{name}_{region_name}"] = finite_or_none(per_region[k, 1 + r])
         n_hit, n_pred, n_true = hits[:, k, 0].sum(), predicted[:, k, 0].sum(), true[:, k, 0].sum()
         n_resolved = true[:, k, resolved].sum()
         out[f"resolved_share_{name}"] = float(n_resolved / n_true) if n_true else None
@@ -230,11 +227,12 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
     return out
 
 
-def _iou(hits: np.ndarray, predicted: np.ndarray, true: np.ndarray) -> np.ndarray:
+def iou_from_counts(hits: np.ndarray, predicted: np.ndarray, true: np.ndarray) -> np.ndarray:
     """IoU from cell counts; NaN where the class is neither predicted nor true."""
     union = predicted + true - hits
     return np.where(union > 0, hits / np.maximum(union, 1), np.nan)
 
 
-def _opt(x: float) -> float | None:
+def finite_or_none(x: float) -> float | None:
+    """``x`` as a float, ``None`` where it is NaN (a class absent: JSON has no NaN)."""
     return None if np.isnan(x) else float(x)

@@ -12,6 +12,7 @@ For NMR the points are lifted onto the predicted surface (their ``z``); the plan
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from nmr_env import bezier
@@ -42,6 +43,19 @@ def agent_queries(speed: float, horizon: int) -> tuple[torch.Tensor, torch.Tenso
     pts.append(torch.stack([cx.reshape(-1), cy.reshape(-1), torch.zeros(cx.numel())], -1))
     ts.append(torch.zeros(cx.numel(), dtype=torch.long))
     return torch.cat(pts), torch.cat(ts).long(), n_way
+
+
+def cell_points(stride: int = 1) -> torch.Tensor:
+    """Every ``stride``-th cell centre of the region on the ego plane, ``(1, Q, 3)`` [m].
+
+    Row-major over the ``(GRID_X, GRID_Y)`` grid, ``cell_centres()[::stride, ::stride]``,
+    at ``z = 0``.
+    """
+    cx, cy = bezier.cell_centres()
+    cx, cy = cx[::stride, ::stride], cy[::stride, ::stride]
+    return torch.tensor(
+        np.stack([cx.ravel(), cy.ravel(), np.zeros(cx.size)], -1), dtype=torch.float32
+    )[None]
 
 
 def lift_to_surface(points: torch.Tensor, ctrl: torch.Tensor) -> torch.Tensor:

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import torch
 
-from nmr_agent.queries import lift_to_surface
+from nmr_agent.queries import cell_points, lift_to_surface
 from nmr_env import bezier
 from nmr_env.render import HEIGHT_RANGE, MAP_SCALE, _to_map
 
@@ -28,19 +28,16 @@ STRIDE = 2  # cells of the 0.5 m grid per panel cell
 def prediction_panel(agent, action: np.ndarray, speed: float) -> np.ndarray:
     """RGB panel ``(384, 384 + text, 3)`` of the agent's last prediction."""
     last = agent.last
-    cx, cy = bezier.cell_centres()
-    cx, cy = cx[::STRIDE, ::STRIDE], cy[::STRIDE, ::STRIDE]
-    pts = torch.tensor(
-        np.stack([cx.ravel(), cy.ravel(), np.zeros(cx.size)], -1), dtype=torch.float32
-    )[None]
+    shape = (-(-bezier.GRID_X // STRIDE), -(-bezier.GRID_Y // STRIDE))  # the strided grid
+    pts = cell_points(STRIDE)
     enc = last["enc"]
     if agent.kind == "nmr":
         pts = lift_to_surface(pts, enc["ctrl"])
     out = agent.model.query(enc, last["target"], pts, torch.zeros(pts.shape[:2], dtype=torch.long))
-    cls = out["logits"][-1][0].argmax(-1).numpy().reshape(cx.shape)
+    cls = out["logits"][-1][0].argmax(-1).numpy().reshape(shape)
     img = CLASS_BGR[cls].astype(np.float32)
     if agent.kind == "nmr":
-        z = pts[0, :, 2].numpy().reshape(cx.shape)
+        z = pts[0, :, 2].numpy().reshape(shape)
         img *= np.clip(0.6 + 0.4 * z[..., None] / (HEIGHT_RANGE / 2), 0.3, 1.2)
     img = np.clip(img, 0, 255).astype(np.uint8)[::-1, ::-1]
     size = MAP_SCALE * bezier.GRID_X
