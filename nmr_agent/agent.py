@@ -10,6 +10,7 @@ predicted surface).
 from __future__ import annotations
 
 import math
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +47,32 @@ def default_checkpoint(kind: str) -> Path:
     return CHECKPOINT_DIR / f"{kind}.pt"
 
 
+class ImageHistory:
+    """The surround images of the last policy steps, stacked as a model of ``frames`` T sees them.
+
+    :meth:`push` takes a step's images ``(S, H, W, 3)`` and returns ``(T·S, H, W, 3)``: the
+    frames ``lags`` steps back (:attr:`ModelConfig.frame_lags`), present first; before enough
+    steps have passed, the route's first frame stands in (as the dataset reader does at an
+    episode's start).
+    """
+
+    def __init__(self, lags: tuple[int, ...]) -> None:
+        self.lags = lags
+        self.frames: deque[np.ndarray] = deque(maxlen=max(lags) + 1)
+
+    def reset(self) -> None:
+        """Forget every frame (a new route)."""
+        self.frames.clear()
+
+    def push(self, images: np.ndarray) -> np.ndarray:
+        """Add this step's images; the stack the model sees."""
+        self.frames.append(np.asarray(images))
+        if len(self.lags) == 1:
+            return self.frames[-1]
+        n = len(self.frames)
+        return np.concatenate([self.frames[max(n - 1 - lag, 0)] for lag in self.lags])
+
+
 class LearnedAgent:
     """An agent driving from camera images and speed with a trained model.
 
@@ -62,11 +89,13 @@ class LearnedAgent:
         self.model, self.meta = model_from_checkpoint(ckpt or default_checkpoint(kind), kind)
         self.kind = kind
         self.controller = WaypointController(dt)
+        self.history = ImageHistory(self.model.cfg.frame_lags)
         self.last: dict = {}
 
     def reset(self) -> None:
         """Start a new route."""
         self.controller.reset()
+        self.history.reset()
         self.last = {}
 
     @torch.inference_mode()
@@ -75,7 +104,7 @@ class LearnedAgent:
         if "images" not in obs:
             raise ValueError("the learned agents need camera images in the observation")
         speed = float(obs["speed"][0])
-        images = torch.from_numpy(np.asarray(obs["images"]))[None]
+        images = torch.from_numpy(self.history.push(obs["images"]))[None]
         enc = self.model.encode(images, torch.tensor([[max(speed, SPEED_INPUT_FLOOR)]]))
         target = torch.from_numpy(np.asarray(obs["target_point"], np.float32))[None]
         out = plan(self.model, enc, target, speed)

@@ -24,6 +24,7 @@ import torch
 
 from expert.dataset import FrameReader
 from nmr_agent.checkpoint import dataset_fingerprint, model_from_checkpoint, save_checkpoint
+from nmr_agent.data import read_frame
 from nmr_agent.evaluate import (
     encode_frame,
     finite_or_none,
@@ -52,7 +53,7 @@ def collect_logits(model, reader: FrameReader, picks: np.ndarray, progress: bool
     logits, labels = [], []
     try:
         for i in tqdm(picks, desc="calibrate", disable=not progress):
-            f = reader[int(i)]
+            f = read_frame(reader, int(i), model.cfg)
             enc, target, pts = encode_frame(model, f)
             for t in range(model.cfg.horizon + 1):
                 if f["label_valid"][t]:

@@ -22,7 +22,13 @@ class ModelConfig:
     Attributes:
         name: preset name, for the run name and checkpoints.
         cameras: S, images per frame.
-        frames: T, observed frames (1: the present only).
+        frames: T, observed frames (1: the present only). With T > 1 the encoder also sees the
+            surround images of the ``T − 1`` earlier frames :attr:`frame_gap` policy steps
+            apart (motion parallax: the camera moves ~4 m in 0.5 s at town speeds), present
+            first; at the start of an episode the earliest frame stands in for missing ones.
+        frame_gap: policy steps (0.1 s each) between consecutive observed frames.
+        past_frames_grad: whether training back-propagates through the ResNet on the earlier
+            frames' images (off: they pass it without a graph, ~a third of its cost each).
         image_height: input image height [px].
         image_width: input image width [px].
         resnet_layers: residual blocks per ResNet stage.
@@ -68,6 +74,8 @@ class ModelConfig:
     name: str = "cpu"
     cameras: int = 4
     frames: int = 1
+    frame_gap: int = 5
+    past_frames_grad: bool = True
     image_height: int = 96
     image_width: int = 128
     resnet_layers: tuple[int, ...] = (1, 1, 1, 1)
@@ -116,8 +124,17 @@ class ModelConfig:
             raise ValueError(
                 f"surface_token_channels must be >= 1, got {self.surface_token_channels}"
             )
+        if self.frames < 1 or self.frame_gap < 1:
+            raise ValueError(
+                f"frames and frame_gap must be >= 1, got {self.frames} and {self.frame_gap}"
+            )
         if self.iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+
+    @property
+    def frame_lags(self) -> tuple[int, ...]:
+        """Policy steps back of each observed frame, present first: ``(0, gap, 2·gap, …)``."""
+        return tuple(k * self.frame_gap for k in range(self.frames))
 
     @property
     def tokens(self) -> int:

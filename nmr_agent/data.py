@@ -56,7 +56,7 @@ class TrainingFrames(torch.utils.data.Dataset):
         return len(self.reader)
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        f = self.reader[index]
+        f = read_frame(self.reader, index, self.cfg)
         rng = np.random.default_rng([self.seed, self.epoch, index])
         cfg = self.cfg
         ix, iy, t = sample_queries(
@@ -107,6 +107,18 @@ class TrainingFrames(torch.utils.data.Dataset):
             "arc_uv": torch.from_numpy(arc_uv.astype(np.float32)),
             "arc_s": torch.from_numpy(arc_s.astype(np.float32)),
         }
+
+
+def read_frame(reader: FrameReader, index: int, cfg: ModelConfig) -> dict[str, np.ndarray]:
+    """Frame ``index`` of ``reader`` with ``images`` ``(T·S, H, W, 3)``: the frames the model sees.
+
+    ``T = cfg.frames`` frames ``cfg.frame_gap`` steps apart, present first
+    (:meth:`FrameReader.images`); with ``T = 1`` the frame's own images.
+    """
+    f = reader[index]
+    if cfg.frames > 1:
+        f["images"] = np.concatenate([f["images"], reader.images(index, cfg.frame_lags[1:])])
+    return f
 
 
 def model_inputs(batch: dict) -> tuple[torch.Tensor, ...]:

@@ -56,18 +56,48 @@ class Encoder(nn.Module):
         self.compute_dtype: torch.dtype | None = None
 
     def forward(self, images: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
-        """``images`` uint8 ``(B, S·T, H, W, 3)`` or float in [0, 1]; ``speed`` ``(B, 1)`` [m/s]."""
+        """Tokens of ``images`` ``(B, S·T, H, W, 3)`` and ``speed`` ``(B, 1)`` [m/s].
+
+        Images are uint8 (or float in [0, 1]), frame-major with the present first.
+        """
         b, n, h, w, _ = images.shape
+        if n != self.cfg.cameras * self.cfg.frames:
+            raise ValueError(
+                f"images: expected S·T = {self.cfg.cameras}·{self.cfg.frames} images per sample "
+                f"(cameras · frames), got {n}"
+            )
         x = images.reshape(b * n, h, w, 3).permute(0, 3, 1, 2)
         x = x.float() / 255.0 if images.dtype == torch.uint8 else x.float()
         x = (x - self.mean) / self.std
-        if self.training:  # channels-last pays in training only (inference: same latency)
-            x = x.contiguous(memory_format=torch.channels_last)
-        dtype = self.compute_dtype
-        with torch.autocast(x.device.type, dtype=dtype, enabled=dtype is not None):
-            feat = self.backbone(x)
+        feat = self._features(x, b)
         feat = F.adaptive_avg_pool2d(feat.float(), (self.side, self.side))  # (BN, C', s, s)
         tokens = self.project(feat.flatten(2).transpose(1, 2))  # (BN, P, C)
         tokens = tokens.reshape(b, n * tokens.shape[1], -1)
         tokens = tokens + self.position + self.speed(speed / SPEED_SCALE)[:, None, :]
         return self.mixer(tokens)
+
+    def _features(self, x: torch.Tensor, b: int) -> torch.Tensor:
+        """ResNet features of the normalised images ``x`` ``(B·T·S, 3, H, W)``, frame-major.
+
+        With ``past_frames_grad`` off, the earlier frames' images go through the ResNet without
+        a graph (their features still feed the transformer; only the present's train it).
+        """
+        t, s = self.cfg.frames, self.cfg.cameras
+        split = t > 1 and not self.cfg.past_frames_grad and torch.is_grad_enabled()
+        if not split:
+            return self._backbone(x)
+        x = x.reshape(b, t, s, *x.shape[1:])
+        now = self._backbone(x[:, 0].reshape(b * s, *x.shape[3:]))
+        with torch.no_grad():
+            past = self._backbone(x[:, 1:].reshape(b * (t - 1) * s, *x.shape[3:]))
+        feat = torch.cat(
+            [now.reshape(b, 1, s, *now.shape[1:]), past.reshape(b, t - 1, s, *past.shape[1:])], 1
+        )
+        return feat.reshape(b * t * s, *now.shape[1:])
+
+    def _backbone(self, x: torch.Tensor) -> torch.Tensor:
+        if self.training:  # channels-last pays in training only (inference: same latency)
+            x = x.contiguous(memory_format=torch.channels_last)
+        dtype = self.compute_dtype
+        with torch.autocast(x.device.type, dtype=dtype, enabled=dtype is not None):
+            return self.backbone(x)

@@ -36,6 +36,7 @@ import torch
 
 from expert.dataset import FrameReader, data_dir_of, read_metadata
 from nmr_agent.checkpoint import model_from_checkpoint
+from nmr_agent.data import read_frame
 from nmr_agent.planner import plan
 from nmr_agent.queries import cell_points, lift_to_surface
 from nmr_env import bezier
@@ -135,7 +136,7 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
     disp, disp_xy, ctrl_err, h_err, h_err_near, arc_err = [], [], [], [], [], []
     tp = fp = fn = 0
     for i in tqdm(picks, desc="eval", disable=not progress):
-        f = reader[int(i)]
+        f = read_frame(reader, int(i), model.cfg)
         enc, target, pts = encode_frame(model, f)
         pred = np.zeros((h + 1, cx.size), np.int64)
         for t in range(h + 1):

@@ -23,6 +23,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from nmr_agent.agent import ImageHistory
 from nmr_env import bezier
 
 MIN_DIST, MAX_DIST = 5.0, 38.0  # [m] objects used for the measured points
@@ -85,10 +86,12 @@ def measure(
         half_fov = rig.fov / 2
         obs, _ = env.reset(seed=spec.seed)
         expert = Autopilot()
+        history = ImageHistory(agent.model.cfg.frame_lags if agent is not None else (0,))
         for k in range(steps):
             snap = u.snapshot()
+            images = history.push(obs["images"])
             if k % every == 0:
-                rows += _frame_rows(snap, obs, cam, half_fov, agent)
+                rows += _frame_rows(snap, images, obs, cam, half_fov, agent)
             obs, _, term, trunc, _ = env.step(expert.control(snap))
             if term or trunc:
                 break
@@ -96,7 +99,7 @@ def measure(
     return {"rows": rows}
 
 
-def _frame_rows(snap, obs, cam, half_fov, agent) -> list[dict]:
+def _frame_rows(snap, images, obs, cam, half_fov, agent) -> list[dict]:
     o, rot = snap.ego.position, snap.ego.rotation
     pts = []
     for a in snap.actors:
@@ -115,7 +118,7 @@ def _frame_rows(snap, obs, cam, half_fov, agent) -> list[dict]:
     if agent is not None:
         with torch.inference_mode():
             enc = agent.model.encode(
-                torch.from_numpy(obs["images"])[None], torch.tensor([[float(obs["speed"][0])]])
+                torch.from_numpy(images)[None], torch.tensor([[float(obs["speed"][0])]])
             )
         nmr = ray_surface(cam, pts, enc["ctrl"])
     out = []

@@ -29,7 +29,9 @@ def step_latency(
     cfg = preset(preset_name).with_overrides(overrides)
     torch.manual_seed(0)
     model = build_model(kind, cfg).eval()
-    images = torch.randint(0, 256, (1, cfg.cameras, cfg.image_height, cfg.image_width, 3))
+    images = torch.randint(
+        0, 256, (1, cfg.cameras * cfg.frames, cfg.image_height, cfg.image_width, 3)
+    )
     images = images.to(torch.uint8)
     speed = torch.tensor([[6.0]])
     target = torch.tensor([[25.0, 1.0, 0.5]])
