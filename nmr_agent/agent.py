@@ -65,8 +65,8 @@ class ImageHistory:
         self.frames.clear()
 
     def push(self, images: np.ndarray) -> np.ndarray:
-        """Add this step's images; the stack the model sees."""
-        self.frames.append(np.asarray(images))
+        """Add (a copy of) this step's images; the stack the model sees."""
+        self.frames.append(np.array(images))  # a copy: the caller may reuse its buffer
         if len(self.lags) == 1:
             return self.frames[-1]
         n = len(self.frames)

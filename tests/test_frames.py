@@ -14,7 +14,7 @@ from nmr_agent.train import TrainConfig, train
 
 def test_reader_stacks_earlier_frames_and_clamps_at_the_episode_start(tiny_dataset):
     reader = FrameReader(tiny_dataset)
-    first = reader._starts[1]  # the second episode's first frame
+    first = next(i for i in range(1, len(reader)) if reader.locate(i)[1] == 0)  # episode 2
     stack = reader.images(first + 7, (0, 5, 10))
     assert stack.shape == (12, 96, 128, 3)
     for k, row in enumerate((7, 2, 0)):  # 7 − 10 reaches before the start: its first frame
@@ -42,7 +42,10 @@ def test_image_history_matches_the_reader_at_a_route_start():
         out = history.push(steps[k])
         assert (out[:4] == k).all() and (out[4:] == max(k - 5, 0)).all()
     history.reset()
-    assert (history.push(steps[3]) == 3).all()
+    buffer = steps[3].copy()
+    history.push(buffer)
+    buffer[:] = 9  # an env that renders into the same array next step
+    assert (history.push(buffer)[4:] == 3).all()
 
 
 def test_encoder_names_a_wrong_image_count():
