@@ -471,9 +471,7 @@ class FrameReader:
             "action": ep.actions[row].copy(),
         }
         if ep.cameras:
-            out["images"] = np.stack(
-                [self._decode(ep, k, row, episode_id) for k in range(len(ep.cameras))]
-            )
+            out["images"] = self._stack(ep, episode_id, [row])
         for name, arr in ep.labels.items():
             out[name] = np.array(arr[row])
         return out
@@ -491,13 +489,12 @@ class FrameReader:
             raise DatasetError(f"{self.data_dir / str(episode_id)}: the episode has no images")
         if any(lag < 0 for lag in lags):
             raise ValueError(f"lags must be >= 0, got {lags}")
-        return np.stack(
-            [
-                self._decode(ep, k, max(row - lag, 0), episode_id)
-                for lag in lags
-                for k in range(len(ep.cameras))
-            ]
-        )
+        return self._stack(ep, episode_id, [max(row - lag, 0) for lag in lags])
+
+    def _stack(self, ep: _Episode, episode_id: int, rows: list[int]) -> np.ndarray:
+        """Every camera's image of each of ``rows``, ``(len(rows)·S, H, W, 3)``, row-major."""
+        cams = range(len(ep.cameras))
+        return np.stack([self._decode(ep, k, row, episode_id) for row in rows for k in cams])
 
     def _decode(self, ep: _Episode, cam: int, row: int, episode_id: int) -> np.ndarray:
         offsets, data = ep.cameras[cam]
