@@ -33,6 +33,9 @@ class ModelConfig:
         image_width: input image width [px].
         resnet_layers: residual blocks per ResNet stage.
         resnet_widths: channels per ResNet stage.
+        output_stride: image pixels per feature-map cell of the ResNet, 16 or 8 (8: the last
+            stage keeps the resolution, 12 × 16 features of a 96 × 128 image instead of 6 × 8,
+            before they are pooled to the P tokens).
         tokens_per_image: P, tokens each image contributes (a square number). The cpu preset's
             36 (a 6 × 6 grid) is what the shipped files use; the first ones used 16.
         channels: C, token width.
@@ -80,6 +83,7 @@ class ModelConfig:
     image_width: int = 128
     resnet_layers: tuple[int, ...] = (1, 1, 1, 1)
     resnet_widths: tuple[int, ...] = (16, 32, 64, 96)
+    output_stride: int = 16
     tokens_per_image: int = 36
     channels: int = 96
     transformer_layers: int = 2
@@ -128,6 +132,8 @@ class ModelConfig:
             raise ValueError(
                 f"frames and frame_gap must be >= 1, got {self.frames} and {self.frame_gap}"
             )
+        if self.output_stride not in (8, 16):
+            raise ValueError(f"output_stride must be 8 or 16, got {self.output_stride}")
         if self.iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")
 

@@ -33,7 +33,7 @@ class Encoder(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        self.backbone = ResNet(cfg.resnet_layers, cfg.resnet_widths)
+        self.backbone = ResNet(cfg.resnet_layers, cfg.resnet_widths, cfg.output_stride)
         self.side = int(round(cfg.tokens_per_image**0.5))
         self.project = nn.Linear(self.backbone.out_channels, cfg.channels)
         self.speed = nn.Linear(1, cfg.channels)

@@ -29,7 +29,7 @@ class BasicBlock(nn.Module):
 
 
 class ResNet(nn.Module):
-    """ResNet of :class:`BasicBlock` stages, output stride 16.
+    """ResNet of :class:`BasicBlock` stages, output stride 16 (or 8).
 
     ``layers=(3, 4, 6, 3)`` with widths 64…512 is ResNet-34 (the stem's max-pool is dropped
     for small images).
@@ -37,16 +37,24 @@ class ResNet(nn.Module):
     Args:
         layers: blocks per stage.
         widths: channels per stage.
+        output_stride: 16, or 8 (the last stage keeps its input's resolution: twice the rows
+            and columns of features, four times that stage's compute).
     """
 
-    def __init__(self, layers: tuple[int, ...], widths: tuple[int, ...]) -> None:
+    def __init__(
+        self, layers: tuple[int, ...], widths: tuple[int, ...], output_stride: int = 16
+    ) -> None:
         super().__init__()
         self.stem = nn.Sequential(
             nn.Conv2d(3, widths[0], 7, 2, 3, bias=False), nn.BatchNorm2d(widths[0]), nn.ReLU()
         )
         stages, c = [], widths[0]
+        if output_stride not in (8, 16):
+            raise ValueError(f"output_stride must be 8 or 16, got {output_stride}")
+        last = len(layers) - 1
         for i, (n, w) in enumerate(zip(layers, widths, strict=True)):
-            blocks = [BasicBlock(c, w, 1 if i == 0 else 2)]
+            stride = 1 if i == 0 or (i == last and output_stride == 8) else 2
+            blocks = [BasicBlock(c, w, stride)]
             blocks += [BasicBlock(w, w, 1) for _ in range(n - 1)]
             stages.append(nn.Sequential(*blocks))
             c = w
@@ -54,5 +62,5 @@ class ResNet(nn.Module):
         self.out_channels = c
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Images ``(N, 3, H, W)`` → features ``(N, C, H/16, W/16)``."""
+        """Images ``(N, 3, H, W)`` → features ``(N, C, H/s, W/s)``, s the output stride."""
         return self.stages(self.stem(x))

@@ -94,6 +94,26 @@ def test_the_tokens_surface_head_knows_where_a_token_came_from():
         assert torch.allclose(a, b, atol=1e-6) == (kind == "mean"), kind
 
 
+def test_output_stride_8_doubles_the_feature_grid_and_old_configs_keep_16():
+    """Stride 8 keeps the last stage's resolution; the weights have the same shapes."""
+    fine = preset("cpu").with_overrides(["output_stride=8", "tokens_per_image=64"])
+    coarse, fine_net = build_model("nmr", preset("cpu")), build_model("nmr", fine)
+    x = torch.zeros(1, 3, fine.image_height, fine.image_width)
+    assert coarse.encoder.backbone(x).shape[-2:] == (6, 8)
+    assert fine_net.encoder.backbone(x).shape[-2:] == (12, 16)
+    shapes = {k: v.shape for k, v in coarse.encoder.backbone.state_dict().items()}
+    assert shapes == {k: v.shape for k, v in fine_net.encoder.backbone.state_dict().items()}
+    images, speed, target, points, times = _inputs(fine)
+    with torch.no_grad():
+        tokens = fine_net.encoder.eval()(images, speed)
+    assert tokens.shape == (2, fine.tokens, fine.channels) and fine.tokens == 4 * 64
+    legacy = preset("cpu").to_dict()
+    del legacy["output_stride"]
+    assert ModelConfig.from_dict(legacy).output_stride == 16
+    with pytest.raises(ValueError, match="output_stride"):
+        preset("cpu").with_overrides(["output_stride=4"])
+
+
 def test_config_overrides_parse_as_the_field_types_and_name_bad_fields():
     cfg = preset("cpu").with_overrides(
         ["tokens_per_image=36", "eta_pc=10", "resnet_widths=8,16,32,64"]
