@@ -45,12 +45,12 @@ class ResNet(nn.Module):
         self, layers: tuple[int, ...], widths: tuple[int, ...], output_stride: int = 16
     ) -> None:
         super().__init__()
+        if output_stride not in (8, 16):
+            raise ValueError(f"output_stride must be 8 or 16, got {output_stride}")
         self.stem = nn.Sequential(
             nn.Conv2d(3, widths[0], 7, 2, 3, bias=False), nn.BatchNorm2d(widths[0]), nn.ReLU()
         )
         stages, c = [], widths[0]
-        if output_stride not in (8, 16):
-            raise ValueError(f"output_stride must be 8 or 16, got {output_stride}")
         last = len(layers) - 1
         for i, (n, w) in enumerate(zip(layers, widths, strict=True)):
             stride = 1 if i == 0 or (i == last and output_stride == 8) else 2
