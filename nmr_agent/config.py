@@ -13,6 +13,8 @@ LEGACY_DEFAULTS = {"surface_activation": "relu", "surface_head": "mean"}
 SURFACE_HEADS = ("mean", "tokens")
 #: Activations of NMR's surface MLPs (``attention_field.ACTIVATIONS`` maps them to modules).
 SURFACE_ACTIVATIONS = ("relu", "gelu")
+#: ResNet output strides the backbone can build (``ModelConfig.output_stride``).
+OUTPUT_STRIDES = (8, 16)
 
 
 @dataclass(frozen=True)
@@ -132,8 +134,10 @@ class ModelConfig:
             raise ValueError(
                 f"frames and frame_gap must be >= 1, got {self.frames} and {self.frame_gap}"
             )
-        if self.output_stride not in (8, 16):
-            raise ValueError(f"output_stride must be 8 or 16, got {self.output_stride}")
+        if self.output_stride not in OUTPUT_STRIDES:
+            raise ValueError(
+                f"output_stride must be one of {OUTPUT_STRIDES}, got {self.output_stride}"
+            )
         if self.iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")
 

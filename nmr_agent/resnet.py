@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from nmr_agent.config import OUTPUT_STRIDES
+
 
 class BasicBlock(nn.Module):
     """Two 3×3 convolutions with batch norm and an identity (or 1×1 projection) shortcut."""
@@ -45,8 +47,8 @@ class ResNet(nn.Module):
         self, layers: tuple[int, ...], widths: tuple[int, ...], output_stride: int = 16
     ) -> None:
         super().__init__()
-        if output_stride not in (8, 16):
-            raise ValueError(f"output_stride must be 8 or 16, got {output_stride}")
+        if output_stride not in OUTPUT_STRIDES:
+            raise ValueError(f"output_stride must be one of {OUTPUT_STRIDES}, got {output_stride}")
         self.stem = nn.Sequential(
             nn.Conv2d(3, widths[0], 7, 2, 3, bias=False), nn.BatchNorm2d(widths[0]), nn.ReLU()
         )
