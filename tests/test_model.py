@@ -103,7 +103,7 @@ def test_output_stride_8_doubles_the_feature_grid_and_old_configs_keep_16():
     assert fine_net.encoder.backbone(x).shape[-2:] == (12, 16)
     shapes = {k: v.shape for k, v in coarse.encoder.backbone.state_dict().items()}
     assert shapes == {k: v.shape for k, v in fine_net.encoder.backbone.state_dict().items()}
-    images, speed, target, points, times = _inputs(fine)
+    images, speed = _inputs(fine)[:2]
     with torch.no_grad():
         tokens = fine_net.encoder.eval()(images, speed)
     assert tokens.shape == (2, fine.tokens, fine.channels) and fine.tokens == 4 * 64
