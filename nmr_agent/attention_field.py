@@ -2,8 +2,10 @@
 
 For a query ``q`` (NMR: ``(x, y, z, t, x', y', z')``; planar: ``(x, y, t, x', y')``), iteration
 ``i`` pools the tokens with attention ``A_i`` (``A_0`` uniform), ``c_i = Σ_j A_i[j] Z_j``, runs
-a shared MLP on ``(enc(q), c_i)`` and outputs its hidden state (for the heads) and the logits of
-``A_{i+1}``. The weights are shared across the ``N`` iterations.
+a shared MLP on ``(enc(q), c_i)`` (and, when given, per-query features that stay fixed over the
+iterations: :mod:`nmr_agent.projection`'s tokens at the point's pixels) and outputs its hidden
+state (for the heads) and the logits of ``A_{i+1}``. The weights are shared across the ``N``
+iterations.
 """
 
 from __future__ import annotations
@@ -44,17 +46,21 @@ def mlp(sizes: list[int], activation: str = "relu") -> nn.Sequential:
 class AttentionField(nn.Module):
     """``(Z, q) →`` per iteration: hidden state ``(B, Q, hidden)`` and the attention used."""
 
-    def __init__(self, cfg: ModelConfig, query_dims: int) -> None:
+    def __init__(self, cfg: ModelConfig, query_dims: int, extra_dims: int = 0) -> None:
         super().__init__()
         self.cfg = cfg
         self.encode = Fourier(query_dims, cfg.fourier_bands)
-        self.trunk = mlp([self.encode.out_dim + cfg.channels, cfg.hidden, cfg.hidden, cfg.hidden])
+        width = self.encode.out_dim + cfg.channels + extra_dims
+        self.trunk = mlp([width, cfg.hidden, cfg.hidden, cfg.hidden])
         self.attend = nn.Linear(cfg.hidden, cfg.tokens)
 
     def forward(
-        self, tokens: torch.Tensor, queries: torch.Tensor
+        self, tokens: torch.Tensor, queries: torch.Tensor, extra: torch.Tensor | None = None
     ) -> list[tuple[torch.Tensor, torch.Tensor]]:
-        """``tokens`` ``(B, T, C)``, normalised ``queries`` ``(B, Q, query_dims)``.
+        """Run the ``N`` iterations of the field for ``queries``.
+
+        ``tokens`` ``(B, T, C)``, normalised ``queries`` ``(B, Q, query_dims)``, ``extra``
+        ``(B, Q, extra_dims)`` or ``None`` (when built with ``extra_dims = 0``).
 
         Returns ``[(hidden_i, attention_i)]`` for ``i = 0..N-1``; ``attention_0`` is uniform and
         every attention row sums to one.
@@ -63,6 +69,8 @@ class AttentionField(nn.Module):
         n_tok = tokens.shape[1]
         attention = tokens.new_full((b, q, n_tok), 1.0 / n_tok)
         encoded = self.encode(queries)
+        if extra is not None:
+            encoded = torch.cat([encoded, extra], -1)
         out = []
         for _ in range(self.cfg.iterations):
             pooled = attention @ tokens  # (B, Q, C)

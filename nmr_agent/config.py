@@ -74,6 +74,11 @@ class ModelConfig:
             *Training*), though two other tokens draws drove worse. Configs saved before this
             field existed used ``mean``.
         surface_token_channels: channels per token of the ``tokens`` surface head.
+        projected_tokens: whether the attention field also reads, for every query point, the
+            present frame's mixed tokens sampled at the point's pixel in each camera that shows
+            it (:mod:`nmr_agent.projection`; NMR projects its points at their surface height,
+            planar from the ego plane). Off in the presets and in configs saved before the field
+            existed.
     """
 
     name: str = "cpu"
@@ -108,6 +113,7 @@ class ModelConfig:
     surface_activation: str = "gelu"
     surface_head: str = "tokens"
     surface_token_channels: int = 16
+    projected_tokens: bool = False
 
     def __post_init__(self) -> None:
         side = int(round(self.tokens_per_image**0.5))

@@ -24,6 +24,7 @@ from nmr_agent.attention_field import AttentionField, Fourier, mlp
 from nmr_agent.config import MODELS, ModelConfig
 from nmr_agent.declarative import project
 from nmr_agent.encoder import Encoder
+from nmr_agent.projection import TokenSampler
 from nmr_env import bezier
 
 POS_SCALE = 24.0  # [m] plan coordinates are divided by this
@@ -47,7 +48,9 @@ class _Base(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.encoder = Encoder(cfg)
-        self.field = AttentionField(cfg, self.query_dims)
+        self.sampler = TokenSampler(cfg) if cfg.projected_tokens else None
+        extra = self.sampler.out_dim if self.sampler is not None else 0
+        self.field = AttentionField(cfg, self.query_dims, extra)
         self.coords = Fourier(self.coord_dims, cfg.fourier_bands)
         width = cfg.hidden + self.coords.out_dim + 1
         self.cls_head = mlp([width, cfg.hidden, cfg.classes])
@@ -56,6 +59,15 @@ class _Base(nn.Module):
         # training frames by ``nmr calibrate`` (:mod:`nmr_agent.calibration`). A buffer, so it
         # travels in the state dict and every consumer of the logits (eval, planner) sees it.
         self.register_buffer("class_bias", torch.zeros(cfg.classes))
+
+    def _field(self, tokens: torch.Tensor, queries: torch.Tensor, points: torch.Tensor) -> list:
+        """The attention field on normalised ``queries``.
+
+        With ``projected_tokens`` it also reads the tokens at the pixels of ``points``
+        ``(B, Q, 3)`` [m, ego frame].
+        """
+        extra = self.sampler(tokens, points) if self.sampler is not None else None
+        return self.field(tokens, queries, extra)
 
     def _heads(self, field_out, coords: torch.Tensor, t: torch.Tensor) -> dict:
         enc = self.coords(coords)
@@ -168,7 +180,7 @@ class NMRModel(_Base):
             ],
             -1,
         )
-        out = self._heads(self.field(enc["tokens"], q), s / POS_SCALE, t)
+        out = self._heads(self._field(enc["tokens"], q, points), s / POS_SCALE, t)
         return {"ctrl": ctrl, "uv": uv, "s": s, **out}
 
 
@@ -185,9 +197,11 @@ class PlanarModel(_Base):
     def query(self, enc: dict, target: torch.Tensor, points: torch.Tensor, t: torch.Tensor) -> dict:
         """Query plan ``points`` ``(B, Q, 2+)`` [m] (z ignored) at label times ``t`` ``(B, Q)``.
 
-        Offsets are in ``(x, y)`` [m].
+        Offsets are in ``(x, y)`` [m]; with ``projected_tokens`` the points are projected from
+        the ego plane (``z = 0``).
         """
         xy = _norm_xy(points[..., :2])
+        plane = torch.cat([points[..., :2], torch.zeros_like(points[..., :1])], -1)
         q = torch.cat(
             [
                 xy,
@@ -196,7 +210,7 @@ class PlanarModel(_Base):
             ],
             -1,
         )
-        return self._heads(self.field(enc["tokens"], q), xy, t)
+        return self._heads(self._field(enc["tokens"], q, plane), xy, t)
 
 
 def build_model(kind: str, cfg: ModelConfig) -> _Base:

@@ -6,6 +6,7 @@ from nmr_agent.attention_field import ACTIVATIONS
 from nmr_agent.config import PRESETS, SURFACE_ACTIVATIONS, ModelConfig, preset
 from nmr_agent.losses import compute_losses
 from nmr_agent.model import build_model
+from nmr_agent.projection import TokenSampler, model_rig
 from nmr_agent.sampling import boundary_distance, sample_queries
 
 
@@ -112,6 +113,45 @@ def test_output_stride_8_doubles_the_feature_grid_and_old_configs_keep_16():
     assert ModelConfig.from_dict(legacy).output_stride == 16
     with pytest.raises(ValueError, match="output_stride"):
         preset("cpu").with_overrides(["output_stride=4"])
+
+
+def test_projected_tokens_read_the_token_under_a_points_pixel():
+    """A point back-projected from a token's centre samples that token; planar ignores z."""
+    cfg = preset("cpu").with_overrides(["projected_tokens=true"])
+    sampler = TokenSampler(cfg)
+    rig, side, p = model_rig(cfg), 6, cfg.tokens_per_image
+    width, height = cfg.image_width / side, cfg.image_height / side  # [px] per token
+    tokens = torch.zeros(1, cfg.tokens, cfg.channels)
+    points, expected = [], []
+    for cam, to_ego in enumerate(rig.extrinsics()):
+        for row in range(side):
+            for col in range(1, side - 1):  # the outer columns overlap the next camera's image
+                tokens[0, cam * p + row * side + col, :3] = torch.tensor([cam, row, col])
+                pixel = [(col + 0.5) * width, (row + 0.5) * height]
+                ray = np.linalg.solve(rig.intrinsics(), [*pixel, 1.0]) * 15.0  # 15 m deep
+                points.append((to_ego @ [*ray, 1.0])[:3])
+                expected.append([cam, row, col])
+    points = torch.tensor(np.array(points), dtype=torch.float32)[None]
+    out = sampler(tokens, points)
+    assert out.shape == (1, len(expected), cfg.channels + 1)
+    assert torch.allclose(out[0, :, :3], torch.tensor(expected, dtype=torch.float32), atol=1e-4)
+    assert torch.all(out[0, :, -1] == 1)
+    # below the car, under every camera's image: no camera shows it
+    hidden = sampler(tokens, torch.tensor([[[0.4, 0.0, 0.0]]]))
+    assert torch.all(hidden == 0)
+    planar = build_model("planar", cfg).eval()
+    images, speed, target, pts, t = _inputs(cfg)
+    with torch.no_grad():
+        enc = planar.encode(images, speed)
+        raised = pts.clone()
+        raised[..., 2] += 3.0
+        a, b = planar.query(enc, target, pts, t), planar.query(enc, target, raised, t)
+    assert torch.equal(a["logits"], b["logits"])
+    nmr = build_model("nmr", cfg)
+    out = nmr(images, speed, target, pts, t)
+    out["logits"].sum().backward()
+    assert nmr.field.trunk[0].weight.grad[:, -cfg.channels - 1 :].abs().sum() > 0
+    assert build_model("nmr", preset("cpu")).sampler is None
 
 
 def test_config_overrides_parse_as_the_field_types_and_name_bad_fields():
