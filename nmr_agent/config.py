@@ -79,6 +79,10 @@ class ModelConfig:
             it (:mod:`nmr_agent.projection`; NMR projects its points at their surface height,
             planar from the ego plane). Off in the presets and in configs saved before the field
             existed.
+        projected_heights: heights [m] above each query point at which :attr:`projected_tokens`
+            samples (a pillar, as BEVFormer's reference points; each height adds C + 1 inputs
+            to the field). ``(0.0,)``, the point itself, in configs saved before the field
+            existed.
     """
 
     name: str = "cpu"
@@ -114,6 +118,7 @@ class ModelConfig:
     surface_head: str = "tokens"
     surface_token_channels: int = 16
     projected_tokens: bool = False
+    projected_heights: tuple[float, ...] = (0.0,)
 
     def __post_init__(self) -> None:
         side = int(round(self.tokens_per_image**0.5))
@@ -144,6 +149,8 @@ class ModelConfig:
             raise ValueError(
                 f"output_stride must be one of {OUTPUT_STRIDES}, got {self.output_stride}"
             )
+        if not self.projected_heights:
+            raise ValueError("projected_heights must hold at least one height")
         if self.iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")
 
@@ -178,8 +185,9 @@ class ModelConfig:
                 raise ValueError(f"unknown ModelConfig field {name!r} in override {item!r}")
             default = getattr(self, name)
             try:
-                if isinstance(default, tuple):
-                    value = tuple(int(v) for v in text.split(","))
+                if isinstance(default, tuple):  # elements parse as the default's (int, float)
+                    kind = type(default[0]) if default else int
+                    value = tuple(kind(v) for v in text.split(","))
                 elif isinstance(default, bool):
                     value = {"true": True, "false": False}[text.strip().lower()]
                 else:

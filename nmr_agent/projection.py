@@ -6,7 +6,9 @@ field of view and mount) into each camera; the present frame's mixed tokens of t
 laid out as their ``√P × √P`` grid over the image, are sampled bilinearly at the pixel, and the
 samples of the cameras that show the point (in front of the near plane, inside the image) are
 averaged. The attention field reads this beside its attention-pooled tokens, so where a point
-lies in the images is given by geometry instead of learned from data alone.
+lies in the images is given by geometry instead of learned from data alone. With several
+``ModelConfig.projected_heights`` the same is done at points that many metres above the query
+point (a pillar, as BEVFormer's reference points), and the samples are concatenated.
 
 NMR's points carry their height on the road surface (the true one in training, the predicted
 one in evaluation and driving); the planar baseline projects its points on the ego plane
@@ -36,10 +38,10 @@ def model_rig(cfg: ModelConfig) -> CameraRig:
 
 
 class TokenSampler(nn.Module):
-    """``(tokens, points) →`` ``(B, Q, C + 1)``: the tokens at the points' pixels.
+    """``(tokens, points) →`` ``(B, Q, H·(C + 1))``: the tokens at the points' pixels.
 
-    The last channel says whether any camera shows the point (1 / 0; the features are zeros
-    where none does).
+    Per height of ``projected_heights`` (``H`` of them, in order): ``C`` channels of tokens and one
+    that says whether any camera shows that point (1 / 0; the features are zeros where none does).
     """
 
     def __init__(self, cfg: ModelConfig) -> None:
@@ -55,7 +57,10 @@ class TokenSampler(nn.Module):
             "intrinsics", torch.tensor(rig.intrinsics(), dtype=torch.float32), persistent=False
         )
         self.near = float(rig.near)
-        self.out_dim = cfg.channels + 1
+        lift = torch.zeros(len(cfg.projected_heights), 3)
+        lift[:, 2] = torch.tensor(cfg.projected_heights, dtype=torch.float32)
+        self.register_buffer("lift", lift, persistent=False)
+        self.out_dim = len(cfg.projected_heights) * (cfg.channels + 1)
 
     def pixels(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Image coordinates of ``points`` ``(B, Q, 3)`` [m, ego frame] in every camera.
@@ -78,15 +83,17 @@ class TokenSampler(nn.Module):
     def forward(self, tokens: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         """Sample ``tokens`` ``(B, S·T·P, C)`` (present frame first) at ``points`` ``(B, Q, 3)``."""
         b, q = points.shape[:2]
-        s, p, c = self.cfg.cameras, self.cfg.tokens_per_image, tokens.shape[-1]
+        s, p, c, n = self.cfg.cameras, self.cfg.tokens_per_image, tokens.shape[-1], len(self.lift)
         maps = tokens[:, : s * p].reshape(b * s, self.side, self.side, c).permute(0, 3, 1, 2)
-        grid, shown = self.pixels(points)
-        grid = grid.permute(0, 2, 1, 3).reshape(b * s, q, 1, 2)
+        pillar = (points[:, :, None, :] + self.lift).reshape(b, q * n, 3)  # height-minor
+        grid, shown = self.pixels(pillar)
+        grid = grid.permute(0, 2, 1, 3).reshape(b * s, q * n, 1, 2)
         feat = F.grid_sample(
             maps, grid, mode="bilinear", padding_mode="border", align_corners=False
         )
-        feat = feat.reshape(b, s, c, q).permute(0, 3, 1, 2)  # (B, Q, S, C)
+        feat = feat.reshape(b, s, c, q * n).permute(0, 3, 1, 2)  # (B, Q·H, S, C)
         w = shown.to(feat.dtype)
         count = w.sum(-1, keepdim=True)
         pooled = (feat * w[..., None]).sum(2) / count.clamp(min=1.0)
-        return torch.cat([pooled, (count > 0).to(feat.dtype)], -1)
+        out = torch.cat([pooled, (count > 0).to(feat.dtype)], -1)  # (B, Q·H, C + 1)
+        return out.reshape(b, q, n * (c + 1))

@@ -136,6 +136,11 @@ def test_projected_tokens_read_the_token_under_a_points_pixel():
     assert out.shape == (1, len(expected), cfg.channels + 1)
     assert torch.allclose(out[0, :, :3], torch.tensor(expected, dtype=torch.float32), atol=1e-4)
     assert torch.all(out[0, :, -1] == 1)
+    pillar = TokenSampler(cfg.with_overrides(["projected_heights=0,2.5"]))
+    assert pillar.cfg.projected_heights == (0.0, 2.5)
+    both, raised = pillar(tokens, points), points + torch.tensor([0.0, 0.0, 2.5])
+    assert torch.equal(both[..., : cfg.channels + 1], out)
+    assert torch.allclose(both[..., cfg.channels + 1 :], sampler(tokens, raised), atol=1e-6)
     # below the car, under every camera's image: no camera shows it
     hidden = sampler(tokens, torch.tensor([[[0.4, 0.0, 0.0]]]))
     assert torch.all(hidden == 0)
