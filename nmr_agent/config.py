@@ -121,8 +121,7 @@ class ModelConfig:
     projected_heights: tuple[float, ...] = (0.0,)
 
     def __post_init__(self) -> None:
-        side = int(round(self.tokens_per_image**0.5))
-        if side * side != self.tokens_per_image:
+        if self.token_side**2 != self.tokens_per_image:
             raise ValueError(f"tokens_per_image must be a square, got {self.tokens_per_image}")
         if self.channels % self.transformer_heads:
             raise ValueError("channels must be divisible by transformer_heads")
@@ -158,6 +157,11 @@ class ModelConfig:
     def frame_lags(self) -> tuple[int, ...]:
         """Policy steps back of each observed frame, present first: ``(0, gap, 2·gap, …)``."""
         return tuple(k * self.frame_gap for k in range(self.frames))
+
+    @property
+    def token_side(self) -> int:
+        """Side of each image's square token grid, ``√P`` (rounded; ``P`` is checked square)."""
+        return int(round(self.tokens_per_image**0.5))
 
     @property
     def tokens(self) -> int:

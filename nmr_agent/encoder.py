@@ -34,7 +34,7 @@ class Encoder(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.backbone = ResNet(cfg.resnet_layers, cfg.resnet_widths, cfg.output_stride)
-        self.side = int(round(cfg.tokens_per_image**0.5))
+        self.side = cfg.token_side
         self.project = nn.Linear(self.backbone.out_channels, cfg.channels)
         self.speed = nn.Linear(1, cfg.channels)
         self.position = nn.Parameter(torch.zeros(1, cfg.tokens, cfg.channels))

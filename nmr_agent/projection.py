@@ -17,6 +17,8 @@ one in evaluation and driving); the planar baseline projects its points on the e
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -33,8 +35,13 @@ def model_rig(cfg: ModelConfig) -> CameraRig:
     ``cfg``'s cameras and image size, the env's field of view (``EnvConfig.camera_fov_deg``) and
     DESIGN's mount.
     """
-    fov = np.radians(EnvConfig().camera_fov_deg)
-    return CameraRig.surround(cfg.cameras, cfg.image_width, cfg.image_height, fov)
+    env = dataclasses.replace(
+        EnvConfig(),
+        cameras=cfg.cameras,
+        camera_width=cfg.image_width,
+        camera_height=cfg.image_height,
+    )
+    return CameraRig.of(env)
 
 
 class TokenSampler(nn.Module):
@@ -47,7 +54,7 @@ class TokenSampler(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        self.side = int(round(cfg.tokens_per_image**0.5))
+        self.side = cfg.token_side
         rig = model_rig(cfg)
         ego_to_cam = np.linalg.inv(rig.extrinsics())  # (S, 4, 4)
         self.register_buffer(
@@ -66,7 +73,8 @@ class TokenSampler(nn.Module):
         """Image coordinates of ``points`` ``(B, Q, 3)`` [m, ego frame] in every camera.
 
         Returns ``grid`` ``(B, Q, S, 2)``: ``(u / W, v / H)`` mapped to [−1, 1] (``grid_sample``'s
-        convention; 0 where the point is behind the near plane), and ``shown`` ``(B, Q, S)``.
+        convention; finite but meaningless where the point is behind the near plane), and
+        ``shown`` ``(B, Q, S)``.
         """
         rot, trans = self.ego_to_cam[:, :3, :3], self.ego_to_cam[:, :3, 3]
         cam = torch.einsum("sij,bqj->bqsi", rot, points) + trans  # (B, Q, S, 3)
@@ -78,7 +86,7 @@ class TokenSampler(nn.Module):
         v = (k[1, 1] * cam[..., 1] / safe + k[1, 2]) / self.cfg.image_height
         grid = torch.stack([u, v], -1) * 2 - 1
         shown = front & (grid.abs() <= 1).all(-1)
-        return torch.where(front[..., None], grid, torch.zeros_like(grid)), shown
+        return grid, shown
 
     def forward(self, tokens: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         """Sample ``tokens`` ``(B, S·T·P, C)`` (present frame first) at ``points`` ``(B, Q, 3)``."""

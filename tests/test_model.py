@@ -119,7 +119,7 @@ def test_projected_tokens_read_the_token_under_a_points_pixel():
     """A point back-projected from a token's centre samples that token; planar ignores z."""
     cfg = preset("cpu").with_overrides(["projected_tokens=true"])
     sampler = TokenSampler(cfg)
-    rig, side, p = model_rig(cfg), 6, cfg.tokens_per_image
+    rig, side, p = model_rig(cfg), cfg.token_side, cfg.tokens_per_image
     width, height = cfg.image_width / side, cfg.image_height / side  # [px] per token
     tokens = torch.zeros(1, cfg.tokens, cfg.channels)
     points, expected = [], []
