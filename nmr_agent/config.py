@@ -83,6 +83,12 @@ class ModelConfig:
             samples (a pillar, as BEVFormer's reference points; each height adds C + 1 inputs
             to the field). ``(0.0,)``, the point itself, in configs saved before the field
             existed.
+        projected_stages: ResNet stages (0-based) whose present-frame feature maps
+            :attr:`projected_tokens` samples too, beside the mixed tokens: finer than the
+            ``√P × √P`` token grid (stage 2 of the cpu preset: 64 channels at stride 8, a 12 × 16
+            map of a 96 × 128 image) but without the transformer's context. Each stage adds its
+            width to the field's inputs per height. ``()``, none, in configs saved before the
+            field existed.
     """
 
     name: str = "cpu"
@@ -119,6 +125,7 @@ class ModelConfig:
     surface_token_channels: int = 16
     projected_tokens: bool = False
     projected_heights: tuple[float, ...] = (0.0,)
+    projected_stages: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if self.token_side**2 != self.tokens_per_image:
@@ -150,6 +157,14 @@ class ModelConfig:
             )
         if not self.projected_heights:
             raise ValueError("projected_heights must hold at least one height")
+        stages = range(len(self.resnet_layers))
+        if any(k not in stages for k in self.projected_stages):
+            raise ValueError(
+                f"projected_stages must name ResNet stages 0..{len(stages) - 1}, "
+                f"got {self.projected_stages}"
+            )
+        if self.projected_stages and not self.projected_tokens:
+            raise ValueError("projected_stages needs projected_tokens=true")
         if self.iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")
 

@@ -60,6 +60,15 @@ class Encoder(nn.Module):
 
         Images are uint8 (or float in [0, 1]), frame-major with the present first.
         """
+        return self.encode(images, speed)[0]
+
+    def encode(
+        self, images: torch.Tensor, speed: torch.Tensor
+    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """Tokens (as :meth:`forward`) and the present frame's maps of ``projected_stages``.
+
+        The maps are the ResNet's, ``(B·S, C_k, H_k, W_k)`` each, float32, camera-minor.
+        """
         b, n, h, w, _ = images.shape
         if n != self.cfg.cameras * self.cfg.frames:
             raise ValueError(
@@ -69,35 +78,43 @@ class Encoder(nn.Module):
         x = images.reshape(b * n, h, w, 3).permute(0, 3, 1, 2)
         x = x.float() / 255.0 if images.dtype == torch.uint8 else x.float()
         x = (x - self.mean) / self.std
-        feat = self._features(x, b)
+        feat, maps = self._features(x, b)
         feat = F.adaptive_avg_pool2d(feat.float(), (self.side, self.side))  # (BN, C', s, s)
         tokens = self.project(feat.flatten(2).transpose(1, 2))  # (BN, P, C)
         tokens = tokens.reshape(b, n * tokens.shape[1], -1)
         tokens = tokens + self.position + self.speed(speed / SPEED_SCALE)[:, None, :]
-        return self.mixer(tokens)
+        return self.mixer(tokens), [m.float() for m in maps]
 
-    def _features(self, x: torch.Tensor, b: int) -> torch.Tensor:
+    def _features(self, x: torch.Tensor, b: int) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """ResNet features of the normalised images ``x`` ``(B·T·S, 3, H, W)``, frame-major.
 
-        With ``past_frames_grad`` off, the earlier frames' images go through the ResNet without
-        a graph (their features still feed the transformer; only the present's train it).
+        Also the present frame's maps of ``projected_stages``. With ``past_frames_grad`` off,
+        the earlier frames' images go through the ResNet without a graph (their features still
+        feed the transformer; only the present's train it).
         """
         t, s = self.cfg.frames, self.cfg.cameras
         split = t > 1 and not self.cfg.past_frames_grad and torch.is_grad_enabled()
         if not split:
-            return self._backbone(x)
+            feat, maps = self._backbone(x)
+            present = [m.reshape(b, t * s, *m.shape[1:])[:, :s].flatten(0, 1) for m in maps]
+            return feat, present
         x = x.reshape(b, t, s, *x.shape[1:])
-        now = self._backbone(x[:, 0].reshape(b * s, *x.shape[3:]))
+        now, maps = self._backbone(x[:, 0].reshape(b * s, *x.shape[3:]))
         with torch.no_grad():
-            past = self._backbone(x[:, 1:].reshape(b * (t - 1) * s, *x.shape[3:]))
+            past, _ = self._backbone(x[:, 1:].reshape(b * (t - 1) * s, *x.shape[3:]), ())
         feat = torch.cat(
             [now.reshape(b, 1, s, *now.shape[1:]), past.reshape(b, t - 1, s, *past.shape[1:])], 1
         )
-        return feat.reshape(b * t * s, *now.shape[1:])
+        return feat.reshape(b * t * s, *now.shape[1:]), maps
 
-    def _backbone(self, x: torch.Tensor) -> torch.Tensor:
+    def _backbone(
+        self, x: torch.Tensor, keep: tuple[int, ...] | None = None
+    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """The ResNet's output and its maps of stages ``keep`` (default ``projected_stages``)."""
         if self.training:  # channels-last pays in training only (inference: same latency)
             x = x.contiguous(memory_format=torch.channels_last)
         dtype = self.compute_dtype
         with torch.autocast(x.device.type, dtype=dtype, enabled=dtype is not None):
-            return self.backbone(x)
+            return self.backbone.forward_keeping(
+                x, self.cfg.projected_stages if keep is None else keep
+            )

@@ -60,13 +60,16 @@ class _Base(nn.Module):
         # travels in the state dict and every consumer of the logits (eval, planner) sees it.
         self.register_buffer("class_bias", torch.zeros(cfg.classes))
 
-    def _field(self, tokens: torch.Tensor, queries: torch.Tensor, points: torch.Tensor) -> list:
-        """The attention field on normalised ``queries``.
+    def _field(self, enc: dict, queries: torch.Tensor, points: torch.Tensor) -> list:
+        """The attention field on the frame ``enc``'s tokens at normalised ``queries``.
 
-        With ``projected_tokens`` it also reads the tokens at the pixels of ``points``
-        ``(B, Q, 3)`` [m, ego frame].
+        With ``projected_tokens`` it also reads the tokens (and ``enc["maps"]``) at the pixels of
+        ``points`` ``(B, Q, 3)`` [m, ego frame].
         """
-        extra = self.sampler(tokens, points) if self.sampler is not None else None
+        tokens = enc["tokens"]
+        extra = None
+        if self.sampler is not None:
+            extra = self.sampler(tokens, points, enc.get("maps"))
         return self.field(tokens, queries, extra)
 
     def _heads(self, field_out, coords: torch.Tensor, t: torch.Tensor) -> dict:
@@ -130,9 +133,9 @@ class NMRModel(_Base):
         self.arc_mlp = mlp([self.arc_uv.out_dim + e * f * 3, cfg.hidden, cfg.hidden, 2], act)
 
     def encode(self, images: torch.Tensor, speed: torch.Tensor) -> dict:
-        """Tokens and the predicted surface ``ctrl`` ``(B, E, F, 3)`` [m] of a frame."""
-        tokens = self.encoder(images, speed)
-        return {"tokens": tokens, "ctrl": self.surface(tokens)}
+        """Tokens, ResNet ``maps`` and the predicted surface ``ctrl`` ``(B, E, F, 3)`` [m]."""
+        tokens, maps = self.encoder.encode(images, speed)
+        return {"tokens": tokens, "maps": maps, "ctrl": self.surface(tokens)}
 
     def surface(self, tokens: torch.Tensor) -> torch.Tensor:
         """Control points ``(B, E, F, 3)`` [m, ego frame] from the tokens ``(B, S·T·P, C)``."""
@@ -180,7 +183,7 @@ class NMRModel(_Base):
             ],
             -1,
         )
-        out = self._heads(self._field(enc["tokens"], q, points), s / POS_SCALE, t)
+        out = self._heads(self._field(enc, q, points), s / POS_SCALE, t)
         return {"ctrl": ctrl, "uv": uv, "s": s, **out}
 
 
@@ -191,8 +194,9 @@ class PlanarModel(_Base):
     query_dims = 5
 
     def encode(self, images: torch.Tensor, speed: torch.Tensor) -> dict:
-        """Tokens of a frame."""
-        return {"tokens": self.encoder(images, speed)}
+        """Tokens and the ResNet maps of ``projected_stages`` of a frame."""
+        tokens, maps = self.encoder.encode(images, speed)
+        return {"tokens": tokens, "maps": maps}
 
     def query(self, enc: dict, target: torch.Tensor, points: torch.Tensor, t: torch.Tensor) -> dict:
         """Query plan ``points`` ``(B, Q, 2+)`` [m] (z ignored) at label times ``t`` ``(B, Q)``.
@@ -210,7 +214,7 @@ class PlanarModel(_Base):
             ],
             -1,
         )
-        return self._heads(self._field(enc["tokens"], q, plane), xy, t)
+        return self._heads(self._field(enc, q, plane), xy, t)
 
 
 def build_model(kind: str, cfg: ModelConfig) -> _Base:

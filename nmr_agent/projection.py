@@ -6,7 +6,9 @@ field of view and mount) into each camera; the present frame's mixed tokens of t
 laid out as their ``√P × √P`` grid over the image, are sampled bilinearly at the pixel, and the
 samples of the cameras that show the point (in front of the near plane, inside the image) are
 averaged. The attention field reads this beside its attention-pooled tokens, so where a point
-lies in the images is given by geometry instead of learned from data alone. With several
+lies in the images is given by geometry instead of learned from data alone. With
+``ModelConfig.projected_stages`` the ResNet's finer feature maps of those stages are sampled at
+the same pixels and concatenated to the tokens' channels. With several
 ``ModelConfig.projected_heights`` the same is done at points that many metres above the query
 point (a pillar, as BEVFormer's reference points), and the samples are concatenated.
 
@@ -45,10 +47,11 @@ def model_rig(cfg: ModelConfig) -> CameraRig:
 
 
 class TokenSampler(nn.Module):
-    """``(tokens, points) →`` ``(B, Q, H·(C + 1))``: the tokens at the points' pixels.
+    """``(tokens, points, maps) →`` ``(B, Q, H·(C + ΣC_k + 1))``: features at the points' pixels.
 
-    Per height of ``projected_heights`` (``H`` of them, in order): ``C`` channels of tokens and one
-    that says whether any camera shows that point (1 / 0; the features are zeros where none does).
+    Per height of ``projected_heights`` (``H`` of them, in order): ``C`` channels of tokens, the
+    ``C_k`` channels of each map of ``projected_stages`` (in stage order), and one that says
+    whether any camera shows that point (1 / 0; the features are zeros where none does).
     """
 
     def __init__(self, cfg: ModelConfig) -> None:
@@ -67,7 +70,8 @@ class TokenSampler(nn.Module):
         lift = torch.zeros(len(cfg.projected_heights), 3)
         lift[:, 2] = torch.tensor(cfg.projected_heights, dtype=torch.float32)
         self.register_buffer("lift", lift, persistent=False)
-        self.out_dim = len(cfg.projected_heights) * (cfg.channels + 1)
+        widths = sum(cfg.resnet_widths[k] for k in cfg.projected_stages)
+        self.out_dim = len(cfg.projected_heights) * (cfg.channels + widths + 1)
 
     def pixels(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Image coordinates of ``points`` ``(B, Q, 3)`` [m, ego frame] in every camera.
@@ -88,20 +92,32 @@ class TokenSampler(nn.Module):
         shown = front & (grid.abs() <= 1).all(-1)
         return grid, shown
 
-    def forward(self, tokens: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-        """Sample ``tokens`` ``(B, S·T·P, C)`` (present frame first) at ``points`` ``(B, Q, 3)``."""
+    def forward(
+        self, tokens: torch.Tensor, points: torch.Tensor, maps: list[torch.Tensor] | None = None
+    ) -> torch.Tensor:
+        """Sample ``tokens`` ``(B, S·T·P, C)`` and ``maps`` at ``points`` ``(B, Q, 3)``.
+
+        ``tokens``: the present frame's first; ``maps``: ``Encoder.encode``'s stage maps,
+        ``(B·S, C_k, H_k, W_k)`` each.
+        """
         b, q = points.shape[:2]
-        s, p, c, n = self.cfg.cameras, self.cfg.tokens_per_image, tokens.shape[-1], len(self.lift)
-        maps = tokens[:, : s * p].reshape(b * s, self.side, self.side, c).permute(0, 3, 1, 2)
+        s, p, n = self.cfg.cameras, self.cfg.tokens_per_image, len(self.lift)
+        c = tokens.shape[-1]
+        token_map = tokens[:, : s * p].reshape(b * s, self.side, self.side, c).permute(0, 3, 1, 2)
+        grids = [token_map, *(maps or [])]
         pillar = (points[:, :, None, :] + self.lift).reshape(b, q * n, 3)  # height-minor
         grid, shown = self.pixels(pillar)
         grid = grid.permute(0, 2, 1, 3).reshape(b * s, q * n, 1, 2)
-        feat = F.grid_sample(
-            maps, grid, mode="bilinear", padding_mode="border", align_corners=False
+        feat = torch.cat(
+            [
+                F.grid_sample(m, grid, mode="bilinear", padding_mode="border", align_corners=False)
+                for m in grids
+            ],
+            1,
         )
-        feat = feat.reshape(b, s, c, q * n).permute(0, 3, 1, 2)  # (B, Q·H, S, C)
+        feat = feat.reshape(b, s, feat.shape[1], q * n).permute(0, 3, 1, 2)  # (B, Q·H, S, C…)
         w = shown.to(feat.dtype)
         count = w.sum(-1, keepdim=True)
         pooled = (feat * w[..., None]).sum(2) / count.clamp(min=1.0)
-        out = torch.cat([pooled, (count > 0).to(feat.dtype)], -1)  # (B, Q·H, C + 1)
-        return out.reshape(b, q, n * (c + 1))
+        out = torch.cat([pooled, (count > 0).to(feat.dtype)], -1)  # (B, Q·H, C… + 1)
+        return out.reshape(b, q, -1)

@@ -66,3 +66,14 @@ class ResNet(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Images ``(N, 3, H, W)`` → features ``(N, C, H/s, W/s)``, s the output stride."""
         return self.stages(self.stem(x))
+
+    def forward_keeping(
+        self, x: torch.Tensor, keep: tuple[int, ...]
+    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """:meth:`forward`, plus the output maps of stages ``keep`` (0-based), in stage order."""
+        x, maps = self.stem(x), []
+        for i, stage in enumerate(self.stages):
+            x = stage(x)
+            if i in keep:
+                maps.append(x)
+        return x, maps

@@ -159,6 +159,42 @@ def test_projected_tokens_read_the_token_under_a_points_pixel():
     assert build_model("nmr", preset("cpu")).sampler is None
 
 
+def test_projected_stages_sample_the_finer_resnet_map_at_the_same_pixel():
+    """A stage-2 map (stride 8) is read at a point's pixel, beside the tokens; bad stages fail."""
+    cfg = preset("cpu").with_overrides(["projected_tokens=true", "projected_stages=2"])
+    stride, width, rig = 8, cfg.resnet_widths[2], model_rig(cfg)
+    rows, cols = cfg.image_height // stride, cfg.image_width // stride
+    fine = torch.zeros(cfg.cameras, width, rows, cols)
+    points, expected = [], []
+    for cam, to_ego in enumerate(rig.extrinsics()):
+        for row in range(rows):
+            for col in range(3, cols - 3):  # the outer columns overlap the next camera's image
+                fine[cam, :3, row, col] = torch.tensor([cam, row, col])
+                pixel = [(col + 0.5) * stride, (row + 0.5) * stride]
+                ray = np.linalg.solve(rig.intrinsics(), [*pixel, 1.0]) * 15.0  # 15 m deep
+                points.append((to_ego @ [*ray, 1.0])[:3])
+                expected.append([cam, row, col])
+    points = torch.tensor(np.array(points), dtype=torch.float32)[None]
+    c = cfg.channels
+    out = TokenSampler(cfg)(torch.zeros(1, cfg.tokens, c), points, [fine])
+    assert out.shape == (1, len(expected), c + width + 1)
+    assert torch.allclose(out[0, :, c : c + 3], torch.tensor(expected).float(), atol=1e-4)
+    assert torch.all(out[0, :, :c] == 0) and torch.all(out[0, :, -1] == 1)
+    images, speed, target, pts, t = _inputs(cfg)
+    for frames in (["frames=1"], ["frames=2", "past_frames_grad=false"]):  # the present's maps
+        nmr = build_model("nmr", cfg.with_overrides(frames))
+        imgs = images.repeat(1, nmr.cfg.frames, 1, 1, 1)
+        enc = nmr.encode(imgs, speed)
+        assert [m.shape for m in enc["maps"]] == [(2 * cfg.cameras, width, rows, cols)]
+    nmr.query(enc, target, pts, t)["logits"].sum().backward()
+    grad = nmr.field.trunk[0].weight.grad[:, -width - 1 : -1]  # the stage's inputs
+    assert grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="projected_stages"):
+        cfg.with_overrides(["projected_stages=4"])  # the cpu preset's stages are 0..3
+    with pytest.raises(ValueError, match="projected_tokens"):
+        preset("cpu").with_overrides(["projected_stages=1"])
+
+
 def test_config_overrides_parse_as_the_field_types_and_name_bad_fields():
     cfg = preset("cpu").with_overrides(
         ["tokens_per_image=36", "eta_pc=10", "resnet_widths=8,16,32,64"]
