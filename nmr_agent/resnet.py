@@ -65,7 +65,7 @@ class ResNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Images ``(N, 3, H, W)`` → features ``(N, C, H/s, W/s)``, s the output stride."""
-        return self.stages(self.stem(x))
+        return self.forward_keeping(x, ())[0]
 
     def forward_keeping(
         self, x: torch.Tensor, keep: tuple[int, ...]
