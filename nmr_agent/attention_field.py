@@ -52,6 +52,8 @@ class AttentionField(nn.Module):
         self.encode = Fourier(query_dims, cfg.fourier_bands)
         width = self.encode.out_dim + cfg.channels + extra_dims
         self.trunk = mlp([width, cfg.hidden, cfg.hidden, cfg.hidden])
+        # the trunk reads (encoded query, extra, pooled tokens); these columns read ``extra``
+        self.extra_columns = slice(self.encode.out_dim, self.encode.out_dim + extra_dims)
         self.attend = nn.Linear(cfg.hidden, cfg.tokens)
 
     def forward(

@@ -155,8 +155,9 @@ def test_projected_tokens_read_the_token_under_a_points_pixel():
     nmr = build_model("nmr", cfg)
     out = nmr(images, speed, target, pts, t)
     out["logits"].sum().backward()
-    start = nmr.field.encode.out_dim  # the trunk reads (encoded query, extra, pooled tokens)
-    assert nmr.field.trunk[0].weight.grad[:, start : start + cfg.channels + 1].abs().sum() > 0
+    extra = nmr.field.extra_columns  # the sampler's output: (tokens, flag)
+    assert extra.stop - extra.start == cfg.channels + 1
+    assert nmr.field.trunk[0].weight.grad[:, extra].abs().sum() > 0
     assert build_model("nmr", preset("cpu")).sampler is None
 
 
@@ -188,7 +189,7 @@ def test_projected_stages_sample_the_finer_resnet_map_at_the_same_pixel():
         enc = nmr.encode(imgs, speed)
         assert [m.shape for m in enc["maps"]] == [(2 * cfg.cameras, width, rows, cols)]
     nmr.query(enc, target, pts, t)["logits"].sum().backward()
-    start = nmr.field.encode.out_dim + c  # (encoded query, tokens, stage map, flag, pooled)
+    start = nmr.field.extra_columns.start + c  # the sampler's output: (tokens, stage map, flag)
     assert nmr.field.trunk[0].weight.grad[:, start : start + width].abs().sum() > 0
     with pytest.raises(ValueError, match="projected_stages"):
         cfg.with_overrides(["projected_stages=4"])  # the cpu preset's stages are 0..3
