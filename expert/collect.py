@@ -14,12 +14,16 @@ expert's own, which is the correction back to the route.
 
 from __future__ import annotations
 
+import ctypes
+import fcntl
 import os
+import signal
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -32,6 +36,14 @@ SPELL_GAP = 5.0  # mean time between perturbation spells [s]
 SPELL_DURATION = (0.5, 1.2)  # range of spell lengths [s]
 STEER_OFFSET = (0.06, 0.2)  # range of |steer| offsets [normalised]
 SPEED_SHARE = 0.3  # share of spells that perturb speed instead of steering
+#: Lock file in the data directory: each live worker holds it shared, a starting run exclusive.
+WORKERS_LOCK = ".workers.lock"
+#: Lock file in the data directory that one running collection holds exclusively.
+RUN_LOCK = ".collect.lock"
+STRAY_TIMEOUT = 10.0  # [s] a starting run waits for an earlier run's workers to end
+PR_SET_PDEATHSIG = 1  # prctl option: the signal a process gets when its parent dies
+_PARENT: int | None = None  # the collector's pid, in a worker process
+_WORKER_LOCKS: list = []  # a worker's open lock files (held until it exits)
 
 
 @dataclass(frozen=True)
@@ -282,6 +294,8 @@ def record_episode(cfg: CollectConfig, plan: EpisodePlan, data_dir: str) -> dict
     summary, rec = drive_episode(cfg, plan)
     dt = _env(cfg, plan.flat).unwrapped.config.policy_dt
     labels = label_recording(rec, dt, _LABELLER)
+    if _PARENT is not None and os.getppid() != _PARENT:  # orphaned: the collector is gone
+        os._exit(1)
     batch = ds.episode_batch(
         np.stack(rec["images"]) if rec["images"] else None,
         np.stack(rec["speed"]),
@@ -334,12 +348,67 @@ def _ray_record(cfg: CollectConfig, plan: EpisodePlan, data_dir: str) -> dict:
     return record_episode(cfg, plan, data_dir)
 
 
-def _worker_init() -> None:
-    """One thread per worker process: the workers are the parallelism."""
+def _worker_init(data_dir: str | None = None, parent: int | None = None) -> None:
+    """Set up a worker process: one thread (the workers are the parallelism), bound to its parent.
+
+    With ``parent`` (the collector's pid), the worker asks the kernel to kill it when the parent
+    dies (Linux ``PR_SET_PDEATHSIG``; elsewhere :func:`record_episode` checks the parent before
+    writing), and holds a shared lock on the dataset's :data:`WORKERS_LOCK`, so that a rerun
+    can tell (:func:`_wait_for_strays`) whether any worker of an earlier run still lives.
+    """
     import cv2
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     cv2.setNumThreads(1)
+    global _PARENT
+    if parent is None:
+        return
+    _PARENT = parent
+    _die_with_parent()
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+    if data_dir is not None:
+        _WORKER_LOCKS.append(_lock(Path(data_dir) / WORKERS_LOCK, fcntl.LOCK_SH))
+
+
+def _die_with_parent() -> None:
+    """Deliver SIGKILL to this process when its parent dies (Linux; a no-op elsewhere)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):
+        pass
+
+
+def _lock(path: Path, mode: int, blocking: bool = True):
+    """An open file holding ``flock`` ``mode`` on ``path``; ``None`` if non-blocking and taken."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle = open(path, "a+")  # noqa: SIM115  (held for the process's or the run's life)
+    try:
+        fcntl.flock(handle, mode | (0 if blocking else fcntl.LOCK_NB))
+    except BlockingIOError:
+        handle.close()
+        return None
+    return handle
+
+
+def _wait_for_strays(data_dir: Path, timeout: float = STRAY_TIMEOUT) -> None:
+    """Wait until no worker of an earlier run into ``data_dir`` lives.
+
+    ``ValueError`` after ``timeout`` [s].
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        handle = _lock(data_dir / WORKERS_LOCK, fcntl.LOCK_EX, blocking=False)
+        if handle is not None:
+            handle.close()
+            return
+        if time.monotonic() > deadline:
+            raise ValueError(
+                f"{data_dir}: worker processes of an earlier collection still run "
+                f"(they hold {WORKERS_LOCK}); end them, then rerun"
+            )
+        time.sleep(0.1)
 
 
 def dataset_id_of(out: Path) -> str:
@@ -350,11 +419,13 @@ def dataset_id_of(out: Path) -> str:
     return name if re.fullmatch(r".+-v\d+", name) else f"{name}-v0"
 
 
-def prepare(out: Path, cfg: CollectConfig) -> tuple[Path, list[EpisodePlan], dict[int, dict]]:
-    """Create or reopen the dataset at ``out``; the data dir, the plan and finished episodes.
+def prepare(out: Path, cfg: CollectConfig) -> tuple[Path, list[EpisodePlan], dict[int, dict], Any]:
+    """Create or reopen the dataset at ``out``; the data dir, the plan, finished episodes, a lock.
 
     Reopening checks that the stored plan is the one of ``cfg`` (a resumed collection must be
-    the same collection) and removes what killed writers left behind.
+    the same collection), takes the dataset's :data:`RUN_LOCK` (the returned open file; closing
+    it releases the lock), waits for stray workers of an earlier run to end and removes what
+    killed writers left behind.
     """
     data_dir = out / "data"
     plan = make_plan(cfg)
@@ -372,10 +443,18 @@ def prepare(out: Path, cfg: CollectConfig) -> tuple[Path, list[EpisodePlan], dic
             raise ValueError(f"{out} exists and is not an NMR dataset; choose another --out")
         probe = _env(cfg, False)
         ds.create_metadata(data_dir, dataset_id_of(out), probe, wanted)
+    run_lock = _lock(data_dir / RUN_LOCK, fcntl.LOCK_EX, blocking=False)
+    if run_lock is None:
+        raise ValueError(f"{out}: another nmr collect is writing this dataset")
+    try:
+        _wait_for_strays(data_dir)
+    except ValueError:
+        run_lock.close()
+        raise
     ds.remove_temporaries(data_dir)
     done = ds.finished_episodes(data_dir)
     ds.refresh_metadata(data_dir)
-    return data_dir, plan, done
+    return data_dir, plan, done, run_lock
 
 
 BACKENDS = ("processes", "ray")
@@ -401,7 +480,7 @@ def collect(
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
 
-    data_dir, plan, done = prepare(out, cfg)
+    data_dir, plan, done, run_lock = prepare(out, cfg)
     todo = [p for p in plan if p.episode_id not in done]
     workers = max(1, min(workers or os.cpu_count() or 1, max(len(todo), 1)))
     bar = tqdm(
@@ -430,7 +509,10 @@ def collect(
                 finished(record_episode(cfg, p, str(data_dir)))
         else:
             ctx = get_context("spawn")
-            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init) as pool:
+            init = (str(data_dir), os.getpid())
+            with ProcessPoolExecutor(
+                workers, mp_context=ctx, initializer=_worker_init, initargs=init
+            ) as pool:
                 pending = {pool.submit(record_episode, cfg, p, str(data_dir)) for p in todo}
                 try:
                     while pending:
@@ -444,6 +526,7 @@ def collect(
     finally:
         bar.close()
         ds.refresh_metadata(data_dir)
+        run_lock.close()
     wall = time.perf_counter() - t0
     return {
         "out": str(out),

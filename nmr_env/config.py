@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+import numbers
+import types
+import typing
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -55,6 +59,7 @@ class EnvConfig:
     vehicle: VehicleParams = field(default_factory=VehicleParams)
 
     def __post_init__(self) -> None:
+        _check_types(self)
         checks = {
             "max_grade": self.max_grade >= 0 and np.isfinite(self.max_grade),
             "town_pool": self.town_pool >= 1,
@@ -94,3 +99,44 @@ class EnvConfig:
     def effective_max_grade(self) -> float:
         """The terrain's gradient bound (0 for a flat town) [m/m]."""
         return 0.0 if self.flat else self.max_grade
+
+
+def _accepts(kind: Any, value: object) -> bool:
+    """Whether ``value`` is of the annotated type ``kind`` (the kinds EnvConfig's fields use)."""
+    if kind is type(None):
+        return value is None
+    if kind is bool:
+        return isinstance(value, (bool, np.bool_))
+    if kind is int:
+        return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+    if kind is float:
+        return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+    origin = typing.get_origin(kind)
+    if origin in (typing.Union, types.UnionType):
+        return any(_accepts(k, value) for k in typing.get_args(kind))
+    if origin is tuple:
+        args = typing.get_args(kind)
+        return (
+            isinstance(value, tuple)
+            and len(value) == len(args)
+            and all(_accepts(k, v) for k, v in zip(args, value, strict=True))
+        )
+    return isinstance(value, kind)
+
+
+def _describe(kind: Any) -> str:
+    """``int | None``, ``tuple[int, int]``: a field's type as a user reads it."""
+    if typing.get_origin(kind) is None:
+        return getattr(kind, "__name__", str(kind))
+    return str(kind).replace("typing.", "")
+
+
+def _check_types(cfg: EnvConfig) -> None:
+    """``ValueError`` naming the first field whose value is not of its declared type."""
+    hints = typing.get_type_hints(type(cfg))
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if not _accepts(hints[f.name], value):
+            raise ValueError(
+                f"invalid value for {f.name!r}: {value!r}; expected {_describe(hints[f.name])}"
+            )

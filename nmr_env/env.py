@@ -8,6 +8,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ClosedEnvironmentError
 
 from nmr_env.config import EnvConfig
 from nmr_env.dynamics import EgoState, step_ego
@@ -146,6 +147,7 @@ class NMRDrivingEnv(gym.Env):
     # -- episode --------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start a new route; ``options={"town_seed": int}`` picks the town."""
+        self._check_open()
         super().reset(seed=seed)
         options = dict(options or {})
         town_seed = options.pop("town_seed", self.config.town_seed)
@@ -198,8 +200,16 @@ class NMRDrivingEnv(gym.Env):
             for k, (xy, yaw, size) in enumerate(boxes)
         ]
 
+    def _check_open(self) -> None:
+        """``ClosedEnvironmentError`` once :meth:`close` has released the simulator."""
+        if self.scene is None:
+            raise ClosedEnvironmentError(
+                "the NMR environment is closed; make a new one with gym.make(...)"
+            )
+
     def step(self, action):
         """Advance ``policy_dt`` seconds under ``(steer, throttle, brake)``."""
+        self._check_open()
         if self.town is None:
             raise RuntimeError("call reset() before step()")
         steer, throttle, brake = self._check_action(action)
@@ -387,6 +397,7 @@ class NMRDrivingEnv(gym.Env):
 
     def camera_images(self) -> np.ndarray:
         """The surround images ``(S, H, W, 3)`` of the current state (rendered once per step)."""
+        self._check_open()
         if self._images is None:
             self._images = self.scene.render(self._ego_origin, self._ego_rot)
         return self._images
@@ -466,6 +477,7 @@ class NMRDrivingEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without render_mode; use render_mode='rgb_array'")
             return None
+        self._check_open()
         from nmr_env.render import mosaic
 
         images = self.camera_images() if self.rig is not None else None

@@ -38,6 +38,10 @@ def test_out_of_bounds_action_is_clipped(state_env):
         ({"traffic_density": -1.0}, "traffic_density"),
         ({"num_walkers": -2}, "num_walkers"),
         ({"no_such_option": 1}, "no_such_option"),
+        ({"cameras": "x"}, "'cameras': 'x'; expected int | None"),
+        ({"grid": (3, "a")}, "grid"),
+        ({"max_grade": "steep"}, "'max_grade'.*expected float"),
+        ({"flat": "yes"}, "'flat'.*expected bool"),
     ],
 )
 def test_bad_options_name_the_field(kwargs, name):
@@ -59,3 +63,13 @@ def test_step_before_reset():
             env.unwrapped.step(np.zeros(3))
     finally:
         env.close()
+
+
+def test_step_after_close_says_the_env_is_closed():
+    env = gym.make("NMR-Graded-v0", cameras=None)
+    env.reset(seed=0)
+    env.close()
+    with pytest.raises(gym.error.ClosedEnvironmentError, match="closed"):
+        env.step(np.zeros(3, np.float32))
+    with pytest.raises(gym.error.ClosedEnvironmentError, match="closed"):
+        env.reset(seed=0)

@@ -124,6 +124,39 @@ def test_killed_collection_resumes_to_a_complete_dataset(tmp_path):
     assert len(FrameReader(out)) == 75
 
 
+def test_killed_parent_takes_its_workers_with_it_and_a_rerun_completes(tmp_path):
+    psutil = pytest.importorskip("psutil")
+    out = tmp_path / "nmr-orphans-v0"
+    # episodes long enough (~8 s of recording each) that a worker left alive would still record
+    args = ["collect", "--out", str(out), "--episodes", "2", "--route-length", "300",
+            "--max-steps", "400", "--workers", "2", "--town-seeds", "0-5"]  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nmr_agent.cli", *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    parent = psutil.Process(proc.pid)
+    deadline = time.time() + 120
+    workers: list = []
+    while time.time() < deadline and len(workers) < 2:
+        workers = [c for c in parent.children(recursive=True) if "resource_tracker" not in
+                   " ".join(c.cmdline())]  # fmt: skip
+        time.sleep(0.05)
+    assert len(workers) >= 2, "the collection did not start two workers"
+    while not (out / "data" / ".workers.lock").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)  # the workers are recording
+    proc.kill()  # SIGKILL to the parent alone
+    proc.wait()
+    gone, alive = psutil.wait_procs(workers, timeout=3)
+    assert not alive, f"workers outlived the collector: {[p.pid for p in alive]}"
+    result = runner.invoke(app, ["collect", "--out", str(out), *args[3:]])
+    assert result.exit_code == 0, result.output
+    report = verify_dataset(out)
+    assert report.ok and report.episodes == 2 and not report.notes
+
+
 def test_plan_is_deterministic_and_splits_are_disjoint():
     a = make_plan(CollectConfig(episodes=10, seed=3))
     assert a == make_plan(CollectConfig(episodes=10, seed=3))
