@@ -81,7 +81,7 @@ class Autopilot:
         self.last_hazard = None
 
     def act(self, obs: dict | None, snapshot: WorldSnapshot | None) -> np.ndarray:
-        """The agent interface (:class:`nmr_agent.agents.Agent`): drives from the snapshot."""
+        """The agent interface (:class:`nmr_env.rollout.Agent`): drives from the snapshot."""
         if snapshot is None:
             raise ValueError("the expert is privileged: act() needs the world snapshot")
         return self.control(snapshot)

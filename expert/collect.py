@@ -30,7 +30,9 @@ import numpy as np
 
 from expert import dataset as ds
 from nmr_env.labels import H_Z, LABEL_DT, Labeller
+from nmr_env.rollout import Transition, rollout
 from nmr_env.splits import split_seeds
+from nmr_env.suites import GRADED_MAX_GRADE, grade_bound
 
 SPELL_GAP = 5.0  # mean time between perturbation spells [s]
 SPELL_DURATION = (0.5, 1.2)  # range of spell lengths [s]
@@ -69,7 +71,7 @@ class CollectConfig:
     perturb_fraction: float = 0.3
     seed: int = 0
     route_length: float = 300.0
-    max_grade: float = 0.12
+    max_grade: float = GRADED_MAX_GRADE
     cameras: int = 4
     max_steps: int = 0
 
@@ -184,6 +186,38 @@ def _env(cfg: CollectConfig, flat: bool) -> gym.Env:
     return _ENVS[key]
 
 
+class PerturbedExpert:
+    """The expert, its executed action perturbed in spells (:class:`Perturber`) when asked.
+
+    An :class:`~nmr_env.rollout.Agent`; :attr:`expert_action` and :attr:`in_spell` tell what
+    the expert itself chose at the last step and whether a spell changed it.
+    """
+
+    privileged = True
+    needs_images = False
+
+    def __init__(self, expert, perturber: Perturber | None) -> None:
+        self.expert = expert
+        self.perturber = perturber
+        self.expert_action = np.zeros(3, np.float32)
+        self.in_spell = False
+
+    def reset(self) -> None:
+        """Start a new episode."""
+        self.expert.reset()
+
+    def act(self, obs: dict, snapshot) -> np.ndarray:
+        """The executed action for ``snapshot``."""
+        self.expert_action = self.expert.act(obs, snapshot)
+        if self.perturber is None:
+            return self.expert_action
+        executed, self.in_spell = self.perturber.apply(self.expert_action)
+        return executed
+
+
+ROW_FIELDS = ("actions", "executed", "perturbed", "rewards", "term", "trunc")
+
+
 def drive_episode(
     cfg: CollectConfig, plan: EpisodePlan, record: bool = True
 ) -> tuple[dict, dict | None]:
@@ -196,62 +230,52 @@ def drive_episode(
 
     env = _env(cfg, plan.flat)
     dt = env.unwrapped.config.policy_dt
-    obs, info = env.reset(seed=plan.seed, options={"town_seed": plan.town_seed})
-    expert = Autopilot(env.unwrapped.config.vehicle, dt)
     perturber = Perturber(np.random.default_rng([plan.seed, 1]), dt) if plan.perturbed else None
-    rec = {k: [] for k in ("images", "speed", "target_point", "snaps")}
-    rec.update({k: [] for k in ("actions", "executed", "perturbed", "rewards", "term", "trunc")})
-    steps = 0
-    t0 = time.perf_counter()
-    while True:
-        snap = env.unwrapped.snapshot()
-        if record:
-            rec["snaps"].append(snap)
-            rec["speed"].append(obs["speed"])
-            rec["target_point"].append(obs["target_point"])
-            if "images" in obs:
-                rec["images"].append(obs["images"])
-        action = expert.control(snap)
-        executed, spell = perturber.apply(action) if perturber else (action, False)
-        obs, reward, terminated, truncated, info = env.step(executed)
-        steps += 1
-        if record:
-            for key, value in zip(
-                ("actions", "executed", "perturbed", "rewards", "term", "trunc"),
-                (action, executed, spell, reward, terminated, truncated),
-                strict=True,
-            ):
-                rec[key].append(value)
-        if terminated or truncated or (cfg.max_steps and steps >= cfg.max_steps):
-            break
-    if record:
-        rec["snaps"].append(env.unwrapped.snapshot())
+    driver = PerturbedExpert(Autopilot(env.unwrapped.config.vehicle, dt), perturber)
+    rec: dict[str, list] = {k: [] for k in ("images", "speed", "target_point", "snaps")}
+    rec.update({k: [] for k in ROW_FIELDS})
+
+    def keep_state(obs: dict, snap) -> None:
+        rec["snaps"].append(snap)
         rec["speed"].append(obs["speed"])
         rec["target_point"].append(obs["target_point"])
         if "images" in obs:
             rec["images"].append(obs["images"])
+
+    def keep_row(step: Transition) -> None:
+        keep_state(step.obs, step.snapshot)
+        row = (driver.expert_action, step.action, driver.in_spell, step.reward)
+        for key, value in zip(ROW_FIELDS, (*row, step.terminated, step.truncated), strict=True):
+            rec[key].append(value)
+
+    run = rollout(
+        env,
+        driver,
+        seed=plan.seed,
+        options={"town_seed": plan.town_seed},
+        max_steps=cfg.max_steps,
+        on_step=keep_row if record else None,
+    )
+    if record:
+        keep_state(run.obs, env.unwrapped.snapshot())
     route = env.unwrapped.route
-    pitches = np.array([s.ego.pitch for s in rec["snaps"]]) if record else np.zeros(1)
     summary = {
         "episode_id": plan.episode_id,
-        "steps": steps,
-        "drive_s": time.perf_counter() - t0,
+        "steps": run.steps,
+        "drive_s": run.wall_s,
         "town_seed": plan.town_seed,
         "seed": plan.seed,
         "flat": plan.flat,
         "perturbed": plan.perturbed,
-        "max_grade": 0.0 if plan.flat else cfg.max_grade,
+        "max_grade": grade_bound(cfg.max_grade, plan.flat),
         "route": {
             "lanes": ["|".join(map(str, k)) for k in route.lanes],
             "length": route.length,
             "targets": route.targets.round(3).tolist(),
         },
-        "grades": {
-            "mean_abs_pitch": float(np.mean(np.abs(pitches))),
-            "max_abs_pitch": float(np.max(np.abs(pitches))),
-        },
-        "score": info["score"],
-        "end_reason": info["end_reason"] or "step_limit",
+        "grades": run.grades(),
+        "score": run.info["score"],
+        "end_reason": run.info["end_reason"] or "step_limit",
     }
     return summary, (rec if record else None)
 

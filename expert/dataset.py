@@ -51,6 +51,7 @@ from gymnasium import spaces
 
 from nmr_env import bezier
 from nmr_env.labels import CLASSES, H_Z
+from nmr_env.records import write_json_atomic
 
 FORMAT_VERSION = 1
 EPISODE_FILE = "part-0.arrow"
@@ -190,24 +191,6 @@ def sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def write_json_atomic(path: Path, payload: dict) -> None:
-    """Write ``payload`` to ``path`` through a temporary file and an atomic rename."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as f:
-        json.dump(payload, f, indent=1, default=_json_default)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
 def write_episode(data_dir: Path, episode_id: int, batch: pa.RecordBatch, metadata: dict) -> Path:
     """Write one episode so that it appears whole or not at all; returns its directory.
 
@@ -232,7 +215,7 @@ def write_episode(data_dir: Path, episode_id: int, batch: pa.RecordBatch, metada
         "sha256": sha256(path),
         "bytes": path.stat().st_size,
     }
-    write_json_atomic(tmp / METADATA, meta)
+    write_json_atomic(tmp / METADATA, meta, indent=1)
     if final.exists():  # written by an earlier run that died before counting it
         shutil.rmtree(tmp)
         return final
@@ -305,7 +288,7 @@ def create_metadata(
         "dataset_size": 0.0,
         "nmr": {"format": FORMAT_VERSION, "plan": plan, "classes": list(CLASSES)},
     }
-    write_json_atomic(data_dir / METADATA, meta)
+    write_json_atomic(data_dir / METADATA, meta, indent=1)
 
 
 def refresh_metadata(data_dir: Path) -> dict:
@@ -317,7 +300,7 @@ def refresh_metadata(data_dir: Path) -> dict:
     meta["total_steps"] = int(sum(done[k]["total_steps"] for k in range(n)))
     size = sum(done[k].get("bytes", 0) for k in range(n))
     meta["dataset_size"] = round(size / 1e6, 3)  # [MB], as Minari reports it
-    write_json_atomic(data_dir / METADATA, meta)
+    write_json_atomic(data_dir / METADATA, meta, indent=1)
     return meta
 
 

@@ -10,8 +10,6 @@ On the same episodes (same plan: towns, seeds), it measures
 
 from __future__ import annotations
 
-import os
-import platform
 import shutil
 import time
 from pathlib import Path
@@ -20,6 +18,7 @@ import numpy as np
 
 from expert.collect import CollectConfig, collect, drive_episode, make_plan
 from expert.dataset import FrameReader
+from nmr_env.records import machine
 
 
 def measure_collect(
@@ -68,9 +67,5 @@ def measure_collect(
         "frames": one["frames_recorded"],
         "episodes": episodes,
         "route_length": route_length,
-        "machine": {
-            "cpu": platform.processor() or platform.machine(),
-            "cores": os.cpu_count(),
-            "python": platform.python_version(),
-        },
+        "machine": machine(),
     }

@@ -1,40 +1,18 @@
-"""The one interface every driver implements, and the registry ``nmr bench`` / ``nmr drive`` use.
+"""The registry of drivers ``nmr bench`` / ``nmr drive`` / ``nmr perf env`` build by name.
 
-An agent maps an observation (and, if it is privileged, the world snapshot) to an action, and is
-reset at the start of every route. The benchmark never looks inside an agent.
+Every driver implements :class:`nmr_env.rollout.Agent` (the interface the drive loop runs);
+the benchmark never looks inside an agent.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Protocol
-
-import numpy as np
 
 from nmr_env.dynamics import VehicleParams
-from nmr_env.snapshot import WorldSnapshot
+from nmr_env.rollout import Agent
 
 #: Agents ``make_agent`` knows; learned agents need a checkpoint.
 AGENTS = ("expert", "nmr", "planar")
-
-
-class Agent(Protocol):
-    """A driver.
-
-    Attributes:
-        privileged: whether :meth:`act` needs the world snapshot (the expert); learned agents
-            see only the observation.
-        needs_images: whether the observation must carry the camera images.
-    """
-
-    privileged: bool
-    needs_images: bool
-
-    def reset(self) -> None:
-        """Forget per-route state (integrators, memory)."""
-
-    def act(self, obs: dict, snapshot: WorldSnapshot | None) -> np.ndarray:
-        """``(steer, throttle, brake)`` for the observation ``obs``."""
 
 
 def make_agent(

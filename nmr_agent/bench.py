@@ -19,15 +19,10 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from nmr_env.rollout import Transition, rollout
 from nmr_env.scoring import PENALTIES, RouteScore, suite_summary
 from nmr_env.splits import split_seeds
-
-#: Suite name → terrain: ``max_grade`` and whether the town is flat.
-SUITES: dict[str, dict] = {
-    "graded": {"max_grade": 0.12, "flat": False},
-    "flat": {"max_grade": 0.12, "flat": True},
-    "steep": {"max_grade": 0.18, "flat": False},
-}
+from nmr_env.suites import suite_terrain
 
 
 @dataclass(frozen=True)
@@ -63,9 +58,7 @@ class Suite:
 
     def terrain(self) -> dict:
         """``{"max_grade": ..., "flat": ...}`` of the suite (``max_grade`` overrides the preset)."""
-        if self.name not in SUITES:
-            raise ValueError(f"unknown suite {self.name!r}; valid: {', '.join(SUITES)}")
-        terrain = dict(SUITES[self.name])
+        terrain = asdict(suite_terrain(self.name))
         if self.max_grade is not None:
             if not 0 < self.max_grade < 0.5:
                 raise ValueError(f"max_grade must be in (0, 0.5), got {self.max_grade}")
@@ -116,30 +109,31 @@ def run_route(
         route_length=spec.route_length,
     )
     writer = None
-    t0 = time.perf_counter()
-    try:
-        obs, info = env.reset(seed=spec.seed, options={"town_seed": spec.town_seed})
-        agent.reset()
-        steps, pitches = 0, []
-        bar = tqdm(desc="drive", unit="step", disable=not progress, mininterval=0.5)
-        while True:
-            snap = env.unwrapped.snapshot() if agent.privileged else None
-            action = agent.act(obs, snap)
-            speed = float(obs["speed"][0])
-            obs, _, terminated, truncated, info = env.step(action)
-            steps += 1
-            pitches.append(info["pitch"])
-            if video:
-                frame = env.render()
-                if hasattr(agent, "last") and agent.last:
-                    from nmr_agent.video import prediction_panel, side_by_side
+    bar = tqdm(desc="drive", unit="step", disable=not progress, mininterval=0.5)
 
-                    frame = side_by_side(frame, prediction_panel(agent, action, speed))
-                writer = _write_frame(writer, frame, video, env.metadata["render_fps"])
-            bar.update()
-            bar.set_postfix(progress=f"{info['route_progress']:.0f}/{info['route_length']:.0f} m")
-            if terminated or truncated or (max_steps and steps >= max_steps):
-                break
+    def on_step(step: Transition) -> None:
+        nonlocal writer
+        if video:
+            frame = env.render()
+            if getattr(agent, "last", None):
+                from nmr_agent.video import prediction_panel, side_by_side
+
+                speed = float(step.obs["speed"][0])
+                frame = side_by_side(frame, prediction_panel(agent, step.action, speed))
+            writer = _write_frame(writer, frame, video, env.metadata["render_fps"])
+        bar.update()
+        info = step.info
+        bar.set_postfix(progress=f"{info['route_progress']:.0f}/{info['route_length']:.0f} m")
+
+    try:
+        run = rollout(
+            env,
+            agent,
+            seed=spec.seed,
+            options={"town_seed": spec.town_seed},
+            max_steps=max_steps,
+            on_step=on_step,
+        )
         bar.close()
         score: RouteScore = env.unwrapped.score
     finally:
@@ -155,14 +149,11 @@ def run_route(
         "off_road_fraction": score.off_road_fraction,
         "infractions": score.counts(),
         "infraction_log": [i.as_dict() for i in score.infractions],
-        "end_reason": info["end_reason"],
-        "grades": {  # of the ego's body pitch along what it drove [rad]
-            "mean_abs_pitch": float(np.mean(np.abs(pitches))),
-            "max_abs_pitch": float(np.max(np.abs(pitches))),
-        },
-        "steps": steps,
-        "sim_time_s": info["time"],
-        "wall_s": time.perf_counter() - t0,
+        "end_reason": run.info["end_reason"],
+        "grades": run.grades(),  # of the ego's body pitch along what it drove [rad]
+        "steps": run.steps,
+        "sim_time_s": run.info["time"],
+        "wall_s": run.wall_s,
     }
 
 

@@ -50,10 +50,16 @@ def perf_env(
     env_id: str = typer.Option("NMR-Graded-v0", help="environment id"),
 ) -> None:
     """Environment steps/s (with and without cameras) and reset time, on one core."""
+    from nmr_agent.agents import make_agent
     from nmr_env.perf import measure_env
 
     _single_core()
-    figures = measure_env(env_id, steps=steps, steps_no_cameras=steps_no_cameras)
+    figures = measure_env(
+        lambda dt: make_agent("expert", dt=dt),
+        env_id,
+        steps=steps,
+        steps_no_cameras=steps_no_cameras,
+    )
     for key in ("steps_per_s", "steps_per_s_no_cameras", "reset_s", "reset_s_same_town"):
         typer.echo(f"{key:24s} {figures[key]:10.3f}")
     _write_json(json_path, figures)
@@ -306,7 +312,7 @@ def results(
 ) -> None:
     """Expert, NMR and planar on the Graded, Flat and Steep suites: table, JSON and bar plot."""
     from nmr_agent.agents import AGENTS
-    from nmr_agent.bench import SUITES
+    from nmr_env.suites import SUITES
     from nmr_agent.results import report, run_results
 
     chosen = _names(agents, AGENTS, "agent", "--agents")
@@ -403,7 +409,8 @@ def bench(
     json_path: Path = typer.Option(None, "--json", help="write the results to this JSON file"),
 ) -> None:
     """Closed-loop benchmark of an agent on a route suite, scored like the CARLA Leaderboard."""
-    from nmr_agent.bench import SUITES, Suite, format_table, run_suite
+    from nmr_agent.bench import Suite, format_table, run_suite
+    from nmr_env.suites import SUITES
 
     _check_agent(agent, ckpt)
     if suite not in SUITES:

@@ -40,9 +40,9 @@ from nmr_agent.data import read_frame
 from nmr_agent.planner import plan
 from nmr_agent.queries import cell_points, lift_to_surface
 from nmr_env import bezier
+from nmr_env.camera import CameraRig
 from nmr_env.config import EnvConfig
 from nmr_env.labels import CLASSES, RED_LIGHT
-from nmr_env.world import CameraRig
 
 RED_MIN_CELLS = 2
 CHUNK = 4608  # queries per model call

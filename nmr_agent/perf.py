@@ -7,8 +7,6 @@ the predicted surface and inverted by the declarative layer).
 
 from __future__ import annotations
 
-import os
-import platform
 import time
 
 import numpy as np
@@ -17,6 +15,7 @@ import torch
 from nmr_agent.config import PRESETS, preset
 from nmr_agent.model import build_model
 from nmr_agent.queries import agent_queries, lift_to_surface
+from nmr_env.records import machine
 
 
 def step_latency(
@@ -86,12 +85,7 @@ def measure_model(
         **headline,
         "models": models,
         "threads": torch.get_num_threads(),
-        "machine": {
-            "cpu": platform.processor() or platform.machine(),
-            "cores": os.cpu_count(),
-            "python": platform.python_version(),
-            "torch": torch.__version__,
-        },
+        "machine": {**machine(), "torch": torch.__version__},
     }
 
 
@@ -168,9 +162,5 @@ def measure_train(
         for _ in range(steps):
             step(next(it))
         out[f"{kind}_samples_per_s_end_to_end"] = steps * batch_size / (time.perf_counter() - t0)
-    out["machine"] = {
-        "cpu": platform.processor() or platform.machine(),
-        "cores": os.cpu_count(),
-        "torch": torch.__version__,
-    }
+    out["machine"] = {**machine(), "torch": torch.__version__}
     return out

@@ -1,7 +1,7 @@
 """Tokens at a query point's image: the rig's pinhole geometry as an input to the attention field.
 
 With ``ModelConfig.projected_tokens`` on, every query point ``(X, Y, Z)`` [m, ego frame] is
-projected through DESIGN's surround rig (:class:`nmr_env.world.CameraRig`: the env's cameras,
+projected through DESIGN's surround rig (:class:`nmr_env.camera.CameraRig`: the env's cameras,
 field of view and mount) into each camera; the present frame's mixed tokens of that camera,
 laid out as their ``√P × √P`` grid over the image, are sampled bilinearly at the pixel, and the
 samples of the cameras that show the point (in front of the near plane, inside the image) are
@@ -27,8 +27,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from nmr_agent.config import ModelConfig
+from nmr_env.camera import CameraRig
 from nmr_env.config import EnvConfig
-from nmr_env.world import CameraRig
 
 
 def model_rig(cfg: ModelConfig) -> CameraRig:

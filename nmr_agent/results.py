@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from expert.dataset import write_json_atomic
 from nmr_agent.bench import Suite, run_suite
+from nmr_env.records import write_json_atomic
 
 AGENTS = ("expert", "nmr", "planar")
 SUITE_NAMES = ("graded", "flat", "steep")

@@ -4,14 +4,31 @@ Registered ids (options are ``gym.make`` keywords, see :class:`nmr_env.config.En
 
 * ``NMR-Graded-v0``: roads over a heightfield with grades up to ``max_grade = 0.12``.
 * ``NMR-Flat-v0``: the same layouts with ``h ≡ 0`` (the paired control).
+
+Importing the package registers the ids and loads neither pybullet nor highway-env: the
+environment class is imported when ``gym.make`` (or ``nmr_env.NMRDrivingEnv``) needs it.
 """
+
+from typing import Any
 
 from gymnasium.envs.registration import register
 
 from nmr_env.config import EnvConfig
-from nmr_env.env import NMRDrivingEnv
+from nmr_env.suites import SUITES
 
-register(id="NMR-Graded-v0", entry_point="nmr_env.env:NMRDrivingEnv", kwargs={"max_grade": 0.12})
-register(id="NMR-Flat-v0", entry_point="nmr_env.env:NMRDrivingEnv", kwargs={"flat": True})
+ENTRY_POINT = "nmr_env.env:NMRDrivingEnv"
+
+register(
+    id="NMR-Graded-v0", entry_point=ENTRY_POINT, kwargs={"max_grade": SUITES["graded"].max_grade}
+)
+register(id="NMR-Flat-v0", entry_point=ENTRY_POINT, kwargs={"flat": True})
 
 __all__ = ["EnvConfig", "NMRDrivingEnv"]
+
+
+def __getattr__(name: str) -> Any:
+    if name == "NMRDrivingEnv":
+        from nmr_env.env import NMRDrivingEnv
+
+        return NMRDrivingEnv
+    raise AttributeError(f"module 'nmr_env' has no attribute {name!r}")

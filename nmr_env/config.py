@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from nmr_env.dynamics import VehicleParams
+from nmr_env.suites import GRADED_MAX_GRADE, grade_bound
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,7 @@ class EnvConfig:
         vehicle: physical parameters of the ego.
     """
 
-    max_grade: float = 0.12
+    max_grade: float = GRADED_MAX_GRADE
     flat: bool = False
     town_seed: int | None = None
     town_pool: int = 1000
@@ -98,7 +99,7 @@ class EnvConfig:
     @property
     def effective_max_grade(self) -> float:
         """The terrain's gradient bound (0 for a flat town) [m/m]."""
-        return 0.0 if self.flat else self.max_grade
+        return grade_bound(self.max_grade, self.flat)
 
 
 def _accepts(kind: Any, value: object) -> bool:

@@ -10,6 +10,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.error import ClosedEnvironmentError
 
+from nmr_env.camera import CameraRig
 from nmr_env.config import EnvConfig
 from nmr_env.dynamics import EgoState, step_ego
 from nmr_env.lights import LIGHT_STATES, SignalPlan
@@ -36,7 +37,7 @@ from nmr_env.town import (
     locate_lane,
 )
 from nmr_env.traffic import FREEZE_AFTER_CRASH, LaneOccupant, Traffic
-from nmr_env.world import CameraRig, Scene
+from nmr_env.world import Scene
 
 #: Reward weights: progress [1/m] and the cost of each infraction and of off-road metres.
 REWARD_PROGRESS = 1.0

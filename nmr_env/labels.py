@@ -1,4 +1,4 @@
-"""Ground-truth labels of a frame, built from privileged snapshots (DESIGN.md).
+"""Ground-truth labels of a frame, built from privileged snapshots (``docs/design.md``).
 
 Given the snapshot of a frame and those of the ``H_Z = 4`` label times after it (0.5 s apart),
 :class:`Labeller` produces, in the frame's ego frame:
@@ -14,11 +14,14 @@ point of a cell is where the line through ``(X, Y)`` along the ego Z axis meets 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from nmr_env import bezier
-from nmr_env.snapshot import ActorSnapshot, WorldSnapshot
-from nmr_env.town import GROUND_ROAD
+
+if TYPE_CHECKING:  # the class map and label times are read by the model, without the world
+    from nmr_env.snapshot import ActorSnapshot, WorldSnapshot
 
 #: Semantic classes (index = label value).
 CLASSES = ("none", "road", "obstacle", "red_light", "green_light")
@@ -44,6 +47,8 @@ class Labeller:
         """Labels of the frame ``snap``, given the snapshots at t = 1..H_Z (``future``)."""
         if len(future) != H_Z:
             raise ValueError(f"future must hold {H_Z} snapshots, got {len(future)}")
+        from nmr_env.town import GROUND_ROAD
+
         xy, z = self.surface_points(snap)
         ctrl = self.fitter.fit(z.ravel())
         sem = np.empty((H_Z + 1, *z.shape), np.uint8)

@@ -22,6 +22,7 @@ import numpy as np
 from highway_env.road.road import RoadNetwork
 
 from nmr_env.lanes import SampledLane, offset_polyline, resample_polyline
+from nmr_env.suites import GRADED_MAX_GRADE, grade_bound
 from nmr_env.terrain import Terrain
 
 LaneKey = tuple[str, str, int]
@@ -62,7 +63,7 @@ class TownConfig:
     lanes_per_direction: int = 2
     max_bow: float = 7.0
     drop_edges: int = 1
-    max_grade: float = 0.12
+    max_grade: float = GRADED_MAX_GRADE
     flat: bool = False
 
     def __post_init__(self) -> None:
@@ -317,8 +318,7 @@ def generate_town(seed: int, config: TownConfig | None = None) -> Town:
         float(pts[:, 1].max() + MARGIN),
     )
     terrain_rng = np.random.default_rng([seed, 1])  # terrain stream, independent of the layout
-    max_grade = 0.0 if config.flat else config.max_grade
-    terrain = Terrain.generate(terrain_rng, bounds, max_grade)
+    terrain = Terrain.generate(terrain_rng, bounds, grade_bound(config.max_grade, config.flat))
 
     network = RoadNetwork()
     roads: list[Road] = []

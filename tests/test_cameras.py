@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
+from nmr_env.camera import CameraRig
 from nmr_env.config import EnvConfig
-from nmr_env.world import CameraRig
 
 
 def test_ground_footprint_is_the_projected_trapezoid():

@@ -1,0 +1,150 @@
+"""The surround camera rig: mount, intrinsics, extrinsics and projection, in pure numpy.
+
+One home for the rig's geometry, shared by the renderer (:mod:`nmr_env.world`) and the model
+(:mod:`nmr_agent.model.projection`), so importing it loads neither pybullet nor torch.
+
+Frames: the ego frame (X forward, Y left, Z up, origin at the ground contact point, rigid with
+the body) and each camera's frame (x right, y down, z forward along the optical axis). Pixels
+``(u, v)`` count from the image's top-left corner, ``u`` along the width [px].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nmr_env.config import EnvConfig
+
+
+@dataclass(frozen=True)
+class CameraRig:
+    """Surround cameras mounted on the ego body.
+
+    Attributes:
+        yaws: mounting yaw of each camera about body Z [rad] (0 forward, +π/2 left).
+        width: image width [px].
+        height: image height [px].
+        fov: horizontal field of view [rad].
+        mount: ``(x, y, z)`` of the camera centre in the ego frame [m] (same for all; the
+            cameras share one optical centre above the car, as a compact surround rig).
+        tilt: downward pitch of every camera [rad].
+        near: near clip distance [m].
+        far: far clip distance [m].
+    """
+
+    yaws: tuple[float, ...]
+    width: int = 128
+    height: int = 96
+    fov: float = np.radians(100.0)
+    mount: tuple[float, float, float] = (0.4, 0.0, 1.6)
+    tilt: float = np.radians(6.0)
+    near: float = 0.3
+    far: float = 120.0
+
+    @staticmethod
+    def surround(count: int, width: int, height: int, fov: float) -> CameraRig:
+        """Front, left, right, rear for ``count <= 4``; evenly spaced yaws otherwise."""
+        table = {
+            1: (0.0,),
+            2: (0.0, np.pi),
+            3: (0.0, np.pi / 2, -np.pi / 2),
+            4: (0.0, np.pi / 2, -np.pi / 2, np.pi),
+        }
+        yaws = table.get(count, tuple(2 * np.pi * k / count for k in range(count)))
+        return CameraRig(tuple(float(y) for y in yaws), width, height, fov)
+
+    @staticmethod
+    def of(cfg: EnvConfig) -> CameraRig:
+        """The surround rig an env with options ``cfg`` renders with (``cfg.cameras`` ≥ 1)."""
+        if cfg.cameras is None:
+            raise ValueError("cameras is None: this env config renders no images")
+        return CameraRig.surround(
+            cfg.cameras, cfg.camera_width, cfg.camera_height, np.radians(cfg.camera_fov_deg)
+        )
+
+    @property
+    def vertical_fov(self) -> float:
+        """Vertical field of view [rad] for the image's aspect ratio."""
+        return 2 * np.arctan(np.tan(self.fov / 2) * self.height / self.width)
+
+    def intrinsics(self) -> np.ndarray:
+        """Pinhole matrix ``K`` (3×3) [px] of every camera of the rig."""
+        f = self.width / 2 / np.tan(self.fov / 2)
+        return np.array([[f, 0, self.width / 2], [0, f, self.height / 2], [0, 0, 1.0]])
+
+    def ground_footprint(self, x_edges: np.ndarray, y_edges: np.ndarray) -> np.ndarray:
+        """Image area [px²] of each ground cell in the camera that shows it largest.
+
+        The cells are the rectangles between consecutive ``x_edges`` and ``y_edges`` [m, ego
+        frame] on the plane ``Z = 0``. A camera counts for a cell when the cell's four corners
+        lie beyond its near plane and the cell's centre projects inside its image; the area is
+        that of the projected quadrilateral (exact: a pinhole maps the rectangle to one). Flat
+        ground and no occlusion, so this bounds what the images can resolve at each cell; it is
+        not visibility. Cells no camera shows get 0. Returns ``(len(x_edges) − 1,
+        len(y_edges) − 1)``.
+        """
+        gx, gy = np.meshgrid(np.asarray(x_edges, float), np.asarray(y_edges, float), indexing="ij")
+        corners = np.stack([gx, gy, np.zeros_like(gx), np.ones_like(gx)], -1)
+        centres = (corners[:-1, :-1] + corners[1:, 1:]) / 2
+        k = self.intrinsics()
+        best = np.zeros((gx.shape[0] - 1, gx.shape[1] - 1))
+        for ego_to_cam in np.linalg.inv(self.extrinsics()):
+            cam, c = corners @ ego_to_cam.T, centres @ ego_to_cam.T
+            depth = cam[..., 2]
+            # points on the camera plane divide by zero; such cells are not shown (below)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u, v = (cam[..., :3] @ k[0]) / depth, (cam[..., :3] @ k[1]) / depth
+                cu, cv = (c[..., :3] @ k[0]) / c[..., 2], (c[..., :3] @ k[1]) / c[..., 2]
+                # shoelace on the diagonals: ½ |(p11 − p00) × (p01 − p10)|
+                area = 0.5 * np.abs(
+                    (u[1:, 1:] - u[:-1, :-1]) * (v[:-1, 1:] - v[1:, :-1])
+                    - (v[1:, 1:] - v[:-1, :-1]) * (u[:-1, 1:] - u[1:, :-1])
+                )
+            front = np.minimum.reduce(
+                [depth[:-1, :-1], depth[1:, :-1], depth[:-1, 1:], depth[1:, 1:]]
+            )
+            shown = (
+                (front > self.near)
+                & (c[..., 2] > self.near)
+                & (cu >= 0)
+                & (cu < self.width)
+                & (cv >= 0)
+                & (cv < self.height)
+            )
+            best = np.maximum(best, np.where(shown, area, 0.0))
+        return best
+
+    def extrinsics(self) -> np.ndarray:
+        """``(S, 4, 4)`` camera → ego transforms; camera axes x right, y down, z forward."""
+        out = []
+        for yaw in self.yaws:
+            cy, sy, ct, st = np.cos(yaw), np.sin(yaw), np.cos(self.tilt), np.sin(self.tilt)
+            fwd = np.array([cy * ct, sy * ct, -st])
+            left = np.array([-sy, cy, 0.0])
+            up = np.cross(fwd, left)
+            m = np.eye(4)
+            m[:3, :3] = np.stack([-left, -up, fwd], axis=1)
+            m[:3, 3] = self.mount
+            out.append(m)
+        return np.stack(out)
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels of ego-frame ``points`` ``(..., 3)`` [m] in every camera.
+
+        Returns ``uv`` ``(..., S, 2)`` [px] (meaningless where not shown) and ``shown``
+        ``(..., S)``: in front of the near plane and inside the image.
+        """
+        pts = np.asarray(points, float)
+        homo = np.concatenate([pts, np.ones((*pts.shape[:-1], 1))], -1)
+        cam = np.einsum("sij,...j->...si", np.linalg.inv(self.extrinsics()), homo)[..., :3]
+        depth = cam[..., 2]
+        front = depth > self.near
+        safe = np.where(front, depth, 1.0)
+        k = self.intrinsics()
+        uv = np.stack(
+            [k[0, 0] * cam[..., 0] / safe + k[0, 2], k[1, 1] * cam[..., 1] / safe + k[1, 2]], -1
+        )
+        inside = (uv[..., 0] >= 0) & (uv[..., 0] <= self.width)
+        inside &= (uv[..., 1] >= 0) & (uv[..., 1] <= self.height)
+        return uv, front & inside

@@ -1,0 +1,53 @@
+"""The terrains of the benchmark suites and the environment ids: one home for their grades.
+
+* **Graded**: roads over a heightfield whose gradient is bounded by :data:`GRADED_MAX_GRADE`
+  (the training towns' terrain, and every option's default).
+* **Flat**: the same layouts with ``h ≡ 0`` (the paired control of Graded).
+* **Steep**: :data:`STEEP_MAX_GRADE`, beyond anything in training.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+GRADED_MAX_GRADE = 0.12  # [m/m] gradient bound of graded towns (training, Graded suite)
+STEEP_MAX_GRADE = 0.18  # [m/m] gradient bound of the Steep suite
+
+
+@dataclass(frozen=True)
+class SuiteTerrain:
+    """The terrain of a suite.
+
+    Attributes:
+        max_grade: gradient bound of the terrain [m/m] (the env option; ignored when flat).
+        flat: zero terrain height.
+    """
+
+    max_grade: float
+    flat: bool
+
+    @property
+    def grade_bound(self) -> float:
+        """The terrain's actual gradient bound [m/m] (0 when flat)."""
+        return grade_bound(self.max_grade, self.flat)
+
+
+#: Suite name → terrain.
+SUITES: dict[str, SuiteTerrain] = {
+    "graded": SuiteTerrain(GRADED_MAX_GRADE, flat=False),
+    "flat": SuiteTerrain(GRADED_MAX_GRADE, flat=True),
+    "steep": SuiteTerrain(STEEP_MAX_GRADE, flat=False),
+}
+
+
+def grade_bound(max_grade: float, flat: bool) -> float:
+    """The gradient bound [m/m] of a terrain with option ``max_grade``: 0 when ``flat``."""
+    return 0.0 if flat else max_grade
+
+
+def suite_terrain(name: str) -> SuiteTerrain:
+    """The terrain of the suite ``name``; ``ValueError`` naming the valid suites."""
+    try:
+        return SUITES[name]
+    except KeyError:
+        raise ValueError(f"unknown suite {name!r}; valid: {', '.join(SUITES)}") from None
