@@ -9,7 +9,7 @@ from pathlib import Path
 
 import typer
 
-from nmr_agent.paths import TRAIN_DATA, TRAIN_RUNS, VAL_DATA
+from nmr_agent.training.paths import TRAIN_DATA, TRAIN_RUNS, VAL_DATA
 
 app = typer.Typer(
     help="NMR: driving on the road-surface manifold.", no_args_is_help=True, add_completion=False
@@ -50,7 +50,7 @@ def perf_env(
     env_id: str = typer.Option("NMR-Graded-v0", help="environment id"),
 ) -> None:
     """Environment steps/s (with and without cameras) and reset time, on one core."""
-    from nmr_agent.agents import make_agent
+    from nmr_agent.driving.registry import make_agent
     from nmr_env.perf import measure_env
 
     _single_core()
@@ -79,7 +79,7 @@ def _set_option(what: str):
 
 def _model_overrides(items: list[str], presets: tuple[str, ...] = ("cpu",)) -> tuple[str, ...]:
     """``--set`` items, checked against each of ``presets`` (``BadParameter`` naming the field)."""
-    from nmr_agent.config import preset
+    from nmr_agent.model.config import preset
 
     try:
         for name in presets:
@@ -109,7 +109,7 @@ def perf_model(
     overrides: list[str] = _set_option("measured presets'"),
 ) -> None:
     """Latency of one closed-loop agent step (encode 4 cameras + queries), one CPU thread."""
-    from nmr_agent.config import PRESETS
+    from nmr_agent.model.config import PRESETS
     from nmr_agent.perf import measure_model
 
     names = _names(presets, PRESETS, "preset", "--presets")
@@ -138,7 +138,7 @@ def perf_train(
 ) -> None:
     """Training samples/s of NMR and planar (cpu preset), loader throughput beside."""
     from nmr_agent.perf import measure_train
-    from nmr_agent.precision import resolve
+    from nmr_agent.training.precision import resolve
 
     try:
         resolve(precision)
@@ -200,9 +200,9 @@ def train(
     precision: str = typer.Option("auto", help=PRECISION_HELP),
 ) -> None:
     """Behaviour cloning of NMR or the planar baseline (torchrun-ready)."""
-    from nmr_agent.checkpoint import CheckpointError
-    from nmr_agent.train import TrainConfig
-    from nmr_agent.train import train as run
+    from nmr_agent.model.checkpoint import CheckpointError
+    from nmr_agent.training.train import TrainConfig
+    from nmr_agent.training.train import train as run
 
     val_path = str(val) if str(val) not in ("", ".") else None
     try:
@@ -251,8 +251,8 @@ def eval_(
 ) -> None:
     """Offline metrics: IoU per class and time, ADE/FDE, surface errors, red-light P/R."""
     from expert.dataset import DatasetError
-    from nmr_agent.checkpoint import CheckpointError
-    from nmr_agent.evaluate import evaluate
+    from nmr_agent.evaluation.offline import evaluate
+    from nmr_agent.model.checkpoint import CheckpointError
 
     try:
         metrics = evaluate(ckpt, data, frames)
@@ -276,8 +276,8 @@ def calibrate(
 ) -> None:
     """Fit per-class logit offsets on training frames (mIoU of the full grid); write a copy."""
     from expert.dataset import DatasetError
-    from nmr_agent.calibration import calibrate as run
-    from nmr_agent.checkpoint import CheckpointError
+    from nmr_agent.model.checkpoint import CheckpointError
+    from nmr_agent.training.calibration import calibrate as run
 
     if out.resolve() == ckpt.resolve():
         raise typer.BadParameter("--out must differ from --ckpt (the source is kept)")
@@ -311,9 +311,9 @@ def results(
     max_steps: int = typer.Option(0, min=0, help="cap on steps per route (0: none; smoke runs)"),
 ) -> None:
     """Expert, NMR and planar on the Graded, Flat and Steep suites: table, JSON and bar plot."""
-    from nmr_agent.agents import AGENTS
+    from nmr_agent.driving.registry import AGENTS
+    from nmr_agent.evaluation.results import report, run_results
     from nmr_env.suites import SUITES
-    from nmr_agent.results import report, run_results
 
     chosen = _names(agents, AGENTS, "agent", "--agents")
     names = _names(suites, SUITES, "suite", "--suites")
@@ -334,8 +334,8 @@ def figures(
     no_model: bool = typer.Option(False, "--no-model", help="skip NMR's predicted surface"),
 ) -> None:
     """The coplanarity analysis: flat-ground localisation error against road inclination."""
-    from nmr_agent.agent import default_checkpoint
-    from nmr_agent.figures import make_figures
+    from nmr_agent.evaluation.figures import make_figures
+    from nmr_agent.model.checkpoint import default_checkpoint
 
     if suite not in ("graded", "steep"):
         raise typer.BadParameter(f"must be graded or steep, got {suite!r}", param_hint="--suite")
@@ -364,7 +364,7 @@ def drive(
     ),
 ) -> None:
     """The main job: the shipped NMR agent drives one graded route; score and video."""
-    from nmr_agent.bench import RouteSpec, run_route
+    from nmr_agent.evaluation.bench import RouteSpec, run_route
 
     _check_agent(agent, ckpt)
     spec = RouteSpec(0, town_seed, seed, route_length, 0.12, flat)
@@ -384,7 +384,7 @@ def drive(
 
 
 def _check_agent(agent: str, ckpt: Path | None) -> None:
-    from nmr_agent.agents import AGENTS
+    from nmr_agent.driving.registry import AGENTS
 
     if agent not in AGENTS:
         raise typer.BadParameter(
@@ -409,7 +409,7 @@ def bench(
     json_path: Path = typer.Option(None, "--json", help="write the results to this JSON file"),
 ) -> None:
     """Closed-loop benchmark of an agent on a route suite, scored like the CARLA Leaderboard."""
-    from nmr_agent.bench import Suite, format_table, run_suite
+    from nmr_agent.evaluation.bench import Suite, format_table, run_suite
     from nmr_env.suites import SUITES
 
     _check_agent(agent, ckpt)

@@ -1,8 +1,8 @@
 """``nmr perf model``: latency of one closed-loop agent step, on one CPU thread.
 
 One step = encoding the surround cameras and the speed, then querying the points of
-:func:`nmr_agent.queries.agent_queries` (waypoint priors and path checks; for NMR lifted onto
-the predicted surface and inverted by the declarative layer).
+:func:`nmr_agent.driving.queries.agent_queries` (waypoint priors and path checks; for NMR lifted
+onto the predicted surface and inverted by the declarative layer).
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import time
 import numpy as np
 import torch
 
-from nmr_agent.config import PRESETS, preset
-from nmr_agent.model import build_model
-from nmr_agent.queries import agent_queries, lift_to_surface
+from nmr_agent.driving.queries import agent_queries, lift_to_surface
+from nmr_agent.model.config import PRESETS, preset
+from nmr_agent.model.networks import build_model
 from nmr_env.records import machine
 
 
@@ -28,9 +28,7 @@ def step_latency(
     cfg = preset(preset_name).with_overrides(overrides)
     torch.manual_seed(0)
     model = build_model(kind, cfg).eval()
-    images = torch.randint(
-        0, 256, (1, cfg.cameras * cfg.frames, cfg.image_height, cfg.image_width, 3)
-    )
+    images = torch.randint(0, 256, (1, cfg.cameras, cfg.image_height, cfg.image_width, 3))
     images = images.to(torch.uint8)
     speed = torch.tensor([[6.0]])
     target = torch.tensor([[25.0, 1.0, 0.5]])
@@ -101,17 +99,17 @@ def measure_train(
     """Training samples/s of both models (``cpu`` preset, with ``overrides``) on ``data``.
 
     The encoder computes in ``precision`` as ``nmr train --precision`` would
-    (:mod:`nmr_agent.precision`); the figures record the resolved one.
+    (:mod:`nmr_agent.training.precision`); the figures record the resolved one.
 
     ``{kind}_samples_per_s`` times optimizer steps on batches already in memory (the loader is
     not the bottleneck); ``loader_samples_per_s`` is one loader process alone (decode + query
     sampling + targets); ``{kind}_samples_per_s_end_to_end`` trains with one loader worker
     beside the training threads, as ``nmr train`` does on this machine.
     """
-    from nmr_agent.data import TrainingFrames, model_inputs
-    from nmr_agent.losses import compute_losses
-    from nmr_agent.precision import apply as apply_precision
-    from nmr_agent.precision import resolve as resolve_precision
+    from nmr_agent.training.data import TrainingFrames, model_inputs
+    from nmr_agent.training.losses import compute_losses
+    from nmr_agent.training.precision import apply as apply_precision
+    from nmr_agent.training.precision import resolve as resolve_precision
 
     torch.set_num_threads(threads)
     cfg = preset("cpu").with_overrides(overrides)

@@ -1,0 +1,1 @@
+"""Closed-loop driving: the learned agent, its queries, planner and PID controller; the registry."""

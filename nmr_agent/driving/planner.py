@@ -1,0 +1,70 @@
+"""From model outputs to waypoints and path checks (shared by ``nmr eval`` and the agent).
+
+Waypoints: for every time ``t``, the model's offsets from the prior points of
+:func:`nmr_agent.driving.queries.agent_queries` are added to the points and averaged. For NMR the
+sum is taken in arc-length coordinates on the *predicted* surface (quadrature, :func:`arc_to_uv`
+inverts it) and the waypoint is the surface point there; for the planar model in ``(x, y)`` on
+the ego plane (``z = 0``).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from nmr_agent.driving.queries import agent_queries, lift_to_surface
+from nmr_env import bezier
+
+ARC_NEWTON = 6  # iterations of the arc-length inversion
+
+
+def arc_to_uv(ctrl: torch.Tensor, s: torch.Tensor, iterations: int = ARC_NEWTON) -> torch.Tensor:
+    """``(u, v)`` ``(B, Q, 2)`` whose arc-length coordinates on ``ctrl`` are ``s`` ``(B, Q, 2)``.
+
+    Newton on the two (nearly decoupled) equations, with ``∂s_u/∂u = |S_u|`` and
+    ``∂s_v/∂v = |S_v|``; clamped to the patch.
+    """
+    u = (bezier.U_EGO + s[..., 0] / (bezier.Y_MAX - bezier.Y_MIN)).clamp(0, 1)
+    v = (bezier.V_EGO + s[..., 1] / (bezier.X_MAX - bezier.X_MIN)).clamp(0, 1)
+    for _ in range(iterations):
+        su, sv = bezier.arc_lengths(ctrl, u, v)
+        du, dv = bezier.partials(ctrl, u, v)
+        u = (u + (s[..., 0] - su) / du.norm(dim=-1).clamp_min(1e-3)).clamp(0, 1)
+        v = (v + (s[..., 1] - sv) / dv.norm(dim=-1).clamp_min(1e-3)).clamp(0, 1)
+    return torch.stack([u, v], -1)
+
+
+@torch.no_grad()
+def plan(model, enc: dict, target: torch.Tensor, speed: float) -> dict:
+    """Waypoints ``(B, H_z, 3)`` [m] and the check points' classes for one encoded frame.
+
+    Returns ``waypoints``, ``check_points`` ``(B, Qc, 3)``, ``check_classes`` ``(B, Qc)`` (the
+    last iteration's argmax) and, for NMR, the surface ``ctrl``.
+    """
+    cfg = model.cfg
+    points, t, n_way = agent_queries(speed, cfg.horizon)
+    b = target.shape[0]
+    points = points[None].expand(b, -1, -1)
+    t = t[None].expand(b, -1)
+    if model.kind == "nmr":
+        points = lift_to_surface(points, enc["ctrl"])
+    out = model.query(enc, target, points, t)
+    offsets = out["offsets"][-1][:, :n_way].reshape(b, cfg.horizon, 9, 2)
+    way_pts = points[:, :n_way].reshape(b, cfg.horizon, 9, 3)
+    if model.kind == "nmr":
+        ctrl = enc["ctrl"]
+        uv = out["uv"][:, :n_way]
+        s_prior = torch.stack(bezier.arc_lengths(ctrl, uv[..., 0], uv[..., 1]), -1)
+        s_goal = (s_prior.reshape(b, cfg.horizon, 9, 2) + offsets).mean(2)
+        uv_goal = arc_to_uv(ctrl, s_goal)
+        waypoints = bezier.evaluate(ctrl, uv_goal[..., 0], uv_goal[..., 1])
+    else:
+        xy = (way_pts[..., :2] + offsets).mean(2)
+        waypoints = torch.cat([xy, torch.zeros_like(xy[..., :1])], -1)
+    result = {
+        "waypoints": waypoints,
+        "check_points": points[:, n_way:],
+        "check_classes": out["logits"][-1][:, n_way:].argmax(-1),
+    }
+    if model.kind == "nmr":
+        result["ctrl"] = enc["ctrl"]
+    return result

@@ -1,0 +1,1 @@
+"""Evaluation: offline metrics, the closed-loop benchmark and results table, figures, videos."""

@@ -1,0 +1,280 @@
+"""Closed-loop benchmark (``nmr bench``): drive a suite of routes, score them like the Leaderboard.
+
+A :class:`Suite` is a list of routes, each fixed by a town seed from the ``test`` split and an
+episode seed (which picks the route, the traffic, the lights and the pedestrians), plus the route
+length and the terrain (``max_grade``, or flat). The Flat suite is the Graded suite's pair: the
+same towns and seeds with ``h ≡ 0``. Routes run in worker processes; each is scored by the
+environment's own Leaderboard scoring (:mod:`nmr_env.scoring`).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from nmr_env.rollout import Transition, rollout
+from nmr_env.scoring import PENALTIES, RouteScore, suite_summary
+from nmr_env.splits import split_seeds
+from nmr_env.suites import suite_terrain
+
+
+@dataclass(frozen=True)
+class RouteSpec:
+    """One benchmark route.
+
+    Attributes:
+        index: position in the suite.
+        town_seed: the town.
+        seed: the episode seed passed to ``reset`` (route, traffic, lights, pedestrians).
+        route_length: [m].
+        max_grade: terrain gradient bound [m/m].
+        flat: flat terrain.
+    """
+
+    index: int
+    town_seed: int
+    seed: int
+    route_length: float
+    max_grade: float
+    flat: bool
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A route suite: ``routes`` routes drawn by ``seed`` from the test towns."""
+
+    name: str
+    routes: int = 20
+    seed: int = 0
+    route_length: float = 300.0
+    max_grade: float | None = None
+
+    def terrain(self) -> dict:
+        """``{"max_grade": ..., "flat": ...}`` of the suite (``max_grade`` overrides the preset)."""
+        terrain = asdict(suite_terrain(self.name))
+        if self.max_grade is not None:
+            if not 0 < self.max_grade < 0.5:
+                raise ValueError(f"max_grade must be in (0, 0.5), got {self.max_grade}")
+            terrain["max_grade"] = self.max_grade
+        return terrain
+
+    def specs(self) -> list[RouteSpec]:
+        """The routes; the same ``seed`` gives the same towns and episode seeds in every suite."""
+        if self.routes < 1:
+            raise ValueError(f"routes must be >= 1, got {self.routes}")
+        terrain = self.terrain()
+        towns = split_seeds("test")
+        rng = np.random.default_rng(self.seed)
+        town_seeds = rng.choice(towns, self.routes, replace=self.routes > len(towns))
+        seeds = rng.integers(0, 2**31 - 1, self.routes)
+        return [
+            RouteSpec(k, int(t), int(s), self.route_length, terrain["max_grade"], terrain["flat"])
+            for k, (t, s) in enumerate(zip(town_seeds, seeds, strict=True))
+        ]
+
+
+def run_route(
+    spec: RouteSpec,
+    agent_name: str,
+    ckpt: str | None = None,
+    video: str | None = None,
+    max_steps: int = 0,
+    progress: bool = False,
+) -> dict:
+    """Drive one route closed-loop; returns its scored entry for the benchmark JSON.
+
+    ``video`` writes an MP4 of the ``rgb_array`` render; ``max_steps`` > 0 stops early.
+    """
+    from tqdm import tqdm
+
+    import nmr_env  # noqa: F401  (registers the ids)
+    from nmr_agent.driving.registry import make_agent
+    from nmr_env.config import EnvConfig
+
+    agent = make_agent(agent_name, Path(ckpt) if ckpt else None, EnvConfig().policy_dt)
+    cameras = 4 if (agent.needs_images or video) else None
+    env = gym.make(
+        "NMR-Graded-v0",
+        render_mode="rgb_array" if video else None,
+        cameras=cameras,
+        max_grade=spec.max_grade,
+        flat=spec.flat,
+        route_length=spec.route_length,
+    )
+    writer = None
+    bar = tqdm(desc="drive", unit="step", disable=not progress, mininterval=0.5)
+
+    def on_step(step: Transition) -> None:
+        nonlocal writer
+        if video:
+            frame = env.render()
+            if getattr(agent, "last", None):
+                from nmr_agent.evaluation.video import prediction_panel, side_by_side
+
+                speed = float(step.obs["speed"][0])
+                frame = side_by_side(frame, prediction_panel(agent, step.action, speed))
+            writer = _write_frame(writer, frame, video, env.metadata["render_fps"])
+        bar.update()
+        info = step.info
+        bar.set_postfix(progress=f"{info['route_progress']:.0f}/{info['route_length']:.0f} m")
+
+    try:
+        run = rollout(
+            env,
+            agent,
+            seed=spec.seed,
+            options={"town_seed": spec.town_seed},
+            max_steps=max_steps,
+            on_step=on_step,
+        )
+        bar.close()
+        score: RouteScore = env.unwrapped.score
+    finally:
+        if writer is not None:
+            writer.release()
+        env.close()
+    return {
+        **asdict(spec),
+        "length": score.route_length,
+        "route_completion": score.route_completion,
+        "infraction_penalty": score.infraction_penalty,
+        "driving_score": score.driving_score,
+        "off_road_fraction": score.off_road_fraction,
+        "infractions": score.counts(),
+        "infraction_log": [i.as_dict() for i in score.infractions],
+        "end_reason": run.info["end_reason"],
+        "grades": run.grades(),  # of the ego's body pitch along what it drove [rad]
+        "steps": run.steps,
+        "sim_time_s": run.info["time"],
+        "wall_s": run.wall_s,
+    }
+
+
+def _write_frame(writer, frame: np.ndarray, path: str, fps: int):
+    import cv2
+
+    if writer is None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        h, w = frame.shape[:2]
+        writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    writer.write(np.ascontiguousarray(frame[..., ::-1]))
+    return writer
+
+
+def run_suite(
+    suite: Suite,
+    agent_name: str,
+    ckpt: str | None = None,
+    workers: int | None = None,
+    video_dir: Path | None = None,
+    video_routes: tuple[int, ...] = (0,),
+    progress: bool = True,
+    max_steps: int = 0,
+) -> dict:
+    """Run every route of ``suite`` with ``workers`` processes; the benchmark's JSON payload."""
+    from tqdm import tqdm
+
+    specs = suite.specs()
+    workers = max(1, min(workers or os.cpu_count() or 1, len(specs)))
+
+    def video_of(spec: RouteSpec) -> str | None:
+        if video_dir is None or spec.index not in video_routes:
+            return None
+        return str(video_dir / f"{agent_name}_{suite.name}_{spec.index:03d}.mp4")
+
+    t0 = time.perf_counter()
+    bar = tqdm(total=len(specs), desc=f"bench {agent_name}/{suite.name}", disable=not progress)
+    if workers == 1:
+        results = []
+        for s in specs:
+            results.append(run_route(s, agent_name, ckpt, video_of(s), max_steps))
+            bar.update()
+    else:
+        ctx = get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_one_thread) as pool:
+            futures = [
+                pool.submit(run_route, s, agent_name, ckpt, video_of(s), max_steps) for s in specs
+            ]
+            results = []
+            for f in futures:
+                results.append(f.result())
+                bar.update()
+    bar.close()
+    return {
+        "agent": agent_name,
+        "ckpt": ckpt,
+        "suite": {**asdict(suite), **suite.terrain()},
+        "routes": results,
+        "summary": summarise(results),
+        "wall_s": time.perf_counter() - t0,
+        "workers": workers,
+    }
+
+
+def _one_thread() -> None:
+    """Worker processes are the parallelism: one torch/OpenMP thread each (no oversubscription)."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
+def summarise(results: list[dict]) -> dict:
+    """Suite aggregates: DS, RC, IS (means), infractions per km, share of clean routes."""
+    out = suite_summary(results)
+    km = sum(r["route_completion"] / 100 * r["length"] for r in results) / 1000.0
+    out["km_driven"] = km
+    out["infractions_per_km"] = {
+        k: sum(r["infractions"][k] for r in results) / max(km, 1e-9) for k in PENALTIES
+    }
+    clean = [
+        r["infractions"]["red_light"] == 0 and r["infractions"]["collision_pedestrian"] == 0
+        for r in results
+    ]
+    out["clean_route_fraction"] = float(np.mean(clean))
+    out["routes"] = len(results)
+    out["end_reasons"] = {e: sum(r["end_reason"] == e for r in results) for e in _ends(results)}
+    return out
+
+
+def _ends(results: list[dict]) -> list[str]:
+    return sorted({r["end_reason"] for r in results})
+
+
+def format_table(result: dict) -> str:
+    """A table a person can read: one row per route, then the summary."""
+    short = {
+        "collision_pedestrian": "ped",
+        "collision_vehicle": "veh",
+        "collision_static": "static",
+        "red_light": "red",
+    }
+    lines = [
+        f"{'#':>3} {'town':>5} {'seed':>10} {'RC %':>6} {'IP':>6} {'DS':>6}  "
+        f"{'ped veh static red':18s} end"
+    ]
+    for r in result["routes"]:
+        inf = " ".join(f"{r['infractions'][k]:>{len(v)}d}" for k, v in short.items())
+        lines.append(
+            f"{r['index']:>3} {r['town_seed']:>5} {r['seed']:>10} {r['route_completion']:6.1f} "
+            f"{r['infraction_penalty']:6.3f} {r['driving_score']:6.1f}  {inf:18s} {r['end_reason']}"
+        )
+    s = result["summary"]
+    per_km = ", ".join(f"{short[k]} {v:.2f}" for k, v in s["infractions_per_km"].items())
+    lines.append(
+        f"{result['agent']} on {result['suite']['name']} ({s['routes']} routes, "
+        f"{s['km_driven']:.2f} km): DS {s['driving_score']:.1f}  RC {s['route_completion']:.1f}  "
+        f"IS {s['infraction_score']:.3f}  clean routes {100 * s['clean_route_fraction']:.0f} %"
+    )
+    lines.append(f"infractions per km: {per_km}")
+    return "\n".join(lines)

@@ -1,0 +1,191 @@
+"""``nmr figures``: the paper's coplanarity analysis.
+
+The localisation error under a flat-ground assumption, against road inclination. A monocular
+camera at height ``h`` sees the ground contact point of an object at distance ``d`` on a road
+inclined by ``θ`` (relative to the ego's plane). Assuming flat ground, the point is put where
+the viewing ray meets the ego plane::
+
+    x_flat = h d cos θ / (h − d sin θ),   error = |(x_flat, 0) − (d cos θ, d sin θ)|
+
+(``h = d = 1`` as in the paper). *Measured*: in the environment, the ground points of vehicles
+and pedestrians in view of the front camera, on graded test towns, with the rig's real mount;
+``θ = atan2(Z, |XY|)`` of the point in the ego frame. *NMR*: the same rays intersected with the
+manifold NMR predicts from the frame's images instead of the plane. Errors are divided by ``d``
+so different distances share one axis.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from nmr_env import bezier
+from nmr_env.rollout import Transition, rollout
+
+MIN_DIST, MAX_DIST = 5.0, 38.0  # [m] objects used for the measured points
+RAY_NEWTON = 12  # iterations of the ray-surface intersection
+
+
+def flat_error(theta: np.ndarray, h: float = 1.0, d: float = 1.0) -> np.ndarray:
+    """Localisation error [m] of the flat assumption on a road inclined by ``theta`` [rad]."""
+    denom = h - d * np.sin(theta)
+    x_flat = np.where(denom > 1e-9, h * d * np.cos(theta) / np.maximum(denom, 1e-9), np.inf)
+    return np.hypot(x_flat - d * np.cos(theta), d * np.sin(theta))
+
+
+def ray_plane(camera: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """Where the ray from ``camera`` through ``point`` (ego frame) meets the plane Z = 0."""
+    s = camera[2] / (camera[2] - point[..., 2])
+    return camera + s[..., None] * (point - camera)
+
+
+def ray_surface(camera: np.ndarray, point: np.ndarray, ctrl: torch.Tensor) -> np.ndarray:
+    """Where the ray from ``camera`` through ``point`` meets the Bézier surface ``ctrl``.
+
+    Newton on ``g(λ) = c_z + λ r_z − S_z(c + λ r)`` with ``S_z`` at the regular-net parameters
+    of the ray point's ``(x, y)``; starts from the plane intersection.
+    """
+    c = torch.as_tensor(camera, dtype=torch.float64)
+    r = torch.as_tensor(point, dtype=torch.float64) - c
+    ctrl = ctrl.double()
+    lam = torch.as_tensor(camera[2] / (camera[2] - point[..., 2]), dtype=torch.float64)
+    for _ in range(RAY_NEWTON):
+        lam = lam.detach().requires_grad_(True)
+        p = c + lam[..., None] * r
+        u, v = bezier.xy_to_uv(p[..., 0], p[..., 1])
+        z = bezier.evaluate(ctrl, u.clamp(0, 1)[None], v.clamp(0, 1)[None])[0, :, 2]
+        g = p[..., 2] - z
+        (dg,) = torch.autograd.grad(g.sum(), lam)
+        safe = torch.where(dg.abs() < 1e-6, torch.full_like(dg, -1e-6), dg)
+        lam = (lam - g / safe).clamp(0.05, 4.0)
+    return (c + lam[..., None].detach() * r).numpy()
+
+
+def measure(
+    routes: int = 3,
+    steps: int = 300,
+    every: int = 10,
+    agent=None,
+    seed: int = 0,
+    suite: str = "graded",
+) -> dict:
+    """Measured flat-assumption errors (and NMR's, with ``agent``) on ``suite``'s test routes."""
+    from expert.autopilot import Autopilot
+    from nmr_agent.evaluation.bench import Suite
+
+    rows = []
+    for spec in Suite(suite, routes, seed, 300.0).specs():
+        env = gym.make("NMR-Graded-v0", town_seed=spec.town_seed, max_grade=spec.max_grade)
+        u = env.unwrapped
+        rig = u.rig
+        cam = np.array(rig.mount)
+        half_fov = rig.fov / 2
+        taken = 0
+
+        def measure(step: Transition, cam=cam, half_fov=half_fov) -> None:
+            nonlocal taken, rows
+            if taken % every == 0:
+                rows += _frame_rows(
+                    step.snapshot, step.obs["images"], step.obs, cam, half_fov, agent
+                )
+            taken += 1
+
+        rollout(env, Autopilot(), seed=spec.seed, max_steps=steps, on_step=measure)
+        env.close()
+    return {"rows": rows}
+
+
+def _frame_rows(snap, images, obs, cam, half_fov, agent) -> list[dict]:
+    o, rot = snap.ego.position, snap.ego.rotation
+    pts = []
+    for a in snap.actors:
+        if a.kind == "static":
+            continue
+        p = rot.T @ (a.position - o)
+        d = float(np.linalg.norm(p[:2]))
+        bearing = abs(np.arctan2(p[1], p[0] - cam[0]))
+        if MIN_DIST <= d <= MAX_DIST and p[0] > 0 and bearing < 0.9 * half_fov:
+            pts.append(p)
+    if not pts:
+        return []
+    pts = np.array(pts)
+    flat = ray_plane(cam, pts)
+    nmr = None
+    if agent is not None:
+        with torch.inference_mode():
+            enc = agent.model.encode(
+                torch.from_numpy(images)[None], torch.tensor([[float(obs["speed"][0])]])
+            )
+        nmr = ray_surface(cam, pts, enc["ctrl"])
+    out = []
+    for i, p in enumerate(pts):
+        d = float(np.linalg.norm(p[:2]))
+        row = {
+            "distance": d,
+            "theta": float(np.arctan2(p[2], d)),
+            "flat_error": float(np.linalg.norm(flat[i] - p)),
+        }
+        if nmr is not None:
+            row["nmr_error"] = float(np.linalg.norm(nmr[i] - p))
+        out.append(row)
+    return out
+
+
+def make_figures(
+    out: Path, routes: int = 3, ckpt: Path | None = None, suite: str = "graded"
+) -> dict:
+    """Write ``coplanarity.png`` (+ ``.json``; ``coplanarity_<suite>.*`` for another suite).
+
+    Returns the summary and the PNG's path (``png``).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    agent = None
+    if ckpt is not None:
+        from nmr_agent.driving.learned import LearnedAgent
+
+        agent = LearnedAgent("nmr", ckpt)
+    data = measure(routes, agent=agent, suite=suite)
+    name = "coplanarity" if suite == "graded" else f"coplanarity_{suite}"
+    png = out / f"{name}.png"
+    rows = data["rows"]
+    out.mkdir(parents=True, exist_ok=True)
+    theta = np.radians(np.linspace(-20, 20, 401))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    axes[0].plot(np.degrees(theta), flat_error(theta), "k-", label="analytic, h = d = 1")
+    axes[0].set_xlabel("road inclination θ [deg]")
+    axes[0].set_ylabel("localisation error [m]")
+    axes[0].set_title("flat-ground assumption (paper's setting)")
+    axes[0].set_ylim(0, 1.0)
+    axes[0].legend()
+    summary = {"samples": len(rows)}
+    if rows:
+        th = np.degrees([r["theta"] for r in rows])
+        rel = np.array([r["flat_error"] / r["distance"] for r in rows])
+        axes[1].scatter(th, rel, s=6, alpha=0.5, c="tab:red", label="measured, flat assumption")
+        h = 1.6
+        for d, style in ((10.0, "k--"), (25.0, "k:")):
+            axes[1].plot(np.degrees(theta), flat_error(theta, h, d) / d, style, lw=1,
+                         label=f"analytic (flat) h = {h} m, d = {d:.0f} m")  # fmt: skip
+        summary["flat_relative_error_mean"] = float(rel.mean())
+        if "nmr_error" in rows[0]:
+            nrel = np.array([r["nmr_error"] / r["distance"] for r in rows])
+            axes[1].scatter(th, nrel, s=6, alpha=0.5, c="tab:blue", label="measured, NMR surface")
+            summary["nmr_relative_error_mean"] = float(nrel.mean())
+        axes[1].set_ylim(0, 1.0)
+    axes[1].set_xlabel("inclination of the object's ground point θ [deg]")
+    axes[1].set_ylabel("error / distance")
+    axes[1].set_title(f"in the environment (front camera, {suite} routes)")
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+    (out / f"{name}.json").write_text(json.dumps({"summary": summary, **data}, indent=1))
+    return {**summary, "png": str(png)}

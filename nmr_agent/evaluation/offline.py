@@ -1,0 +1,238 @@
+"""``nmr eval``: offline metrics of a checkpoint on a dataset.
+
+On ``frames`` frames spread evenly over the dataset:
+
+* **semantic occupancy**: every cell of the 96 × 96 region at every label time is queried
+  (NMR: at the height of its *predicted* surface); IoU per class and time, pooled over frames;
+  ``miou`` is the mean over the classes present; beside them, per class, the IoU in the
+  :func:`near_region` and outside it (``iou_{class}_near`` / ``_far``) and the pooled
+  ``precision_{class}`` / ``recall_{class}`` (so ``1/IoU = 1/P + 1/R − 1``); and the IoU over
+  the cells the recording rig resolves (``iou_{class}_resolved``: a cell of the flat ego plane
+  covers at least :data:`RESOLVED_PX2` px² in its best camera, :meth:`CameraRig.ground_footprint`)
+  and over the rest (``_subpixel``), with ``resolved_cell_share`` the share of the region's
+  cells that are resolved and ``resolved_share_{class}`` that of the class's labelled cells;
+* **waypoints** (frames whose next 2 s are inside the episode and unperturbed): the planner's
+  waypoints (:func:`nmr_agent.driving.planner.plan`) against the expert's, 3-D Euclidean [m]:
+  ``ade_m`` (mean over t = 1..4) and ``fde_m`` (t = 4, 2 s); ``ade_xy_m``/``fde_xy_m`` in the plan;
+* **surface** (NMR): ``ctrl_l1_m`` (control points), ``height_rmse_m`` (the predicted surface's
+  height at the cell centres; for planar, the ego plane ``z = 0``), ``arclen_err_m`` (the arc-length
+  MLP on the predicted surface against quadrature on the true surface, at the cells),
+  ``height_rmse_near_m`` over the near region;
+* **red light ahead** (frame-level, t = 0): is a red-light stop zone in the corridor ahead
+  (X ∈ [0, 30] m, |Y| ≤ 2 m, at least :data:`RED_MIN_CELLS` cells)? ``red_light_precision``,
+  ``red_light_recall`` of the predicted grid against the label.
+
+Classes are the ``argmax`` of the logits with the checkpoint's ``class_bias`` (zeros unless
+``nmr calibrate`` fitted them), reported as ``class_bias``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from expert.dataset import FrameReader, data_dir_of, read_metadata
+from nmr_agent.driving.planner import plan
+from nmr_agent.driving.queries import cell_points, lift_to_surface
+from nmr_agent.model.checkpoint import model_from_checkpoint
+from nmr_env import bezier
+from nmr_env.camera import CameraRig
+from nmr_env.config import EnvConfig
+from nmr_env.labels import CLASSES, RED_LIGHT
+
+RED_MIN_CELLS = 2
+CHUNK = 4608  # queries per model call
+RESOLVED_PX2 = 1.0  # [px²] image area from which a ground cell counts as resolved
+#: The cell subsets reported beside the whole region (rows 1, 2, … of :func:`_regions`).
+REGIONS = ("near", "far", "resolved", "subpixel")
+
+
+def near_region() -> np.ndarray:
+    """Cells within −4 < X < 24 m, |Y| < 8 m of the ego, ``(96, 96)`` bool: where it drives next."""
+    x, y = bezier.cell_centres()
+    return (x > -4) & (x < 24) & (np.abs(y) < 8)
+
+
+def recording_rig(data: Path) -> CameraRig:
+    """The camera rig that recorded the dataset ``data`` (its env spec's options, else defaults)."""
+    spec = read_metadata(data_dir_of(Path(data))).get("env_spec")
+    kwargs = json.loads(spec).get("kwargs", {}) if spec else {}
+    return CameraRig.of(EnvConfig.from_kwargs(**kwargs))
+
+
+def _regions(rig: CameraRig) -> np.ndarray:
+    """``(1 + len(REGIONS), 96·96)`` bool: every cell, then the cells of each of :data:`REGIONS`."""
+    near = near_region().ravel()
+    x_edges = bezier.X_MIN + bezier.CELL * np.arange(bezier.GRID_X + 1)
+    y_edges = bezier.Y_MIN + bezier.CELL * np.arange(bezier.GRID_Y + 1)
+    resolved = (rig.ground_footprint(x_edges, y_edges) >= RESOLVED_PX2).ravel()
+    return np.stack([np.ones_like(near), near, ~near, resolved, ~resolved])
+
+
+def _corridor() -> np.ndarray:
+    x, y = bezier.cell_centres()
+    return (x >= 0) & (x <= 30) & (np.abs(y) <= 2.0)
+
+
+def frame_picks(total: int, frames: int) -> np.ndarray:
+    """Indices of ``frames`` frames spread evenly over ``total`` (0: all of them)."""
+    n = min(frames, total) if frames else total
+    return np.linspace(0, total - 1, n).round().astype(int)
+
+
+def encode_frame(model, f: dict) -> tuple[dict, torch.Tensor, torch.Tensor]:
+    """Encode the dataset frame ``f``: encoding, route target ``(1, 3)`` and cell points.
+
+    The points are the region's cell centres ``(1, 96·96, 3)`` [m, ego frame], lifted onto the
+    predicted surface for NMR (on the ego plane for planar).
+    """
+    pts = cell_points()
+    enc = model.encode(torch.from_numpy(f["images"])[None], torch.from_numpy(f["speed"])[None])
+    if model.kind == "nmr":
+        pts = lift_to_surface(pts, enc["ctrl"])
+    return enc, torch.from_numpy(f["target_point"])[None], pts
+
+
+def query_cells(model, enc: dict, target: torch.Tensor, pts: torch.Tensor, t: int) -> dict:
+    """Query ``pts`` ``(1, Q, 3)`` [m] at label time ``t``, :data:`CHUNK` points per call.
+
+    Returns the last iteration's ``logits`` ``(Q, M)`` and, for NMR, the arc lengths ``s``
+    ``(Q, 2)`` [m].
+    """
+    logits, arc = [], []
+    for a in range(0, pts.shape[1], CHUNK):
+        chunk = pts[:, a : a + CHUNK]
+        out = model.query(enc, target, chunk, torch.full(chunk.shape[:2], t))
+        logits.append(out["logits"][-1][0])
+        if "s" in out:
+            arc.append(out["s"][0])
+    return {"logits": torch.cat(logits), **({"s": torch.cat(arc)} if arc else {})}
+
+
+@torch.no_grad()
+def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -> dict:
+    """The metrics of the checkpoint ``ckpt`` on the dataset ``data``."""
+    from tqdm import tqdm
+
+    model, meta = model_from_checkpoint(ckpt)
+    cfg = model.cfg
+    reader = FrameReader(data)
+    picks = frame_picks(len(reader), frames)
+    n = len(picks)
+    m, h = cfg.classes, cfg.horizon
+    # cell counts per label time, class and cell set (the whole region, then REGIONS): hits,
+    # predicted, true
+    regions = _regions(recording_rig(data)).astype(np.int64)
+    hits = np.zeros((h + 1, m, len(regions)))
+    predicted = np.zeros((h + 1, m, len(regions)))
+    true = np.zeros((h + 1, m, len(regions)))
+    cx, cy = bezier.cell_centres()
+    corridor = _corridor()
+    near = near_region().ravel()
+    disp, disp_xy, ctrl_err, h_err, h_err_near, arc_err = [], [], [], [], [], []
+    tp = fp = fn = 0
+    for i in tqdm(picks, desc="eval", disable=not progress):
+        f = reader[int(i)]
+        enc, target, pts = encode_frame(model, f)
+        pred = np.zeros((h + 1, cx.size), np.int64)
+        for t in range(h + 1):
+            if not f["label_valid"][t]:
+                continue
+            out = query_cells(model, enc, target, pts, t)
+            pred[t] = out["logits"].argmax(-1).numpy()
+            if model.kind == "nmr" and t == 0:
+                true_s = bezier.arc_lengths(
+                    torch.from_numpy(f["surface_ctrl"]).double()[None],
+                    *bezier.xy_to_uv(pts[..., 0].double(), pts[..., 1].double()),
+                )
+                arc_err.append((out["s"].double() - torch.stack(true_s, -1)[0]).abs().mean(-1))
+            label = f["semantics"][t].ravel()
+            hit = pred[t] == label
+            for k in range(m):
+                p, q = pred[t] == k, label == k
+                hits[t, k] += regions @ (p & hit)
+                predicted[t, k] += regions @ p
+                true[t, k] += regions @ q
+        # red light ahead, t = 0
+        truth = np.sum((f["semantics"][0] == RED_LIGHT) & corridor) >= RED_MIN_CELLS
+        guess = np.sum((pred[0].reshape(cx.shape) == RED_LIGHT) & corridor) >= RED_MIN_CELLS
+        tp += truth and guess
+        fp += guess and not truth
+        fn += truth and not guess
+        # surface
+        if model.kind == "nmr":
+            ctrl_err.append(
+                float((enc["ctrl"][0] - torch.from_numpy(f["surface_ctrl"])).abs().mean())
+            )
+            z = pts[0, :, 2].numpy().reshape(cx.shape)
+        else:
+            z = np.zeros(cx.shape)
+        sq = (z - f["height"]) ** 2
+        h_err.append(float(np.mean(sq)))
+        h_err_near.append(float(np.mean(sq[near.reshape(cx.shape)])))
+        # waypoints
+        if f["label_valid"].all() and f["clean_future"]:
+            w = plan(model, enc, target, float(f["speed"][0]))["waypoints"][0].numpy()
+            d = np.linalg.norm(w - f["waypoints"], axis=-1)
+            disp.append(d)
+            disp_xy.append(np.linalg.norm(w[:, :2] - f["waypoints"][:, :2], axis=-1))
+    present = true[..., 0].sum(0) > 0
+    pooled = iou_from_counts(hits[..., 0].sum(0), predicted[..., 0].sum(0), true[..., 0].sum(0))
+    resolved = 1 + REGIONS.index("resolved")  # its row in ``regions`` and the count arrays
+    out = {
+        "checkpoint": str(ckpt),
+        "model": model.kind,
+        "frames": int(n),
+        "miou": float(np.mean(pooled[present])),
+        "resolved_cell_share": float(regions[resolved].mean()),
+    }
+    per_time = iou_from_counts(hits[..., 0], predicted[..., 0], true[..., 0])
+    per_region = iou_from_counts(hits.sum(0), predicted.sum(0), true.sum(0))
+    for k, name in enumerate(CLASSES):
+        out[f"iou_{name}"] = float(pooled[k]) if present[k] else None
+        for t in range(h + 1):
+            out[f"iou_{name}_t{t}"] = finite_or_none(per_time[t, k])
+        for r, region_name in enumerate(REGIONS):
+            out[f"iou_{name}_{region_name}"] = finite_or_none(per_region[k, 1 + r])
+        n_hit, n_pred, n_true = hits[:, k, 0].sum(), predicted[:, k, 0].sum(), true[:, k, 0].sum()
+        n_resolved = true[:, k, resolved].sum()
+        out[f"resolved_share_{name}"] = float(n_resolved / n_true) if n_true else None
+        out[f"precision_{name}"] = float(n_hit / n_pred) if n_pred else None
+        out[f"recall_{name}"] = float(n_hit / n_true) if n_true else None
+    disp = np.array(disp) if disp else np.full((0, h), np.nan)
+    disp_xy = np.array(disp_xy) if disp_xy else np.full((0, h), np.nan)
+    out.update(
+        {
+            "ade_m": float(np.mean(disp)) if len(disp) else None,
+            "fde_m": float(np.mean(disp[:, -1])) if len(disp) else None,
+            "ade_xy_m": float(np.mean(disp_xy)) if len(disp_xy) else None,
+            "fde_xy_m": float(np.mean(disp_xy[:, -1])) if len(disp_xy) else None,
+            "waypoint_frames": int(len(disp)),
+            "ctrl_l1_m": float(np.mean(ctrl_err)) if ctrl_err else None,
+            "height_rmse_m": float(np.sqrt(np.mean(h_err))),
+            "height_rmse_near_m": float(np.sqrt(np.mean(h_err_near))),
+            "arclen_err_m": float(torch.cat(arc_err).mean()) if arc_err else None,
+            "red_light_precision": float(tp / (tp + fp)) if tp + fp else None,
+            "red_light_recall": float(tp / (tp + fn)) if tp + fn else None,
+            "red_light_frames": int(tp + fn),
+        }
+    )
+    for t in range(h):
+        out[f"de_m_t{t + 1}"] = float(np.mean(disp[:, t])) if len(disp) else None
+    out["train_step"] = int(meta.get("step", 0))
+    out["class_bias"] = model.class_bias.tolist()  # zeros unless ``nmr calibrate`` fitted them
+    return out
+
+
+def iou_from_counts(hits: np.ndarray, predicted: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """IoU from cell counts; NaN where the class is neither predicted nor true."""
+    union = predicted + true - hits
+    return np.where(union > 0, hits / np.maximum(union, 1), np.nan)
+
+
+def finite_or_none(x: float) -> float | None:
+    """``x`` as a float, ``None`` where it is NaN (a class absent: JSON has no NaN)."""
+    return None if np.isnan(x) else float(x)

@@ -1,0 +1,201 @@
+"""``nmr results``: expert, NMR and planar on the Graded, Flat and Steep suites, side by side.
+
+Every agent drives the same routes of each suite (:class:`nmr_agent.evaluation.bench.Suite`, test
+towns, disjoint from the training and validation towns); the Steep suite's ``max_grade`` (0.18) is
+beyond anything in training (0.12). Writes ``results.json`` (every route), ``results.md`` (the
+table) and ``results.png`` (DS / RC / IS bars per agent and suite).
+
+``results.json`` is rewritten after every agent/suite run, and a rerun with the same parameters
+and the same checkpoints (by SHA-256) reuses the runs already there, so an interrupted hour of
+driving is not lost; it keeps every run made with those parameters, while the table and the plot
+show the agents and suites asked for.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+from nmr_agent.evaluation.bench import Suite, run_suite
+from nmr_env.records import write_json_atomic
+
+AGENTS = ("expert", "nmr", "planar")
+SUITE_NAMES = ("graded", "flat", "steep")
+
+
+def run_results(
+    out: Path,
+    routes: int = 20,
+    seed: int = 0,
+    route_length: float = 300.0,
+    workers: int | None = None,
+    agents: tuple[str, ...] = AGENTS,
+    suites: tuple[str, ...] = SUITE_NAMES,
+    ckpts: dict[str, str] | None = None,
+    max_steps: int = 0,
+) -> dict:
+    """Run every agent on every suite; write the JSON, the Markdown table and the plot."""
+    out.mkdir(parents=True, exist_ok=True)
+    ckpts = ckpts or {}
+    params = {"routes": routes, "seed": seed, "route_length": route_length, "max_steps": max_steps}
+    done = _previous_runs(out / "results.json", params)
+    runs = {}
+    for suite in suites:
+        for agent in agents:
+            key, ident = f"{agent}/{suite}", agent_identity(agent, ckpts.get(agent))
+            if key in done and done[key].get("agent_identity") == ident:
+                runs[key] = done[key]
+                continue
+            s = Suite(suite, routes, seed, route_length)
+            runs[key] = run_suite(
+                s, agent, ckpts.get(agent), workers, progress=True, max_steps=max_steps
+            )
+            runs[key]["agent_identity"] = ident
+            # after every run, keeping the earlier runs made with these parameters
+            write_json_atomic(out / "results.json", {**params, "runs": {**done, **runs}})
+    payload = {**params, "runs": runs}
+    (out / "results.md").write_text(report(runs))
+    plot(runs, out / "results.png")
+    return payload
+
+
+def agent_identity(agent: str, ckpt: str | None) -> str:
+    """``agent`` plus the SHA-256 of its checkpoint (the shipped one by default)."""
+    if agent not in ("nmr", "planar"):
+        return agent
+    from nmr_agent.model.checkpoint import default_checkpoint
+
+    path = Path(ckpt) if ckpt else default_checkpoint(agent)
+    return f"{agent}:{hashlib.sha256(path.read_bytes()).hexdigest()[:16]}"
+
+
+def _previous_runs(path: Path, params: dict) -> dict:
+    """The runs of an earlier ``results.json`` made with ``params`` (else none)."""
+    if not path.is_file():
+        return {}
+    try:
+        old = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return {}
+    if any(old.get(k) != v for k, v in params.items()):
+        return {}
+    return old.get("runs", {})
+
+
+def report(runs: dict) -> str:
+    """The Markdown of ``results.md``: scores, how routes ended, and the paired differences."""
+    return "\n".join([markdown_table(runs), analysis_table(runs), paired_table(runs)])
+
+
+def markdown_table(runs: dict) -> str:
+    """One row per agent and suite: DS, RC, IS, infractions per km, clean routes."""
+    rows = [
+        "| suite | agent | DS | RC | IS | ped/km | veh/km | static/km | red/km | clean routes |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for key, r in runs.items():
+        agent, suite = key.split("/")
+        s = r["summary"]
+        k = s["infractions_per_km"]
+        rows.append(
+            f"| {suite} | {agent} | {s['driving_score']:.1f} | {s['route_completion']:.1f} | "
+            f"{s['infraction_score']:.3f} | {k['collision_pedestrian']:.2f} | "
+            f"{k['collision_vehicle']:.2f} | {k['collision_static']:.2f} | {k['red_light']:.2f} | "
+            f"{100 * s['clean_route_fraction']:.0f} % |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def analysis_table(runs: dict) -> str:
+    """Why the scores differ: how routes ended, and DS on the gentler vs the steeper routes.
+
+    A route's steepness is the max |pitch| the expert met on it (the agent's own where the
+    expert did not drive the suite); routes are split at the suite's median. Mean speed is the
+    distance driven along the routes over the simulated time [m/s].
+    """
+    rows = [
+        "| suite | agent | completed | blocked | timeout | other | DS gentler half | "
+        "DS steeper half | max pitch split [°] | mean speed [m/s] |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for key, r in runs.items():
+        agent, suite = key.split("/")
+        ref = runs.get(f"expert/{suite}", r)["routes"]
+        steep = np.array([x.get("grades", {}).get("max_abs_pitch", 0.0) for x in ref])
+        ds = np.array([x["driving_score"] for x in r["routes"]])
+        ends = [x["end_reason"] for x in r["routes"]]
+        split = float(np.median(steep)) if len(steep) else 0.0
+        upper = steep > split if len(steep) == len(ds) else np.zeros(len(ds), bool)
+        gentle = f"{ds[~upper].mean():.1f}" if (~upper).any() else "–"
+        steeper = f"{ds[upper].mean():.1f}" if upper.any() else "–"
+        n = {e: ends.count(e) for e in ("completed", "blocked", "timeout")}
+        driven = sum(x["route_completion"] / 100 * x["length"] for x in r["routes"])
+        speed = driven / max(sum(x["sim_time_s"] for x in r["routes"]), 1e-9)
+        rows.append(
+            f"| {suite} | {agent} | {n['completed']} | {n['blocked']} | {n['timeout']} | "
+            f"{len(ends) - sum(n.values())} | {gentle} | {steeper} | {np.degrees(split):.1f} | "
+            f"{speed:.2f} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def paired_differences(a: list[dict], b: list[dict]) -> dict:
+    """Route-by-route DS of ``a`` minus ``b`` (the same routes, in order).
+
+    Returns ``mean``, its standard error ``se`` (sample standard deviation / √n; 0 for one
+    route), ``better`` / ``worse`` (routes where ``a`` scores higher / lower) and ``n``.
+    """
+    if [x["index"] for x in a] != [x["index"] for x in b]:
+        raise ValueError("paired differences need the same routes in the same order")
+    d = np.array([x["driving_score"] for x in a]) - np.array([y["driving_score"] for y in b])
+    se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
+    return {"mean": float(d.mean()), "se": se, "better": int(np.sum(d > 0)),
+            "worse": int(np.sum(d < 0)), "n": len(d)}  # fmt: skip
+
+
+def paired_table(runs: dict) -> str:
+    """NMR − planar DS paired over each suite's routes (where both drove it)."""
+    rows = [
+        "| suite | NMR − planar DS (± s.e.) | NMR better / worse / routes |",
+        "|---|---:|---:|",
+    ]
+    for suite in dict.fromkeys(k.split("/")[1] for k in runs):
+        if f"nmr/{suite}" in runs and f"planar/{suite}" in runs:
+            nmr, planar = runs[f"nmr/{suite}"]["routes"], runs[f"planar/{suite}"]["routes"]
+            p = paired_differences(nmr, planar)
+            rows.append(
+                f"| {suite} | {p['mean']:+.1f} ± {p['se']:.1f} | "
+                f"{p['better']} / {p['worse']} / {p['n']} |"
+            )
+    return "\n".join(rows) + "\n"
+
+
+def plot(runs: dict, path: Path) -> None:
+    """Bar plot of DS, RC and IS (×100) per agent, one panel per suite."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    suites = list(dict.fromkeys(k.split("/")[1] for k in runs))
+    agents = list(dict.fromkeys(k.split("/")[0] for k in runs))
+    fig, axes = plt.subplots(1, len(suites), figsize=(4 * len(suites), 3.2), sharey=True)
+    axes = [axes] if len(suites) == 1 else axes
+    metrics = (("driving_score", "DS"), ("route_completion", "RC"), ("infraction_score", "IS×100"))
+    width = 0.8 / len(agents)
+    for ax, suite in zip(axes, suites, strict=True):
+        for a, agent in enumerate(agents):
+            s = runs[f"{agent}/{suite}"]["summary"]
+            vals = [s[m] * (100 if m == "infraction_score" else 1) for m, _ in metrics]
+            ax.bar([i + a * width for i in range(3)], vals, width, label=agent)
+        ax.set_xticks([i + width * (len(agents) - 1) / 2 for i in range(3)])
+        ax.set_xticklabels([n for _, n in metrics])
+        ax.set_title(suite)
+        ax.set_ylim(0, 105)
+    axes[0].legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

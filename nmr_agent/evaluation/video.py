@@ -1,0 +1,72 @@
+"""The prediction panel of ``nmr drive`` videos: what the learned agent believes.
+
+A map of the ego region on the same scale and orientation as the environment's top-down truth
+(:func:`nmr_env.render.top_down`): the predicted semantic occupancy at t = 0 on a 1 m grid, shaded
+by the height of the predicted manifold (NMR), the predicted waypoints, and a text block with the
+speed, the controls, the target speed, the flagged hazard and the predicted grade.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import torch
+
+from nmr_agent.driving.queries import cell_points, lift_to_surface
+from nmr_env import bezier
+from nmr_env.render import HEIGHT_RANGE, MAP_SCALE, _to_map
+
+CLASS_BGR = np.array(
+    [(40, 40, 40), (120, 120, 120), (230, 120, 30), (40, 40, 240), (60, 220, 60)], np.uint8
+)  # none, road, obstacle, red light, green light
+STRIDE = 2  # cells of the 0.5 m grid per panel cell
+
+
+@torch.inference_mode()
+def prediction_panel(agent, action: np.ndarray, speed: float) -> np.ndarray:
+    """RGB panel ``(384, 384 + text, 3)`` of the agent's last prediction."""
+    last = agent.last
+    shape = (-(-bezier.GRID_X // STRIDE), -(-bezier.GRID_Y // STRIDE))  # the strided grid
+    pts = cell_points(STRIDE)
+    enc = last["enc"]
+    if agent.kind == "nmr":
+        pts = lift_to_surface(pts, enc["ctrl"])
+    out = agent.model.query(enc, last["target"], pts, torch.zeros(pts.shape[:2], dtype=torch.long))
+    cls = out["logits"][-1][0].argmax(-1).numpy().reshape(shape)
+    img = CLASS_BGR[cls].astype(np.float32)
+    if agent.kind == "nmr":
+        z = pts[0, :, 2].numpy().reshape(shape)
+        img *= np.clip(0.6 + 0.4 * z[..., None] / (HEIGHT_RANGE / 2), 0.3, 1.2)
+    img = np.clip(img, 0, 255).astype(np.uint8)[::-1, ::-1]
+    size = MAP_SCALE * bezier.GRID_X
+    img = cv2.resize(img, (size, size), interpolation=cv2.INTER_NEAREST)
+    for w in last["waypoints"]:
+        c = _to_map(w[None, :2])[0]
+        cv2.circle(img, tuple(int(v) for v in c), 4 * 4, (0, 255, 255), -1, cv2.LINE_AA, shift=2)
+    ego = _to_map(np.array([[0.0, 0.0]]))[0]
+    cv2.circle(img, tuple(int(v) for v in ego), 4 * 4, (255, 255, 255), -1, cv2.LINE_AA, shift=2)
+    d = last["decision"]
+    lines = [
+        f"{agent.kind.upper()} prediction (t = 0)",
+        f"v {speed:4.1f} m/s  target {d.target_speed:4.1f} m/s",
+        f"steer {action[0]:+.2f} thr {action[1]:.2f} brk {action[2]:.2f}",
+        f"hazard {d.hazard or '-'}  grade {math.degrees(last['grade']):+.1f} deg"
+        + ("  creep" if d.creeping else ""),
+    ]
+    text = np.zeros((18 * len(lines) + 8, size, 3), np.uint8)
+    for k, line in enumerate(lines):
+        cv2.putText(text, line, (6, 18 * (k + 1)), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    (255, 255, 255), 1, cv2.LINE_AA)  # fmt: skip
+    return np.ascontiguousarray(np.concatenate([img, text], 0)[..., ::-1])
+
+
+def side_by_side(frame: np.ndarray, panel: np.ndarray) -> np.ndarray:
+    """``frame`` and ``panel`` (RGB) next to each other, the shorter padded at the bottom."""
+    h = max(frame.shape[0], panel.shape[0])
+
+    def pad(a: np.ndarray) -> np.ndarray:
+        return np.pad(a, ((0, h - a.shape[0]), (0, 0), (0, 0)))
+
+    return np.concatenate([pad(frame), pad(panel)], 1)

@@ -1,0 +1,213 @@
+"""Model configuration: one dataclass whose defaults are the shipped recipe, two presets.
+
+``cpu`` (the default, :class:`ModelConfig` as declared) is what ``nmr_agent/checkpoints/`` holds;
+``paper`` has the paper's widths (ResNet-34, P = 64, C = 512). Every field is described by what
+it does and its unit; how options scored is in ``docs/experiments.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from nmr_env.labels import CLASSES, H_Z
+
+MODELS = ("nmr", "planar")
+#: Options that were tried, did not ship and were removed, with the one value the code computes
+#: now. A stored config (a checkpoint) may name them only with that value.
+RETIRED: dict[str, object] = {
+    "frames": 1,  # observed frames: the present only
+    "frame_gap": 5,  # (unused with one frame)
+    "past_frames_grad": True,  # (unused with one frame)
+    "output_stride": 16,  # the ResNet's
+    "surface_activation": "gelu",  # of NMR's surface MLPs
+    "surface_head": "tokens",  # NMR's control points read every token
+    "projected_heights": (0.0,),  # projected samples at the query point itself
+}
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Hyper-parameters of the NMR model and the planar-BEV baseline.
+
+    Attributes:
+        name: preset name, for the run name and checkpoints.
+        cameras: S, images per frame.
+        image_height: input image height [px].
+        image_width: input image width [px].
+        resnet_layers: residual blocks per ResNet stage (output stride 16).
+        resnet_widths: channels per ResNet stage.
+        tokens_per_image: P, tokens each image contributes (a square number: a √P × √P grid).
+        channels: C, token width.
+        transformer_layers: encoder depth.
+        transformer_heads: attention heads.
+        hidden: width of the attention-field and head MLPs.
+        iterations: N, attention-field iterations (shared weights).
+        fourier_bands: frequency bands of the query encodings.
+        net_e: E, control points across (u).
+        net_f: F, control points along (v).
+        classes: M, semantic classes.
+        horizon: H_z, future label times.
+        queries_per_class: K, sampled query points per class and frame in training.
+        coverage: share of each class's K points drawn uniformly over the region.
+        edge_scale: decay length of the edge-aware sampling weights [cells].
+        eta_pc: weight of the control-point L1 loss [1/m].
+        eta_off: weight of the waypoint-offset L1 loss [1/m].
+        eta_ce: weight of the semantic cross-entropy.
+        eta_arc: weight of the arc-length supervision [1/m].
+        newton_iterations: iterations of the declarative layer's forward solve (NMR).
+        surface_token_channels: channels each token is reduced to before NMR's control-point
+            MLP reads all of them, flattened in camera/token order beside their mean.
+        projected_tokens: whether the attention field also reads, for every query point, the
+            present mixed tokens sampled at the point's pixel in each camera that shows it
+            (:mod:`nmr_agent.model.projection`; NMR projects its points at their surface
+            height, planar from the ego plane).
+        projected_stages: ResNet stages (0-based) whose feature maps :attr:`projected_tokens`
+            samples too, beside the tokens (stage 2 of the cpu preset: 64 channels at stride 8,
+            a 12 × 16 map of a 96 × 128 image); each adds its width to the field's inputs.
+    """
+
+    name: str = "cpu"
+    cameras: int = 4
+    image_height: int = 96
+    image_width: int = 128
+    resnet_layers: tuple[int, ...] = (1, 1, 1, 1)
+    resnet_widths: tuple[int, ...] = (16, 32, 64, 96)
+    tokens_per_image: int = 36
+    channels: int = 96
+    transformer_layers: int = 2
+    transformer_heads: int = 4
+    hidden: int = 128
+    iterations: int = 2
+    fourier_bands: int = 6
+    net_e: int = 5
+    net_f: int = 7
+    classes: int = len(CLASSES)
+    horizon: int = H_Z
+    queries_per_class: int = 64
+    coverage: float = 0.25
+    edge_scale: float = 3.0
+    eta_pc: float = 1.0
+    eta_off: float = 0.5
+    eta_ce: float = 1.0
+    eta_arc: float = 1.0
+    newton_iterations: int = 3  # converged to last-bit steps after 2 on training queries
+    surface_token_channels: int = 16
+    projected_tokens: bool = True
+    projected_stages: tuple[int, ...] = (2,)
+
+    def __post_init__(self) -> None:
+        if self.token_side**2 != self.tokens_per_image:
+            raise ValueError(f"tokens_per_image must be a square, got {self.tokens_per_image}")
+        if self.channels % self.transformer_heads:
+            raise ValueError("channels must be divisible by transformer_heads")
+        if len(self.resnet_layers) != len(self.resnet_widths):
+            raise ValueError("resnet_layers and resnet_widths must have the same length")
+        if self.surface_token_channels < 1:
+            raise ValueError(
+                f"surface_token_channels must be >= 1, got {self.surface_token_channels}"
+            )
+        stages = range(len(self.resnet_layers))
+        if any(k not in stages for k in self.projected_stages):
+            raise ValueError(
+                f"projected_stages must name ResNet stages 0..{len(stages) - 1}, "
+                f"got {self.projected_stages}"
+            )
+        if self.projected_stages and not self.projected_tokens:
+            raise ValueError("projected_stages needs projected_tokens=true")
+        if self.iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+        if self.newton_iterations < 1:
+            raise ValueError(f"newton_iterations must be >= 1, got {self.newton_iterations}")
+
+    @property
+    def token_side(self) -> int:
+        """Side of each image's square token grid, ``√P`` (rounded; ``P`` is checked square)."""
+        return int(round(self.tokens_per_image**0.5))
+
+    @property
+    def tokens(self) -> int:
+        """S·P, the number of tokens the transformer mixes."""
+        return self.cameras * self.tokens_per_image
+
+    def to_dict(self) -> dict:
+        """Plain-dict form (for checkpoints)."""
+        return dataclasses.asdict(self)
+
+    def with_overrides(self, items: tuple[str, ...] | list[str]) -> ModelConfig:
+        """A copy with ``field=value`` items applied (``tokens_per_image=36``, ``eta_pc=10``).
+
+        Values are parsed as the field's type (tuples comma-separated: ``resnet_widths=16,32``;
+        ``projected_stages=`` is the empty tuple);
+        ``ValueError`` names an unknown field, a malformed item or a value of the wrong type.
+        """
+        names = {f.name for f in dataclasses.fields(self)}
+        changes: dict = {}
+        for item in items:
+            name, sep, text = item.partition("=")
+            name = name.strip()
+            if not sep:
+                raise ValueError(f"model override {item!r} is not FIELD=VALUE")
+            if name not in names:
+                raise ValueError(f"unknown ModelConfig field {name!r} in override {item!r}")
+            default = getattr(self, name)
+            try:
+                if isinstance(default, tuple):  # elements parse as the default's (int, float)
+                    kind = type(default[0]) if default else int
+                    value = tuple(kind(v) for v in text.split(",") if v.strip())  # "": ()
+                elif isinstance(default, bool):
+                    value = {"true": True, "false": False}[text.strip().lower()]
+                else:
+                    value = type(default)(text)
+            except (ValueError, KeyError):
+                kind = type(default).__name__
+                raise ValueError(f"model override {name}: {text!r} is not of type {kind}") from None
+            changes[name] = value
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ModelConfig:
+        """Inverse of :meth:`to_dict`; ``ValueError`` names an unknown, missing or retired option.
+
+        A :data:`RETIRED` option is accepted with the value the code computes (configs stored
+        before it was removed name it) and refused with any other.
+        """
+        d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        for name, value in RETIRED.items():
+            if name in d and d.pop(name) != value:
+                raise ValueError(
+                    f"the config was trained with the removed option {name}; this version "
+                    f"computes only {name}={value!r}"
+                )
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown ModelConfig field(s): {unknown}")
+        missing = sorted(names - set(d))
+        if missing:  # a default would silently change what an older file computed
+            raise ValueError(f"the config lacks ModelConfig field(s) {missing}")
+        return cls(**d)
+
+
+PRESETS: dict[str, ModelConfig] = {
+    "cpu": ModelConfig(),
+    "paper": ModelConfig(
+        name="paper",
+        resnet_layers=(3, 4, 6, 3),  # ResNet-34
+        resnet_widths=(64, 128, 256, 512),
+        tokens_per_image=64,
+        channels=512,
+        transformer_layers=4,
+        transformer_heads=8,
+        hidden=256,
+        queries_per_class=128,
+    ),
+}
+
+
+def preset(name: str) -> ModelConfig:
+    """The preset called ``name``; ``ValueError`` naming the valid ones."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown preset {name!r}; valid: {', '.join(PRESETS)}") from None

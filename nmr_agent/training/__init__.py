@@ -1,0 +1,1 @@
+"""Behaviour cloning: dataset frames as samples, query sampling, losses, the loop, calibration."""

@@ -1,0 +1,120 @@
+"""Training samples: a frame of the dataset with its sampled queries and their targets.
+
+One sample serves both models: the query points ``(X, Y, z)`` (a cell centre and its true
+surface height), their time and class, the waypoint offsets in arc-length coordinates for NMR
+(``s(w_t) − s(q)`` by quadrature on the true surface) and in ``(x, y)`` for the planar baseline,
+and random ``(u, v)`` with their true arc lengths for the arc-length supervision.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from expert.dataset import FrameReader
+from nmr_agent.model.config import ModelConfig
+from nmr_agent.training.sampling import sample_queries
+from nmr_env import bezier
+
+ARC_POINTS = 64  # random (u, v) per frame for the arc-length supervision
+
+
+class TrainingFrames(torch.utils.data.Dataset):
+    """Frames of a dataset with sampled queries.
+
+    Args:
+        root: dataset directory.
+        cfg: the model configuration (K, M, coverage, edge scale).
+        sampler: ``"edge"`` or ``"uniform"``.
+        seed: base seed of the query sampling (with :meth:`set_epoch`, samples are reproducible).
+        episodes: restrict to these episode ids.
+    """
+
+    def __init__(
+        self,
+        root: Path | str,
+        cfg: ModelConfig,
+        sampler: str = "edge",
+        seed: int = 0,
+        episodes: list[int] | None = None,
+    ) -> None:
+        self.reader = FrameReader(root, episodes)
+        self.cfg = cfg
+        self.sampler = sampler
+        self.seed = seed
+        self.epoch = 0
+        cx, cy = bezier.cell_centres()
+        self.cell_x, self.cell_y = cx.astype(np.float32), cy.astype(np.float32)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Draw new queries for every frame in epoch ``epoch``."""
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.reader)
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        f = self.reader[index]
+        rng = np.random.default_rng([self.seed, self.epoch, index])
+        cfg = self.cfg
+        ix, iy, t = sample_queries(
+            f["semantics"],
+            f["label_valid"],
+            cfg.classes,
+            cfg.queries_per_class,
+            rng,
+            self.sampler,
+            cfg.coverage,
+            cfg.edge_scale,
+        )
+        points = np.stack([self.cell_x[ix, iy], self.cell_y[ix, iy], f["height"][ix, iy]], -1)
+        ctrl = f["surface_ctrl"].astype(np.float64)
+        wp = f["waypoints"][np.clip(t - 1, 0, None)]  # (Q, 3) waypoint of each query's time
+        mask = (t >= 1) & (f["label_valid"][t] > 0) & bool(f["clean_future"])
+        u_q, v_q = bezier.xy_to_uv(points[:, 0].astype(np.float64), points[:, 1].astype(np.float64))
+        w4 = f["waypoints"].astype(np.float64)  # the 4 waypoints: arc lengths once each
+        u_w, v_w = bezier.xy_to_uv(w4[:, 0], w4[:, 1])
+        arc_uv = rng.random((ARC_POINTS, 2))
+        # One quadrature for the queries, the 4 waypoints and the arc-supervision points.
+        su, sv = bezier.arc_lengths(
+            ctrl,
+            np.concatenate([np.clip(u_q, 0, 1), np.clip(u_w, 0, 1), arc_uv[:, 0]]),
+            np.concatenate([np.clip(v_q, 0, 1), np.clip(v_w, 0, 1), arc_uv[:, 1]]),
+        )
+        nq, nw = len(u_q), len(u_w)
+        su_q, sv_q = su[:nq], sv[:nq]
+        tw = nq + np.clip(t - 1, 0, None)  # each query's waypoint
+        su_w, sv_w = su[tw], sv[tw]
+        arc_s = np.stack([su[nq + nw :], sv[nq + nw :]], -1)
+        return {
+            "images": torch.from_numpy(f["images"]),
+            "speed": torch.from_numpy(f["speed"]),
+            "target_point": torch.from_numpy(f["target_point"]),
+            "surface_ctrl": torch.from_numpy(f["surface_ctrl"]),
+            "waypoints": torch.from_numpy(f["waypoints"]),
+            "query_points": torch.from_numpy(points.astype(np.float32)),
+            "query_t": torch.from_numpy(t.astype(np.int64)),
+            "query_class": torch.from_numpy(f["semantics"][t, ix, iy].astype(np.int64)),
+            "offset_mask": torch.from_numpy(mask),
+            "offset_target_nmr": torch.from_numpy(
+                np.stack([su_w - su_q, sv_w - sv_q], -1).astype(np.float32)
+            ),
+            "offset_target_planar": torch.from_numpy(
+                (wp[:, :2] - points[:, :2]).astype(np.float32)
+            ),
+            "arc_uv": torch.from_numpy(arc_uv.astype(np.float32)),
+            "arc_s": torch.from_numpy(arc_s.astype(np.float32)),
+        }
+
+
+def model_inputs(batch: dict) -> tuple[torch.Tensor, ...]:
+    """``(images, speed, target_point, query_points, query_t)`` of a collated batch."""
+    return (
+        batch["images"],
+        batch["speed"],
+        batch["target_point"],
+        batch["query_points"],
+        batch["query_t"],
+    )

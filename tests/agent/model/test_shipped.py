@@ -1,0 +1,64 @@
+"""The shipped checkpoints: the default recipe builds them, and they compute what they did.
+
+``data/shipped_outputs.npz`` holds the shipped files' logits, offsets and surface on the fixed
+inputs below, computed by the code that trained and shipped them (commit 0ecbc1c, before the
+model's options were pruned), with one torch thread.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from nmr_agent.model import ModelConfig, load_checkpoint, model_from_checkpoint
+from nmr_agent.model.checkpoint import default_checkpoint
+from nmr_agent.training.train import TrainConfig
+
+REFERENCE = Path(__file__).parent / "data" / "shipped_outputs.npz"
+#: Options of a run that say where it ran or how it is named, not what it trains.
+RUN_PLACES = {"data", "val", "out", "run_name", "workers", "threads", "log_every"}
+#: The training options of the shipped files that differ from the defaults on purpose: the
+#: seed of the draw and the precision ``auto`` picks on this machine's CPUs.
+CHOSEN = {"seed", "precision", "overrides"}
+
+
+def _inputs():
+    rng = np.random.default_rng(0)
+    images = torch.from_numpy(rng.integers(0, 256, (1, 4, 96, 128, 3), dtype=np.uint8))
+    speed = torch.tensor([[5.0]])
+    target = torch.tensor([[20.0, 1.0, 0.5]])
+    xy = rng.uniform([-8, -24], [40, 24], (24, 2))
+    points = torch.tensor(np.c_[xy, rng.uniform(-1, 1, 24)], dtype=torch.float32)[None]
+    t = torch.from_numpy(rng.integers(0, 5, (1, 24)))
+    return images, speed, target, points, t
+
+
+@pytest.mark.parametrize("kind", ["nmr", "planar"])
+def test_the_default_recipe_is_the_shipped_one(kind):
+    ckpt = load_checkpoint(default_checkpoint(kind), kind)
+    stored = ModelConfig.from_dict(ckpt["config"]).to_dict()
+    built = TrainConfig(model=kind).model_config().to_dict()
+    if kind == "planar":  # planar has no surface to solve for: its file kept the old value
+        stored.pop("newton_iterations"), built.pop("newton_iterations")
+    assert stored == built
+    defaults = TrainConfig(model=kind).__dict__
+    trained = {k: v for k, v in ckpt["train"].items() if k not in RUN_PLACES | CHOSEN}
+    assert trained == {k: defaults[k] for k in trained}
+
+
+@pytest.mark.parametrize("kind", ["nmr", "planar"])
+def test_shipped_checkpoints_give_the_same_outputs(kind):
+    reference = np.load(REFERENCE)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        model, _ = model_from_checkpoint(default_checkpoint(kind), kind)
+        with torch.no_grad():
+            out = model(*_inputs())
+    finally:
+        torch.set_num_threads(threads)
+    np.testing.assert_allclose(out["logits"].numpy(), reference[f"{kind}_logits"], atol=1e-5)
+    np.testing.assert_allclose(out["offsets"].numpy(), reference[f"{kind}_offsets"], atol=1e-5)
+    if kind == "nmr":
+        np.testing.assert_allclose(out["ctrl"].numpy(), reference["nmr_ctrl"], atol=1e-6)

@@ -1,0 +1,60 @@
+import json
+
+import cv2
+from typer.testing import CliRunner
+
+from nmr_agent.cli import app
+
+runner = CliRunner()
+
+
+def test_drive_writes_video_and_score(tmp_path):
+    video, score = tmp_path / "drive.mp4", tmp_path / "score.json"
+    result = runner.invoke(
+        app, ["drive", "--max-steps", "15", "--out", str(video), "--json", str(score)]
+    )
+    assert result.exit_code == 0, result.output
+    assert "driving score" in result.output
+    cap = cv2.VideoCapture(str(video))
+    frames = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    ok, frame = cap.read()
+    cap.release()
+    assert ok and frames == 15 and frame.shape[1] > frame.shape[0]
+    data = json.loads(score.read_text())
+    assert {"driving_score", "route_completion", "infraction_penalty"} <= set(data)
+
+
+def test_drive_rejects_unknown_agent(tmp_path):
+    result = runner.invoke(app, ["drive", "--agent", "nope", "--out", str(tmp_path / "x.mp4")])
+    assert result.exit_code != 0
+    assert "agent" in result.output
+
+
+def test_perf_env_writes_figures(tmp_path):
+    out = tmp_path / "perf.json"
+    result = runner.invoke(
+        app, ["perf", "env", "--steps", "5", "--steps-no-cameras", "20", "--json", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    figures = json.loads(out.read_text())
+    for key in ("steps_per_s", "steps_per_s_no_cameras", "reset_s"):
+        assert figures[key] > 0
+
+
+def test_perf_model_applies_set_to_every_measured_preset():
+    from nmr_agent.perf import measure_model
+
+    small = ("tokens_per_image=16",)
+    figures = measure_model(1, 1, small, ("cpu",))
+    assert set(figures["models"]["nmr"]) == {"cpu"}
+    assert figures["latency_ms"] > 0 and figures["planar_latency_ms"] > 0
+    assert "latency_ms_paper" not in figures
+    from nmr_agent.model import build_model, preset
+
+    expected = build_model("nmr", preset("cpu").with_overrides(small)).parameter_count()
+    assert figures["models"]["nmr"]["cpu"]["params"] == expected == 844_987
+    assert build_model("nmr", preset("cpu")).parameter_count() == 1_163_787  # the shipped NMR
+    bad = runner.invoke(app, ["perf", "model", "--presets", "cpu,huge"])
+    assert bad.exit_code != 0 and "--presets" in bad.output and "huge" in bad.output
+    bad = runner.invoke(app, ["perf", "model", "--presets", "paper", "--set", "hidden=wide"])
+    assert bad.exit_code != 0 and "--set" in bad.output and "hidden" in bad.output

@@ -1,0 +1,49 @@
+"""The training loader's targets against direct evaluations on the frame's labels."""
+
+import numpy as np
+import pytest
+
+from nmr_agent.model.config import preset
+from nmr_agent.training.data import ARC_POINTS, TrainingFrames
+from nmr_env import bezier
+
+
+@pytest.mark.parametrize("sampler", ["edge", "uniform"])
+def test_sample_targets_match_the_labels(tiny_dataset, sampler):
+    cfg = preset("cpu")
+    frames = TrainingFrames(tiny_dataset, cfg, sampler=sampler, seed=5)
+    index = 17
+    s, f = frames[index], frames.reader[index]
+    pts = s["query_points"].numpy().astype(np.float64)
+    t = s["query_t"].numpy()
+    ix = np.floor((pts[:, 0] - bezier.X_MIN) / bezier.CELL).astype(int)
+    iy = np.floor((pts[:, 1] - bezier.Y_MIN) / bezier.CELL).astype(int)
+    np.testing.assert_allclose(pts[:, 2], f["height"][ix, iy], atol=1e-6)
+    np.testing.assert_array_equal(s["query_class"].numpy(), f["semantics"][t, ix, iy])
+    # Each class's block of K queries lies on that class (edge: after its coverage share).
+    k_per, n_cover = cfg.queries_per_class, round(cfg.queries_per_class * cfg.coverage)
+    first = n_cover if sampler == "edge" else 0
+    for k in range(cfg.classes):
+        block = slice(k * k_per + first, (k + 1) * k_per)
+        present = (f["semantics"][t[block]] == k).reshape(len(t[block]), -1).any(1)
+        assert (s["query_class"].numpy()[block][present] == k).all()
+    # Arc-length offsets: s(w_t) − s(q), each point integrated on its own.
+    ctrl = f["surface_ctrl"].astype(np.float64)
+
+    def arc(x, y):
+        u, v = bezier.xy_to_uv(np.atleast_1d(x), np.atleast_1d(y))
+        return np.stack(bezier.arc_lengths(ctrl, np.clip(u, 0, 1), np.clip(v, 0, 1)), -1)[0]
+
+    mask = s["offset_mask"].numpy()
+    assert mask.any() == bool(f["clean_future"])
+    for q in np.nonzero(mask)[0][::7]:
+        w = f["waypoints"][t[q] - 1].astype(np.float64)
+        expected = arc(w[0], w[1]) - arc(pts[q, 0], pts[q, 1])
+        np.testing.assert_allclose(s["offset_target_nmr"][q].numpy(), expected, atol=1e-4)
+        np.testing.assert_allclose(
+            s["offset_target_planar"][q].numpy(), w[:2] - pts[q, :2], atol=1e-4
+        )
+    uv = s["arc_uv"].numpy().astype(np.float64)
+    assert uv.shape == (ARC_POINTS, 2)
+    direct = np.stack(bezier.arc_lengths(ctrl, uv[:, 0], uv[:, 1]), -1)
+    np.testing.assert_allclose(s["arc_s"].numpy(), direct, atol=1e-4)
