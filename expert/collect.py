@@ -59,7 +59,7 @@ class CollectConfig:
         flat_fraction: share of episodes in flat towns (the rest graded).
         perturb_fraction: share of episodes with perturbation spells.
         seed: draws the plan.
-        route_length: [m].
+        route_length: length of each episode's route [m].
         max_grade: terrain gradient bound of the graded towns [m/m].
         cameras: surround cameras (0: a state-only dataset).
         max_steps: cap on an episode's steps (0: until the route ends).
@@ -84,6 +84,12 @@ class CollectConfig:
                 raise ValueError(f"{name} must be in [0, 1], got {v}")
         if self.cameras < 0:
             raise ValueError(f"cameras must be >= 0, got {self.cameras}")
+        if self.max_steps < 0:
+            raise ValueError(f"max_steps must be >= 0, got {self.max_steps}")
+        if not 20.0 <= self.route_length <= 5000.0:
+            raise ValueError(f"route_length must be in [20, 5000] m, got {self.route_length}")
+        if not 0.0 <= self.max_grade <= 0.5:
+            raise ValueError(f"max_grade must be in [0, 0.5], got {self.max_grade}")
         self.town_seed_list()  # validates
 
     def town_seed_list(self) -> list[int]:

@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
-import json
 import os
-from collections.abc import Collection
+from collections.abc import Collection, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import typer
 
-from nmr_agent.training.paths import TRAIN_DATA, TRAIN_RUNS, VAL_DATA
+from expert.collect import CollectConfig
+from nmr_agent.cli_options import config_options
+from nmr_agent.training.config import TrainConfig
+from nmr_agent.training.paths import TRAIN_DATA, VAL_DATA
+from nmr_env.records import write_json_atomic
 
 app = typer.Typer(
     help="NMR: driving on the road-surface manifold.", no_args_is_help=True, add_completion=False
@@ -19,27 +23,27 @@ perf_app = typer.Typer(help="Throughput figures (--json FILE writes them).", no_
 app.add_typer(perf_app, name="perf")
 
 
-def _single_core() -> None:
-    """Pin this process to one core and one thread: the figures are per core."""
-    try:
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    except (AttributeError, OSError):
-        pass
-    try:
-        import torch
+@contextmanager
+def _single_core() -> Iterator[None]:
+    """Pin this process to one core and one torch thread while measuring (figures are per core)."""
+    import torch
 
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
+    cores = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    threads = torch.get_num_threads()
+    if cores:
+        os.sched_setaffinity(0, {min(cores)})
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        if cores:
+            os.sched_setaffinity(0, cores)
+        torch.set_num_threads(threads)
 
 
 def _write_json(path: Path | None, payload: dict) -> None:
-    if path is None:
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=2))
-    tmp.replace(path)
+    if path is not None:
+        write_json_atomic(path, payload)
 
 
 @perf_app.command("env")
@@ -53,13 +57,13 @@ def perf_env(
     from nmr_agent.driving.registry import make_agent
     from nmr_env.perf import measure_env
 
-    _single_core()
-    figures = measure_env(
-        lambda dt: make_agent("expert", dt=dt),
-        env_id,
-        steps=steps,
-        steps_no_cameras=steps_no_cameras,
-    )
+    with _single_core():
+        figures = measure_env(
+            lambda dt: make_agent("expert", dt=dt),
+            env_id,
+            steps=steps,
+            steps_no_cameras=steps_no_cameras,
+        )
     for key in ("steps_per_s", "steps_per_s_no_cameras", "reset_s", "reset_s_same_town"):
         typer.echo(f"{key:24s} {figures[key]:10.3f}")
     _write_json(json_path, figures)
@@ -116,8 +120,8 @@ def perf_model(
     if not names:
         raise typer.BadParameter("names no preset", param_hint="--presets")
     changes = _model_overrides(overrides, names)
-    _single_core()
-    figures = measure_model(runs, runs_paper, changes, names)
+    with _single_core():
+        figures = measure_model(runs, runs_paper, changes, names)
     for kind, by_preset in figures["models"].items():
         for name, f in by_preset.items():
             typer.echo(
@@ -178,54 +182,20 @@ def perf_collect(
 
 
 @app.command()
+@config_options(TrainConfig, skip=("overrides",))
 def train(
-    model: str = typer.Option("nmr", help="nmr | planar"),
-    preset: str = typer.Option("cpu", help="model preset: cpu | paper"),
-    data: Path = typer.Option(Path(TRAIN_DATA), help="training dataset"),
-    val: Path = typer.Option(Path(VAL_DATA), help="validation dataset ('' for none)"),
-    out: Path = typer.Option(Path(TRAIN_RUNS), help="directory of run directories"),
-    run_name: str = typer.Option("", help="run directory name (default from the options)"),
-    epochs: int = typer.Option(8, min=1, help="epochs"),
-    batch_size: int = typer.Option(16, min=1, help="frames per step"),
-    lr: float = typer.Option(1e-3, min=0.0, help="peak learning rate"),
-    sampler: str = typer.Option("edge", help="query sampling: edge | uniform"),
-    seed: int = typer.Option(0, help="seed of initialisation, order and queries"),
-    workers: int = typer.Option(1, min=0, help="DataLoader workers"),
-    threads: int = typer.Option(2, min=1, help="torch threads per process"),
-    max_steps: int = typer.Option(0, min=0, help="stop after this many steps (0: all epochs)"),
-    val_frames: int = typer.Option(512, min=0, help="validation frames per epoch (0: all)"),
-    checkpoint_every: int = typer.Option(200, min=0, help="steps between checkpoints"),
+    fields: dict,
     resume: bool = typer.Option(False, "--resume", help="continue the run where it stopped"),
     overrides: list[str] = _set_option("preset's"),
-    precision: str = typer.Option("auto", help=PRECISION_HELP),
 ) -> None:
-    """Behaviour cloning of NMR or the planar baseline (torchrun-ready)."""
+    """Behaviour cloning of NMR or the planar baseline (torchrun-ready); defaults: what ships."""
     from nmr_agent.model.checkpoint import CheckpointError
-    from nmr_agent.training.train import TrainConfig
     from nmr_agent.training.train import train as run
 
-    val_path = str(val) if str(val) not in ("", ".") else None
+    if fields["val"] in ("", "."):
+        fields["val"] = None
     try:
-        cfg = TrainConfig(
-            model=model,
-            preset=preset,
-            data=str(data),
-            val=val_path,
-            out=str(out),
-            run_name=run_name,
-            epochs=epochs,
-            batch_size=batch_size,
-            lr=lr,
-            sampler=sampler,
-            seed=seed,
-            workers=workers,
-            threads=threads,
-            max_steps=max_steps,
-            val_frames=val_frames,
-            checkpoint_every=checkpoint_every,
-            overrides=tuple(overrides),
-            precision=precision,
-        )
+        cfg = TrainConfig(**fields, overrides=tuple(overrides))
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
     try:
@@ -365,9 +335,11 @@ def drive(
 ) -> None:
     """The main job: the shipped NMR agent drives one graded route; score and video."""
     from nmr_agent.evaluation.bench import RouteSpec, run_route
+    from nmr_env.suites import SUITES
 
     _check_agent(agent, ckpt)
-    spec = RouteSpec(0, town_seed, seed, route_length, 0.12, flat)
+    terrain = SUITES["flat" if flat else "graded"]
+    spec = RouteSpec(0, town_seed, seed, route_length, terrain.max_grade, terrain.flat)
     r = run_route(spec, agent, str(ckpt) if ckpt else None, str(out), max_steps, progress=True)
     typer.echo(
         f"route: town {town_seed} seed {seed} {'flat' if flat else 'graded'}, "
@@ -434,40 +406,20 @@ def bench(
 
 
 @app.command()
+@config_options(CollectConfig)
 def collect(
+    fields: dict,
     out: Path = typer.Option(..., help="dataset directory (a Minari dataset; its name is the id)"),
-    episodes: int = typer.Option(20, min=1, help="episodes to record"),
-    town_seeds: str = typer.Option("train", help="split (train, val, test), range A-B or list"),
-    flat_fraction: float = typer.Option(0.25, min=0.0, max=1.0, help="share of flat towns"),
-    perturb_fraction: float = typer.Option(
-        0.3, min=0.0, max=1.0, help="share of episodes with perturbation spells"
-    ),
-    seed: int = typer.Option(0, help="draws the plan (towns, episode seeds, flat, perturbed)"),
-    route_length: float = typer.Option(300.0, min=20.0, help="route length [m]"),
-    max_grade: float = typer.Option(0.12, min=0.0, max=0.5, help="graded towns' max grade"),
-    cameras: int = typer.Option(4, min=0, help="surround cameras (0: state only)"),
-    max_steps: int = typer.Option(0, min=0, help="cap on steps per episode (0: none)"),
     workers: int = typer.Option(0, min=0, help="worker processes (0: all cores)"),
     backend: str = typer.Option("processes", help="processes | ray (a Ray cluster)"),
     json_path: Path = typer.Option(None, "--json", help="write this run's summary here"),
 ) -> None:
     """Record expert episodes into a Minari dataset; rerun the same command to resume."""
-    from expert.collect import CollectConfig
     from expert.collect import collect as run
     from expert.verify import verify_dataset
 
     try:
-        cfg = CollectConfig(
-            episodes,
-            town_seeds,
-            flat_fraction,
-            perturb_fraction,
-            seed,
-            route_length,
-            max_grade,
-            cameras,
-            max_steps,
-        )
+        cfg = CollectConfig(**fields)
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
     try:

@@ -17,7 +17,6 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -28,91 +27,11 @@ from nmr_agent.model.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from nmr_agent.model.config import MODELS, ModelConfig, preset
 from nmr_agent.model.networks import build_model
+from nmr_agent.training.config import TrainConfig
 from nmr_agent.training.data import TrainingFrames, model_inputs
 from nmr_agent.training.losses import compute_losses
-from nmr_agent.training.paths import TRAIN_DATA, TRAIN_RUNS, VAL_DATA
 from nmr_agent.training.precision import apply as apply_precision
-from nmr_agent.training.precision import resolve as resolve_precision
-from nmr_agent.training.sampling import SAMPLERS
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Options of a training run.
-
-    Attributes:
-        model: ``nmr`` or ``planar``.
-        preset: model preset (``cpu`` or ``paper``).
-        data: training dataset directory.
-        val: validation dataset directory (other towns), or ``None``.
-        out: directory that holds the run directories.
-        run_name: the run's directory name; empty: ``{model}-{preset}-{sampler}-s{seed}``.
-        epochs: passes over the training frames.
-        batch_size: frames per step (over all ranks).
-        lr: peak learning rate of AdamW.
-        weight_decay: AdamW weight decay.
-        warmup_steps: linear warm-up before the cosine decay.
-        sampler: query sampling, ``edge`` or ``uniform``.
-        seed: seeds the initialisation, the frame order and the queries.
-        workers: DataLoader worker processes.
-        threads: torch intra-op threads per process.
-        max_steps: stop after this many optimizer steps (0: run all epochs). The defaults
-            (2 epochs, 7000 steps) are the shipped files' budget.
-        val_frames: validation frames evaluated per epoch (0: all).
-        log_every: steps between logged training losses.
-        checkpoint_every: steps between resumable checkpoints (0: once per epoch).
-        overrides: ``FIELD=VALUE`` changes to the preset's :class:`ModelConfig` (the checkpoint
-            holds the resulting config).
-        precision: the encoder's compute precision in training, ``bf16`` (autocast), ``fp32``,
-            or ``auto`` (``bf16`` on CPUs with native bfloat16); see
-            :mod:`nmr_agent.training.precision`.
-    """
-
-    model: str = "nmr"
-    preset: str = "cpu"
-    data: str = TRAIN_DATA
-    val: str | None = VAL_DATA
-    out: str = TRAIN_RUNS
-    run_name: str = ""
-    epochs: int = 2
-    batch_size: int = 16
-    lr: float = 1e-3
-    weight_decay: float = 1e-4
-    warmup_steps: int = 100
-    sampler: str = "edge"
-    seed: int = 0
-    workers: int = 1
-    threads: int = 2
-    max_steps: int = 7000
-    val_frames: int = 512
-    log_every: int = 20
-    checkpoint_every: int = 200
-    overrides: tuple[str, ...] = ()
-    precision: str = "auto"
-
-    def __post_init__(self) -> None:
-        if self.model not in MODELS:
-            raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
-        self.model_config()
-        if self.sampler not in SAMPLERS:
-            raise ValueError(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
-        for name in ("epochs", "batch_size", "threads"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.lr <= 0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
-        resolve_precision(self.precision)
-
-    def model_config(self) -> ModelConfig:
-        """The preset with the overrides applied."""
-        return preset(self.preset).with_overrides(self.overrides)
-
-    @property
-    def name(self) -> str:
-        """The run name."""
-        return self.run_name or f"{self.model}-{self.preset}-{self.sampler}-s{self.seed}"
 
 
 def _plain(value):

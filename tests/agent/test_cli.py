@@ -58,3 +58,27 @@ def test_perf_model_applies_set_to_every_measured_preset():
     assert bad.exit_code != 0 and "--presets" in bad.output and "huge" in bad.output
     bad = runner.invoke(app, ["perf", "model", "--presets", "paper", "--set", "hidden=wide"])
     assert bad.exit_code != 0 and "--set" in bad.output and "hidden" in bad.output
+
+
+def test_train_and_collect_options_are_their_configs_fields():
+    """Every config field is an option with the field's default and docstring help."""
+    import dataclasses
+
+    import typer.main
+
+    from expert.collect import CollectConfig
+    from nmr_agent.cli_options import field_help
+    from nmr_agent.training.config import TrainConfig
+
+    for name, cls, skip in (("train", TrainConfig, {"overrides"}), ("collect", CollectConfig, ())):
+        command = typer.main.get_command(app).commands[name]
+        params = {p.name: p for p in command.params}
+        helps = field_help(cls)
+        for f in dataclasses.fields(cls):
+            if f.name in skip:
+                continue
+            assert params[f.name].default == f.default, (name, f.name)
+            assert helps[f.name] and helps[f.name] in params[f.name].help, (name, f.name)
+    assert field_help(TrainConfig)["max_steps"].startswith("stop after this many optimizer steps")
+    bad = runner.invoke(app, ["collect", "--out", "x", "--max-grade", "0.9"])
+    assert bad.exit_code != 0 and "max_grade" in bad.output

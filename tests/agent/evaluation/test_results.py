@@ -8,7 +8,8 @@ from typer.testing import CliRunner
 from nmr_agent.cli import app
 from nmr_agent.evaluation.figures import flat_error, ray_plane, ray_surface
 from nmr_agent.evaluation.results import paired_differences
-from nmr_agent.training.train import TrainConfig, train
+from nmr_agent.training.config import TrainConfig
+from nmr_agent.training.train import train
 from nmr_env import bezier
 
 runner = CliRunner()

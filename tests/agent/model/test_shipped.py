@@ -13,7 +13,7 @@ import torch
 
 from nmr_agent.model import ModelConfig, load_checkpoint, model_from_checkpoint
 from nmr_agent.model.checkpoint import default_checkpoint
-from nmr_agent.training.train import TrainConfig
+from nmr_agent.training.config import TrainConfig
 
 REFERENCE = Path(__file__).parent / "data" / "shipped_outputs.npz"
 #: Options of a run that say where it ran or how it is named, not what it trains.

@@ -6,8 +6,8 @@ from nmr_agent.cli import app
 from nmr_agent.model.config import preset
 from nmr_agent.model.networks import build_model
 from nmr_agent.training import precision
+from nmr_agent.training.config import TrainConfig
 from nmr_agent.training.losses import compute_losses
-from nmr_agent.training.train import TrainConfig
 
 
 def _batch(cfg, seed=0):

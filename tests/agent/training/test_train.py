@@ -17,7 +17,8 @@ from nmr_agent.model.checkpoint import (
     model_from_checkpoint,
     save_checkpoint,
 )
-from nmr_agent.training.train import TrainConfig, train
+from nmr_agent.training.config import TrainConfig
+from nmr_agent.training.train import train
 
 runner = CliRunner()
 
