@@ -176,6 +176,25 @@ class GroundRaster:
         return np.where(inside, self.stop_zone[row, col], 0)
 
 
+@dataclass(frozen=True)
+class RoadLayout:
+    """What the ground is drawn from: junctions, roads, their lanes and connectors.
+
+    Attributes:
+        config: the town's options.
+        junctions: junction name → plan position [m].
+        roads: the roads.
+        network: every lane (roads and junction connectors).
+        successors: lane → the lanes it leads into.
+    """
+
+    config: TownConfig
+    junctions: dict[str, np.ndarray]
+    roads: list[Road]
+    network: RoadNetwork
+    successors: dict[LaneKey, list[LaneKey]]
+
+
 @dataclass
 class Town:
     """A generated town. Treat as read-only once built (the env shares it between episodes).
@@ -214,6 +233,11 @@ class Town:
     raster: GroundRaster
     bounds: tuple[float, float, float, float]
     road_of_lane: dict[LaneKey, int] = field(default_factory=dict)
+
+    @property
+    def layout(self) -> RoadLayout:
+        """The junctions, roads and lanes the ground is drawn from."""
+        return RoadLayout(self.config, self.junctions, self.roads, self.network, self.successors)
 
     def lane(self, key: LaneKey) -> SampledLane:
         """The lane with highway-env index ``key``."""
@@ -296,20 +320,15 @@ def _wrap(a: float) -> float:
 
 
 def generate_town(seed: int, config: TownConfig | None = None) -> Town:
-    """Generate the town of ``seed`` (deterministic)."""
+    """Generate the town of ``seed`` (deterministic).
+
+    Two random streams: the layout (``[seed, 0]``: junction jitter, dropped edges, road bows,
+    buildings, drawn in that order) and the terrain (``[seed, 1]``), so a flat and a graded
+    town of one seed share their layout.
+    """
     config = config or TownConfig()
     rng = np.random.default_rng([seed, 0])  # layout stream
-    nx, ny = config.grid
-    nodes: dict[str, np.ndarray] = {}
-    for i in range(nx):
-        for j in range(ny):
-            jit = rng.uniform(-config.jitter, config.jitter, 2)
-            nodes[f"J{i}{j}"] = np.array([i * config.spacing, j * config.spacing]) + jit
-    names = list(nodes)
-    grid_edges = [(f"J{i}{j}", f"J{i + 1}{j}") for i in range(nx - 1) for j in range(ny)]
-    grid_edges += [(f"J{i}{j}", f"J{i}{j + 1}") for i in range(nx) for j in range(ny - 1)]
-    edges = _drop_edges(rng, names, grid_edges, config.drop_edges)
-
+    nodes, edges = _junction_graph(rng, config)
     pts = np.stack(list(nodes.values()))
     bounds = (
         float(pts[:, 0].min() - MARGIN),
@@ -319,11 +338,64 @@ def generate_town(seed: int, config: TownConfig | None = None) -> Town:
     )
     terrain_rng = np.random.default_rng([seed, 1])  # terrain stream, independent of the layout
     terrain = Terrain.generate(terrain_rng, bounds, grade_bound(config.max_grade, config.flat))
-
     network = RoadNetwork()
+    roads, road_of_lane = _lay_roads(rng, config, nodes, edges, network)
+    links = _connect_junctions(network, nodes, roads, config.lanes_per_direction)
+    half_w = config.road_half_width
+    sidewalks = [
+        offset_polyline(r.centreline, side * (half_w + SIDEWALK_WIDTH / 2))
+        for r in roads
+        for side in (-1.0, 1.0)
+    ]
+    layout = RoadLayout(config, nodes, roads, network, links.successors)
+    raster = _rasterize(layout, links.approaches, bounds)
+    buildings = _place_buildings(rng, raster, bounds)
+    return Town(
+        seed=seed,
+        config=config,
+        terrain=terrain,
+        junctions=nodes,
+        degree=links.degree,
+        roads=roads,
+        network=network,
+        successors=links.successors,
+        turns=links.turns,
+        approaches=links.approaches,
+        approach_of_lane=links.approach_of_lane,
+        sidewalks=sidewalks,
+        buildings=buildings,
+        raster=raster,
+        bounds=bounds,
+        road_of_lane=road_of_lane,
+    )
+
+
+def _junction_graph(
+    rng: np.random.Generator, config: TownConfig
+) -> tuple[dict[str, np.ndarray], list[tuple[str, str]]]:
+    """Jittered junction positions [m] on the grid, and the road edges between them."""
+    nx, ny = config.grid
+    nodes: dict[str, np.ndarray] = {}
+    for i in range(nx):
+        for j in range(ny):
+            jit = rng.uniform(-config.jitter, config.jitter, 2)
+            nodes[f"J{i}{j}"] = np.array([i * config.spacing, j * config.spacing]) + jit
+    grid_edges = [(f"J{i}{j}", f"J{i + 1}{j}") for i in range(nx - 1) for j in range(ny)]
+    grid_edges += [(f"J{i}{j}", f"J{i}{j + 1}") for i in range(nx) for j in range(ny - 1)]
+    return nodes, _drop_edges(rng, list(nodes), grid_edges, config.drop_edges)
+
+
+def _lay_roads(
+    rng: np.random.Generator,
+    config: TownConfig,
+    nodes: dict[str, np.ndarray],
+    edges: list[tuple[str, str]],
+    network: RoadNetwork,
+) -> tuple[list[Road], dict[LaneKey, int]]:
+    """One bowed or snaking road per edge, its lanes added to ``network``; lane → road index."""
     roads: list[Road] = []
     road_of_lane: dict[LaneKey, int] = {}
-    half_w, r_j, n_l = config.road_half_width, config.junction_radius, config.lanes_per_direction
+    r_j, n_l = config.junction_radius, config.lanes_per_direction
     for idx, (a, b) in enumerate(edges):
         pa, pb = nodes[a], nodes[b]
         d = (pb - pa) / np.linalg.norm(pb - pa)
@@ -336,8 +408,7 @@ def generate_town(seed: int, config: TownConfig | None = None) -> Town:
         if rng.random() < 0.5:
             shape = shape * np.sin(2 * np.pi * s / length) * 1.5
         left = np.array([-d[1], d[0]])
-        centre = start + s[:, None] * d + (bow * shape)[:, None] * left
-        centre = resample_polyline(centre)
+        centre = resample_polyline(start + s[:, None] * d + (bow * shape)[:, None] * left)
         fwd, bwd = [], []
         for k in range(n_l):
             off = (n_l - k - 0.5) * LANE_WIDTH  # lane k = 0 is the rightmost
@@ -346,16 +417,32 @@ def generate_town(seed: int, config: TownConfig | None = None) -> Town:
             network.add_lane(
                 key_f[0], key_f[1], SampledLane(offset_polyline(centre, -off), LANE_WIDTH)
             )
-            rev = centre[::-1]
             network.add_lane(
-                key_b[0], key_b[1], SampledLane(offset_polyline(rev, -off), LANE_WIDTH)
+                key_b[0], key_b[1], SampledLane(offset_polyline(centre[::-1], -off), LANE_WIDTH)
             )
             fwd.append(key_f)
             bwd.append(key_b)
             road_of_lane[key_f] = road_of_lane[key_b] = idx
         roads.append(Road(idx, (a, b), centre, tuple(fwd), tuple(bwd)))
+    return roads, road_of_lane
 
-    # Incoming / outgoing lane groups per junction.
+
+@dataclass
+class _Links:
+    """How the junctions connect the roads' lanes (see :class:`Town`)."""
+
+    degree: dict[str, int]
+    successors: dict[LaneKey, list[LaneKey]] = field(default_factory=dict)
+    turns: dict[LaneKey, str] = field(default_factory=dict)
+    approaches: list[Approach] = field(default_factory=list)
+    approach_of_lane: dict[LaneKey, int] = field(default_factory=dict)
+
+
+def _connect_junctions(
+    network: RoadNetwork, nodes: dict[str, np.ndarray], roads: list[Road], n_l: int
+) -> _Links:
+    """Connector lanes through every junction (no U-turns) and the signalled approaches."""
+    names = list(nodes)
     incoming: dict[str, list[tuple[tuple[LaneKey, ...], str]]] = {n: [] for n in names}
     outgoing: dict[str, list[tuple[tuple[LaneKey, ...], str]]] = {n: [] for n in names}
     for r in roads:
@@ -364,12 +451,7 @@ def generate_town(seed: int, config: TownConfig | None = None) -> Town:
         outgoing[a].append((r.forward, b))
         incoming[a].append((r.backward, b))
         outgoing[b].append((r.backward, a))
-    degree = {n: len(incoming[n]) for n in names}
-
-    successors: dict[LaneKey, list[LaneKey]] = {}
-    turns: dict[LaneKey, str] = {}
-    approaches: list[Approach] = []
-    approach_of_lane: dict[LaneKey, int] = {}
+    links = _Links(degree={n: len(incoming[n]) for n in names})
     for jn in names:
         centre_j = nodes[jn]
         ins = sorted(
@@ -380,69 +462,66 @@ def generate_town(seed: int, config: TownConfig | None = None) -> Town:
             in_lanes = [network.get_lane(k) for k in in_keys]
             h_in = in_lanes[0].heading_at(in_lanes[0].length)
             for out_keys, dst in outgoing[jn]:
-                if dst == src:
-                    continue  # no U-turns
-                out_lanes = [network.get_lane(k) for k in out_keys]
-                h_out = out_lanes[0].heading_at(0.0)
-                dh = _wrap(h_out - h_in)
-                if degree[jn] <= 2 or abs(dh) < np.radians(35):
-                    turn, pairs = "straight", [(k, k) for k in range(n_l)]
-                elif dh > 0:
-                    turn, pairs = "left", [(n_l - 1, n_l - 1)]
-                else:
-                    turn, pairs = "right", [(0, 0)]
-                for ki, ko in pairs:
-                    li, lo = in_lanes[ki], out_lanes[ko]
-                    pts_c = _hermite(li.points[-1], h_in, lo.points[0], h_out)
-                    key_c = (
-                        in_keys[ki][1],
-                        out_keys[ko][0],
-                        len(network.graph.get(in_keys[ki][1], {}).get(out_keys[ko][0], [])),
-                    )
-                    network.add_lane(key_c[0], key_c[1], SampledLane(pts_c, LANE_WIDTH))
-                    successors.setdefault(in_keys[ki], []).append(key_c)
-                    successors[key_c] = [out_keys[ko]]
-                    turns[key_c] = turn
-            if degree[jn] >= 3:
-                aid = len(approaches)
-                ends = np.stack([network.get_lane(k).points[-1] for k in in_keys])
-                right = np.array([np.sin(h_in), -np.cos(h_in)])
-                kerb_right = ends[0] + right * LANE_WIDTH / 2
-                kerb_left = ends[-1] - right * LANE_WIDTH / 2
-                pole = ends[0] + right * (LANE_WIDTH / 2 + SIDEWALK_WIDTH / 2)
-                approaches.append(
-                    Approach(
-                        aid, jn, slot, tuple(in_keys), np.stack([kerb_right, kerb_left]), h_in, pole
-                    )
-                )
-                for k in in_keys:
-                    approach_of_lane[k] = aid
+                if dst != src:  # no U-turns
+                    _add_connectors(network, links, jn, in_keys, h_in, out_keys, n_l)
+            if links.degree[jn] >= 3:
+                _add_approach(network, links, jn, slot, in_keys, h_in)
+    return links
 
-    sidewalks = []
-    for r in roads:
-        for side in (-1.0, 1.0):
-            sidewalks.append(offset_polyline(r.centreline, side * (half_w + SIDEWALK_WIDTH / 2)))
 
-    raster = _rasterize(config, nodes, roads, network, successors, approaches, bounds, degree)
-    buildings = _place_buildings(rng, raster, bounds)
-    return Town(
-        seed=seed,
-        config=config,
-        terrain=terrain,
-        junctions=nodes,
-        degree=degree,
-        roads=roads,
-        network=network,
-        successors=successors,
-        turns=turns,
-        approaches=approaches,
-        approach_of_lane=approach_of_lane,
-        sidewalks=sidewalks,
-        buildings=buildings,
-        raster=raster,
-        bounds=bounds,
-        road_of_lane=road_of_lane,
-    )
+def _add_connectors(
+    network: RoadNetwork,
+    links: _Links,
+    junction: str,
+    in_keys: tuple[LaneKey, ...],
+    h_in: float,
+    out_keys: tuple[LaneKey, ...],
+    n_l: int,
+) -> None:
+    """Connector lanes from ``in_keys`` to ``out_keys``: every lane straight on, one for a turn."""
+    in_lanes = [network.get_lane(k) for k in in_keys]
+    out_lanes = [network.get_lane(k) for k in out_keys]
+    h_out = out_lanes[0].heading_at(0.0)
+    dh = _wrap(h_out - h_in)
+    if links.degree[junction] <= 2 or abs(dh) < np.radians(35):
+        turn, pairs = "straight", [(k, k) for k in range(n_l)]
+    elif dh > 0:
+        turn, pairs = "left", [(n_l - 1, n_l - 1)]
+    else:
+        turn, pairs = "right", [(0, 0)]
+    for ki, ko in pairs:
+        li, lo = in_lanes[ki], out_lanes[ko]
+        pts_c = _hermite(li.points[-1], h_in, lo.points[0], h_out)
+        key_c = (
+            in_keys[ki][1],
+            out_keys[ko][0],
+            len(network.graph.get(in_keys[ki][1], {}).get(out_keys[ko][0], [])),
+        )
+        network.add_lane(key_c[0], key_c[1], SampledLane(pts_c, LANE_WIDTH))
+        links.successors.setdefault(in_keys[ki], []).append(key_c)
+        links.successors[key_c] = [out_keys[ko]]
+        links.turns[key_c] = turn
+
+
+def _add_approach(
+    network: RoadNetwork,
+    links: _Links,
+    junction: str,
+    slot: int,
+    in_keys: tuple[LaneKey, ...],
+    h_in: float,
+) -> None:
+    """The signalled approach of the lanes ``in_keys``: stop line kerb to kerb, light pole."""
+    aid = len(links.approaches)
+    ends = np.stack([network.get_lane(k).points[-1] for k in in_keys])
+    right = np.array([np.sin(h_in), -np.cos(h_in)])
+    kerb_right = ends[0] + right * LANE_WIDTH / 2
+    kerb_left = ends[-1] - right * LANE_WIDTH / 2
+    pole = ends[0] + right * (LANE_WIDTH / 2 + SIDEWALK_WIDTH / 2)
+    stop_line = np.stack([kerb_right, kerb_left])
+    links.approaches.append(Approach(aid, junction, slot, tuple(in_keys), stop_line, h_in, pole))
+    for k in in_keys:
+        links.approach_of_lane[k] = aid
 
 
 def _to_px(xy: np.ndarray, origin: np.ndarray, res: float) -> np.ndarray:
@@ -470,14 +549,7 @@ def _junction_polygon(
 
 
 def _rasterize(
-    config: TownConfig,
-    nodes: dict[str, np.ndarray],
-    roads: list[Road],
-    network: RoadNetwork,
-    successors: dict[LaneKey, list[LaneKey]],
-    approaches: list[Approach],
-    bounds: tuple[float, float, float, float],
-    degree: dict[str, int],
+    layout: RoadLayout, approaches: list[Approach], bounds: tuple[float, float, float, float]
 ) -> GroundRaster:
     """Draw the ground classes and stop zones of the town at ``RASTER_RESOLUTION``."""
     res = RASTER_RESOLUTION
@@ -485,11 +557,11 @@ def _rasterize(
     cols = int(np.ceil((bounds[2] - bounds[0]) / res))
     rows = int(np.ceil((bounds[3] - bounds[1]) / res))
     classes = np.zeros((rows, cols), np.uint8)
-    draw_ground(classes, origin, res, config, nodes, roads, network, successors, palette=None)
+    draw_ground(classes, origin, res, layout)
     stop = np.zeros((rows, cols), np.int16)
     for ap in approaches:
         for k in ap.lane_keys:
-            lane = network.get_lane(k)
+            lane = layout.network.get_lane(k)
             s0 = max(0.0, lane.length - STOP_ZONE_LENGTH)
             seg = lane.points[lane.s >= s0]
             poly = np.concatenate(
@@ -503,17 +575,16 @@ def draw_ground(
     image: np.ndarray,
     origin: np.ndarray,
     res: float,
-    config: TownConfig,
-    nodes: dict[str, np.ndarray],
-    roads: list[Road],
-    network: RoadNetwork,
-    successors: dict[LaneKey, list[LaneKey]],
-    palette: dict[str, tuple[int, int, int]] | None,
+    layout: RoadLayout,
+    palette: dict[str, tuple[int, int, int]] | None = None,
 ) -> None:
     """Paint sidewalks, roads and junctions into ``image`` (class ids, or colours with a palette).
 
-    With ``palette`` the image is an RGB texture and lane markings are drawn too.
+    ``origin`` is the world plan position [m] of the image's pixel (0, 0) corner and ``res`` its
+    pixel size [m]. With ``palette`` the image is an RGB texture and lane markings are drawn too.
     """
+    config, nodes, roads = layout.config, layout.junctions, layout.roads
+    network, successors = layout.network, layout.successors
     half = config.road_half_width
     side = half + SIDEWALK_WIDTH
 
@@ -542,8 +613,20 @@ def draw_ground(
                 strip(lane.points, LANE_WIDTH / 2 + 0.3, -LANE_WIDTH / 2 - 0.3),
                 colour("road", GROUND_ROAD),
             )
-    if palette is None:
-        return
+    if palette is not None:
+        _draw_markings(image, origin, res, layout, palette)
+
+
+def _draw_markings(
+    image: np.ndarray,
+    origin: np.ndarray,
+    res: float,
+    layout: RoadLayout,
+    palette: dict[str, tuple[int, int, int]],
+) -> None:
+    """Centre, kerb, lane and stop lines of every road, in ``palette``'s colours."""
+    config, roads = layout.config, layout.roads
+    half = config.road_half_width
     px_w = max(1, round(0.15 / res))
     for r in roads:
         for off in (-0.12, 0.12):  # double yellow centre line

@@ -158,17 +158,7 @@ class Scene:
         h = int(round((ys[-1] - ys[0]) / res))
         img = np.empty((h, w, 3), np.uint8)
         img[:] = PALETTE["grass"]
-        draw_ground(
-            img,
-            np.array([xs[0], ys[0]]),
-            res,
-            town.config,
-            town.junctions,
-            town.roads,
-            town.network,
-            town.successors,
-            palette=PALETTE,
-        )
+        draw_ground(img, np.array([xs[0], ys[0]]), res, town.layout, palette=PALETTE)
         path = os.path.join(self._tmp.name, f"ground_{town.seed}.png")
         cv2.imwrite(path, img[:, ::-1])
         tex = p.loadTexture(path, physicsClientId=self.client)
