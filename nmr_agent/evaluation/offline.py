@@ -118,113 +118,148 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
     from tqdm import tqdm
 
     model, meta = model_from_checkpoint(ckpt)
-    cfg = model.cfg
     reader = FrameReader(data)
     picks = frame_picks(len(reader), frames)
-    n = len(picks)
-    m, h = cfg.classes, cfg.horizon
-    # cell counts per label time, class and cell set (the whole region, then REGIONS): hits,
-    # predicted, true
-    regions = _regions(recording_rig(data)).astype(np.int64)
-    hits = np.zeros((h + 1, m, len(regions)))
-    predicted = np.zeros((h + 1, m, len(regions)))
-    true = np.zeros((h + 1, m, len(regions)))
-    cx, cy = bezier.cell_centres()
-    corridor = _corridor()
-    near = near_region().ravel()
-    disp, disp_xy, ctrl_err, h_err, h_err_near, arc_err = [], [], [], [], [], []
-    tp = fp = fn = 0
+    tally = _Tally(model.cfg.classes, model.cfg.horizon, _regions(recording_rig(data)))
     for i in tqdm(picks, desc="eval", disable=not progress):
-        f = reader[int(i)]
-        enc, target, pts = encode_frame(model, f)
-        pred = np.zeros((h + 1, cx.size), np.int64)
-        for t in range(h + 1):
-            if not f["label_valid"][t]:
-                continue
-            out = query_cells(model, enc, target, pts, t)
-            pred[t] = out["logits"].argmax(-1).numpy()
-            if model.kind == "nmr" and t == 0:
-                true_s = bezier.arc_lengths(
-                    torch.from_numpy(f["surface_ctrl"]).double()[None],
-                    *bezier.xy_to_uv(pts[..., 0].double(), pts[..., 1].double()),
-                )
-                arc_err.append((out["s"].double() - torch.stack(true_s, -1)[0]).abs().mean(-1))
-            label = f["semantics"][t].ravel()
-            hit = pred[t] == label
-            for k in range(m):
-                p, q = pred[t] == k, label == k
-                hits[t, k] += regions @ (p & hit)
-                predicted[t, k] += regions @ p
-                true[t, k] += regions @ q
-        # red light ahead, t = 0
-        truth = np.sum((f["semantics"][0] == RED_LIGHT) & corridor) >= RED_MIN_CELLS
-        guess = np.sum((pred[0].reshape(cx.shape) == RED_LIGHT) & corridor) >= RED_MIN_CELLS
-        tp += truth and guess
-        fp += guess and not truth
-        fn += truth and not guess
-        # surface
-        if model.kind == "nmr":
-            ctrl_err.append(
-                float((enc["ctrl"][0] - torch.from_numpy(f["surface_ctrl"])).abs().mean())
-            )
-            z = pts[0, :, 2].numpy().reshape(cx.shape)
-        else:
-            z = np.zeros(cx.shape)
-        sq = (z - f["height"]) ** 2
-        h_err.append(float(np.mean(sq)))
-        h_err_near.append(float(np.mean(sq[near.reshape(cx.shape)])))
-        # waypoints
-        if f["label_valid"].all() and f["clean_future"]:
-            w = plan(model, enc, target, float(f["speed"][0]))["waypoints"][0].numpy()
-            d = np.linalg.norm(w - f["waypoints"], axis=-1)
-            disp.append(d)
-            disp_xy.append(np.linalg.norm(w[:, :2] - f["waypoints"][:, :2], axis=-1))
-    present = true[..., 0].sum(0) > 0
-    pooled = iou_from_counts(hits[..., 0].sum(0), predicted[..., 0].sum(0), true[..., 0].sum(0))
-    resolved = 1 + REGIONS.index("resolved")  # its row in ``regions`` and the count arrays
-    out = {
+        _evaluate_frame(model, reader[int(i)], tally)
+    return {
         "checkpoint": str(ckpt),
         "model": model.kind,
-        "frames": int(n),
-        "miou": float(np.mean(pooled[present])),
-        "resolved_cell_share": float(regions[resolved].mean()),
+        "frames": int(len(picks)),
+        **tally.metrics(),
+        "train_step": int(meta.get("step", 0)),
+        "class_bias": model.class_bias.tolist(),  # zeros unless ``nmr calibrate`` fitted them
     }
-    per_time = iou_from_counts(hits[..., 0], predicted[..., 0], true[..., 0])
-    per_region = iou_from_counts(hits.sum(0), predicted.sum(0), true.sum(0))
-    for k, name in enumerate(CLASSES):
-        out[f"iou_{name}"] = float(pooled[k]) if present[k] else None
-        for t in range(h + 1):
-            out[f"iou_{name}_t{t}"] = finite_or_none(per_time[t, k])
-        for r, region_name in enumerate(REGIONS):
-            out[f"iou_{name}_{region_name}"] = finite_or_none(per_region[k, 1 + r])
-        n_hit, n_pred, n_true = hits[:, k, 0].sum(), predicted[:, k, 0].sum(), true[:, k, 0].sum()
-        n_resolved = true[:, k, resolved].sum()
-        out[f"resolved_share_{name}"] = float(n_resolved / n_true) if n_true else None
-        out[f"precision_{name}"] = float(n_hit / n_pred) if n_pred else None
-        out[f"recall_{name}"] = float(n_hit / n_true) if n_true else None
-    disp = np.array(disp) if disp else np.full((0, h), np.nan)
-    disp_xy = np.array(disp_xy) if disp_xy else np.full((0, h), np.nan)
-    out.update(
-        {
+
+
+def _evaluate_frame(model: torch.nn.Module, f: dict, tally: _Tally) -> None:
+    """Add the frame ``f``'s cells, red-light decision, surface and waypoints to ``tally``."""
+    enc, target, pts = encode_frame(model, f)
+    pred = np.zeros((tally.horizon + 1, pts.shape[1]), np.int64)
+    for t in range(tally.horizon + 1):
+        if not f["label_valid"][t]:
+            continue
+        out = query_cells(model, enc, target, pts, t)
+        pred[t] = out["logits"].argmax(-1).numpy()
+        if model.kind == "nmr" and t == 0:
+            true_s = bezier.arc_lengths(
+                torch.from_numpy(f["surface_ctrl"]).double()[None],
+                *bezier.xy_to_uv(pts[..., 0].double(), pts[..., 1].double()),
+            )
+            tally.arc_err.append((out["s"].double() - torch.stack(true_s, -1)[0]).abs().mean(-1))
+        tally.add_cells(t, pred[t], f["semantics"][t].ravel())
+    tally.add_red_light(f["semantics"][0], pred[0].reshape(tally.grid))
+    if model.kind == "nmr":
+        ctrl = torch.from_numpy(f["surface_ctrl"])
+        tally.ctrl_err.append(float((enc["ctrl"][0] - ctrl).abs().mean()))
+        z = pts[0, :, 2].numpy().reshape(tally.grid)
+    else:
+        z = np.zeros(tally.grid)  # the coplanar assumption
+    tally.add_height(z, f["height"])
+    if f["label_valid"].all() and f["clean_future"]:
+        w = plan(model, enc, target, float(f["speed"][0]))["waypoints"][0].numpy()
+        tally.disp.append(np.linalg.norm(w - f["waypoints"], axis=-1))
+        tally.disp_xy.append(np.linalg.norm(w[:, :2] - f["waypoints"][:, :2], axis=-1))
+
+
+class _Tally:
+    """Running counts and errors of an evaluation; :meth:`metrics` turns them into figures.
+
+    Args:
+        classes: M.
+        horizon: H_z.
+        regions: ``(1 + len(REGIONS), cells)`` 0/1 masks: the whole region, then each of
+            :data:`REGIONS`.
+    """
+
+    def __init__(self, classes: int, horizon: int, regions: np.ndarray) -> None:
+        self.classes, self.horizon = classes, horizon
+        self.regions = regions.astype(np.int64)
+        # cell counts per label time, class and cell set: hits, predicted, true
+        shape = (horizon + 1, classes, len(regions))
+        self.hits, self.predicted, self.true = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+        cx, _ = bezier.cell_centres()
+        self.grid = cx.shape
+        self.corridor = _corridor()
+        self.near = near_region().ravel().reshape(self.grid)
+        self.tp = self.fp = self.fn = 0
+        self.disp: list[np.ndarray] = []
+        self.disp_xy: list[np.ndarray] = []
+        self.ctrl_err: list[float] = []
+        self.h_err: list[float] = []
+        self.h_err_near: list[float] = []
+        self.arc_err: list[torch.Tensor] = []
+
+    def add_cells(self, t: int, pred: np.ndarray, label: np.ndarray) -> None:
+        """Count the predicted and true classes of every cell at label time ``t``."""
+        hit = pred == label
+        for k in range(self.classes):
+            p, q = pred == k, label == k
+            self.hits[t, k] += self.regions @ (p & hit)
+            self.predicted[t, k] += self.regions @ p
+            self.true[t, k] += self.regions @ q
+
+    def add_red_light(self, label: np.ndarray, pred: np.ndarray) -> None:
+        """The t = 0 decision "a red light ahead" (:func:`_corridor`), predicted against true."""
+        truth = np.sum((label == RED_LIGHT) & self.corridor) >= RED_MIN_CELLS
+        guess = np.sum((pred == RED_LIGHT) & self.corridor) >= RED_MIN_CELLS
+        self.tp += truth and guess
+        self.fp += guess and not truth
+        self.fn += truth and not guess
+
+    def add_height(self, z: np.ndarray, height: np.ndarray) -> None:
+        """Squared height errors [m²] of the cells (all, and the near region)."""
+        sq = (z - height) ** 2
+        self.h_err.append(float(np.mean(sq)))
+        self.h_err_near.append(float(np.mean(sq[self.near])))
+
+    def metrics(self) -> dict:
+        """The IoUs, precisions and recalls per class, time and region, and the errors."""
+        hits, predicted, true = self.hits, self.predicted, self.true
+        present = true[..., 0].sum(0) > 0
+        pooled = iou_from_counts(hits[..., 0].sum(0), predicted[..., 0].sum(0), true[..., 0].sum(0))
+        resolved = 1 + REGIONS.index("resolved")  # its row in ``regions`` and the count arrays
+        out = {
+            "miou": float(np.mean(pooled[present])),
+            "resolved_cell_share": float(self.regions[resolved].mean()),
+        }
+        per_time = iou_from_counts(hits[..., 0], predicted[..., 0], true[..., 0])
+        per_region = iou_from_counts(hits.sum(0), predicted.sum(0), true.sum(0))
+        for k, name in enumerate(CLASSES):
+            out[f"iou_{name}"] = float(pooled[k]) if present[k] else None
+            for t in range(self.horizon + 1):
+                out[f"iou_{name}_t{t}"] = finite_or_none(per_time[t, k])
+            for r, region_name in enumerate(REGIONS):
+                out[f"iou_{name}_{region_name}"] = finite_or_none(per_region[k, 1 + r])
+            n_hit, n_pred = hits[:, k, 0].sum(), predicted[:, k, 0].sum()
+            n_true, n_resolved = true[:, k, 0].sum(), true[:, k, resolved].sum()
+            out[f"resolved_share_{name}"] = float(n_resolved / n_true) if n_true else None
+            out[f"precision_{name}"] = float(n_hit / n_pred) if n_pred else None
+            out[f"recall_{name}"] = float(n_hit / n_true) if n_true else None
+        return {**out, **self._errors()}
+
+    def _errors(self) -> dict:
+        h, tp, fp, fn = self.horizon, self.tp, self.fp, self.fn
+        disp = np.array(self.disp) if self.disp else np.full((0, h), np.nan)
+        disp_xy = np.array(self.disp_xy) if self.disp_xy else np.full((0, h), np.nan)
+        out = {
             "ade_m": float(np.mean(disp)) if len(disp) else None,
             "fde_m": float(np.mean(disp[:, -1])) if len(disp) else None,
             "ade_xy_m": float(np.mean(disp_xy)) if len(disp_xy) else None,
             "fde_xy_m": float(np.mean(disp_xy[:, -1])) if len(disp_xy) else None,
             "waypoint_frames": int(len(disp)),
-            "ctrl_l1_m": float(np.mean(ctrl_err)) if ctrl_err else None,
-            "height_rmse_m": float(np.sqrt(np.mean(h_err))),
-            "height_rmse_near_m": float(np.sqrt(np.mean(h_err_near))),
-            "arclen_err_m": float(torch.cat(arc_err).mean()) if arc_err else None,
+            "ctrl_l1_m": float(np.mean(self.ctrl_err)) if self.ctrl_err else None,
+            "height_rmse_m": float(np.sqrt(np.mean(self.h_err))),
+            "height_rmse_near_m": float(np.sqrt(np.mean(self.h_err_near))),
+            "arclen_err_m": float(torch.cat(self.arc_err).mean()) if self.arc_err else None,
             "red_light_precision": float(tp / (tp + fp)) if tp + fp else None,
             "red_light_recall": float(tp / (tp + fn)) if tp + fn else None,
             "red_light_frames": int(tp + fn),
         }
-    )
-    for t in range(h):
-        out[f"de_m_t{t + 1}"] = float(np.mean(disp[:, t])) if len(disp) else None
-    out["train_step"] = int(meta.get("step", 0))
-    out["class_bias"] = model.class_bias.tolist()  # zeros unless ``nmr calibrate`` fitted them
-    return out
+        for t in range(h):
+            out[f"de_m_t{t + 1}"] = float(np.mean(disp[:, t])) if len(disp) else None
+        return out
 
 
 def iou_from_counts(hits: np.ndarray, predicted: np.ndarray, true: np.ndarray) -> np.ndarray:

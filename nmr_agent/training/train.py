@@ -74,6 +74,113 @@ def _ddp() -> tuple[int, int]:
 RUN_FIELDS = ("out", "run_name")  # options that name the run, not what it computes
 
 
+class _Run:
+    """One training run's state: data, model, optimizer, schedule, logs; saves checkpoints.
+
+    Every rank builds the same model and optimizer; only rank 0 writes (:meth:`save`, the logs).
+    """
+
+    def __init__(self, cfg: TrainConfig, rank: int, world: int) -> None:
+        self.cfg, self.rank, self.world = cfg, rank, world
+        self.dir = Path(cfg.out) / cfg.name
+        self.last = self.dir / "last.pt"
+        self.mcfg = cfg.model_config()
+        self.frames = TrainingFrames(cfg.data, self.mcfg, cfg.sampler, cfg.seed)
+        self.val = (
+            TrainingFrames(cfg.val, self.mcfg, cfg.sampler, cfg.seed + 1) if cfg.val else None
+        )
+        reader = self.frames.reader
+        self.fingerprint = dataset_fingerprint(reader.metadata, reader.episode_metadata)
+        if cfg.batch_size % world:
+            raise ValueError(f"batch_size {cfg.batch_size} must be divisible by {world} ranks")
+        self.per_rank = cfg.batch_size // world
+        self.steps_per_epoch = len(self.frames) // cfg.batch_size
+        if self.steps_per_epoch < 1:
+            raise ValueError(f"{cfg.data}: {len(self.frames)} frames, fewer than one batch")
+        total = self.steps_per_epoch * cfg.epochs
+        self.total = min(total, cfg.max_steps) if cfg.max_steps else total
+        torch.manual_seed(cfg.seed)
+        self.model = build_model(cfg.model, self.mcfg)
+        self.precision = apply_precision(self.model, cfg.precision)
+        self.opt = torch.optim.AdamW(self.model.parameters(), cfg.lr, weight_decay=cfg.weight_decay)
+        self.sched = torch.optim.lr_scheduler.LambdaLR(
+            self.opt, lambda s: _lr_factor(s, self.total, cfg.warmup_steps)
+        )
+        self.step = 0
+        self.writer = self.log = None
+
+    def restore(self) -> None:
+        """Continue from ``last.pt``: the same options and dataset, or ``ValueError``."""
+        ckpt = load_checkpoint(self.last, self.cfg.model)
+        saved = ckpt["train"]
+        diff = sorted(
+            k
+            for k, v in dataclasses.asdict(self.cfg).items()
+            if k not in RUN_FIELDS and (k not in saved or _plain(saved[k]) != _plain(v))
+        )
+        if diff:
+            raise ValueError(f"{self.last}: saved with other options ({', '.join(diff)})")
+        if ckpt["dataset_fingerprint"] != self.fingerprint:
+            raise ValueError(f"{self.last}: trained on another dataset than {self.cfg.data}")
+        self.model.load_state_dict(ckpt["state_dict"])
+        self.opt.load_state_dict(ckpt["optimizer"])
+        self.sched.load_state_dict(ckpt["scheduler"])
+        self.step = int(ckpt["step"])
+
+    def open_logs(self, resume: bool) -> None:
+        """Rank 0: the run directory, ``config.json``, TensorBoard and ``metrics.csv``."""
+        if self.rank:
+            return
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.dir.mkdir(parents=True, exist_ok=True)
+        (self.dir / "config.json").write_text(json.dumps(dataclasses.asdict(self.cfg), indent=1))
+        self.writer = SummaryWriter(str(self.dir / "tb"), purge_step=self.step if resume else None)
+        self.log = _MetricLog(self.dir / "metrics.csv", keep_until=self.step if resume else 0)
+
+    def record(self, values: dict) -> None:
+        """Rank 0: log ``values`` at the current step (CSV and TensorBoard)."""
+        if self.rank:
+            return
+        self.log.write(self.step, values)
+        for k, v in values.items():
+            self.writer.add_scalar(k, v, self.step)
+
+    def save(self, path: Path, metrics: dict | None = None) -> None:
+        """Rank 0: a checkpoint; with ``metrics`` the final model, else a resumable one."""
+        if self.rank:
+            return
+        payload = {
+            "model": self.cfg.model,
+            "config": self.mcfg.to_dict(),
+            "train": dataclasses.asdict(self.cfg),
+            "dataset_fingerprint": self.fingerprint,
+            "state_dict": self.model.state_dict(),
+            "step": self.step,
+        }
+        if metrics is None:  # resumable
+            payload["optimizer"] = self.opt.state_dict()
+            payload["scheduler"] = self.sched.state_dict()
+        else:
+            payload["metrics"] = metrics
+        save_checkpoint(path, payload)
+
+    def loader(self) -> torch.utils.data.DataLoader:
+        """This rank's batches of the current epoch, from the current step on."""
+        cfg = self.cfg
+        epoch, in_epoch = divmod(self.step, self.steps_per_epoch)
+        self.frames.set_epoch(epoch)
+        order = _epoch_order(len(self.frames), cfg.seed, epoch)
+        order = order[: self.steps_per_epoch * cfg.batch_size]
+        return torch.utils.data.DataLoader(
+            self.frames,
+            batch_size=self.per_rank,
+            sampler=_Slice(order, in_epoch * cfg.batch_size + self.rank, self.world),
+            num_workers=cfg.workers,
+            drop_last=True,
+        )
+
+
 def train(
     cfg: TrainConfig, resume: bool = False, progress: bool = True, stop_after: int = 0
 ) -> dict:
@@ -86,145 +193,57 @@ def train(
 
     rank, world = _ddp()
     torch.set_num_threads(cfg.threads)
-    run_dir = Path(cfg.out) / cfg.name
-    mcfg = cfg.model_config()
-    frames = TrainingFrames(cfg.data, mcfg, cfg.sampler, cfg.seed)
-    val = TrainingFrames(cfg.val, mcfg, cfg.sampler, cfg.seed + 1) if cfg.val else None
-    fingerprint = dataset_fingerprint(frames.reader.metadata, frames.reader.episode_metadata)
-    if cfg.batch_size % world:
-        raise ValueError(f"batch_size {cfg.batch_size} must be divisible by {world} ranks")
-    per_rank = cfg.batch_size // world
-    steps_per_epoch = len(frames) // cfg.batch_size
-    if steps_per_epoch < 1:
-        raise ValueError(f"{cfg.data}: {len(frames)} frames, fewer than one batch")
-    total = steps_per_epoch * cfg.epochs
-    if cfg.max_steps:
-        total = min(total, cfg.max_steps)
-
-    torch.manual_seed(cfg.seed)
-    model = build_model(cfg.model, mcfg)
-    compute = apply_precision(model, cfg.precision)
-    opt = torch.optim.AdamW(model.parameters(), cfg.lr, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _lr_factor(s, total, cfg.warmup_steps))
-    step = 0
-    last = run_dir / "last.pt"
+    run = _Run(cfg, rank, world)
     if resume:
-        ckpt = load_checkpoint(last, cfg.model)
-        saved = ckpt["train"]
-        diff = sorted(
-            k
-            for k, v in dataclasses.asdict(cfg).items()
-            if k not in RUN_FIELDS and (k not in saved or _plain(saved[k]) != _plain(v))
-        )
-        if diff:
-            raise ValueError(f"{last}: saved with other options ({', '.join(diff)})")
-        if ckpt["dataset_fingerprint"] != fingerprint:
-            raise ValueError(f"{last}: trained on another dataset than {cfg.data}")
-        model.load_state_dict(ckpt["state_dict"])
-        opt.load_state_dict(ckpt["optimizer"])
-        sched.load_state_dict(ckpt["scheduler"])
-        step = int(ckpt["step"])
-    elif rank == 0 and last.exists():
-        raise ValueError(f"{run_dir} already holds a run; pass --resume or another --run-name")
-    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
-
-    writer = log_rows = None
-    if rank == 0:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(run_dir / "tb"), purge_step=step if resume else None)
-        log_rows = _MetricLog(run_dir / "metrics.csv", keep_until=step if resume else 0)
-
-    progress_state = {"step": step}
-
-    def checkpoint(path: Path) -> None:
-        if rank != 0:
-            return
-        save_checkpoint(
-            path,
-            {
-                "model": cfg.model,
-                "config": mcfg.to_dict(),
-                "train": dataclasses.asdict(cfg),
-                "dataset_fingerprint": fingerprint,
-                "state_dict": model.state_dict(),
-                "optimizer": opt.state_dict(),
-                "scheduler": sched.state_dict(),
-                "step": progress_state["step"],
-            },
-        )
-
-    bar = tqdm(total=total, initial=step, desc=f"train {cfg.name}", disable=not progress or rank)
+        run.restore()
+    elif run.last.exists():  # every rank refuses, so none waits for the others in DDP
+        raise ValueError(f"{run.dir} already holds a run; pass --resume or another --run-name")
+    net = torch.nn.parallel.DistributedDataParallel(run.model) if world > 1 else run.model
+    run.open_logs(resume)
+    bar = tqdm(
+        total=run.total, initial=run.step, desc=f"train {cfg.name}", disable=not progress or rank
+    )
     t_start, seen = time.perf_counter(), 0
     metrics: dict = {}
     try:
-        while step < total:
-            epoch, in_epoch = divmod(step, steps_per_epoch)
-            frames.set_epoch(epoch)
-            order = _epoch_order(len(frames), cfg.seed, epoch)[: steps_per_epoch * cfg.batch_size]
-            loader = torch.utils.data.DataLoader(
-                frames,
-                batch_size=per_rank,
-                sampler=_Slice(order, in_epoch * cfg.batch_size + rank, world),
-                num_workers=cfg.workers,
-                drop_last=True,
-            )
+        while run.step < run.total:
             net.train()
-            for batch in loader:
-                terms = compute_losses(model, net(*model_inputs(batch)), batch, mcfg)
-                opt.zero_grad(set_to_none=True)
+            for batch in run.loader():
+                terms = compute_losses(run.model, net(*model_inputs(batch)), batch, run.mcfg)
+                run.opt.zero_grad(set_to_none=True)
                 terms["total"].backward()
-                opt.step()
-                sched.step()
-                step += 1
-                progress_state["step"] = step
+                run.opt.step()
+                run.sched.step()
+                run.step += 1
                 seen += cfg.batch_size
                 rate = seen / (time.perf_counter() - t_start)
                 bar.update()
                 bar.set_postfix(loss=f"{terms['total'].item():.3f}", samples_s=f"{rate:.1f}")
-                if rank == 0 and step % cfg.log_every == 0:
+                if run.step % cfg.log_every == 0:
                     row = {f"train/{k}": v.item() for k, v in terms.items()}
-                    row.update({"lr": sched.get_last_lr()[0], "samples_per_s": rate})
-                    log_rows.write(step, row)
-                    for k, v in row.items():
-                        writer.add_scalar(k, v, step)
-                if cfg.checkpoint_every and step % cfg.checkpoint_every == 0:
-                    checkpoint(last)
-                if stop_after and step >= stop_after:
-                    checkpoint(last)
+                    run.record({**row, "lr": run.sched.get_last_lr()[0], "samples_per_s": rate})
+                if cfg.checkpoint_every and run.step % cfg.checkpoint_every == 0:
+                    run.save(run.last)
+                if stop_after and run.step >= stop_after:
+                    run.save(run.last)
                     bar.close()
-                    return {"step": step, "stopped": True}
-                if step >= total or step % steps_per_epoch == 0:
+                    return {"step": run.step, "stopped": True}
+                if run.step >= run.total or run.step % run.steps_per_epoch == 0:
                     break
-            if rank == 0 and val is not None:
-                metrics = validate(model, val, mcfg, cfg.val_frames, cfg.batch_size)
-                log_rows.write(step, metrics)
-                for k, v in metrics.items():
-                    writer.add_scalar(k, v, step)
-            checkpoint(last)
+            if rank == 0 and run.val is not None:
+                metrics = validate(run.model, run.val, run.mcfg, cfg.val_frames, cfg.batch_size)
+                run.record(metrics)
+            run.save(run.last)
     except KeyboardInterrupt:
-        checkpoint(last)
+        run.save(run.last)
         raise
     bar.close()
     if rank == 0:
-        checkpoint(last)
-        final = {k: v for k, v in metrics.items()}
-        final.update({"step": step, "wall_s": time.perf_counter() - t_start, "precision": compute})
-        payload = {
-            "model": cfg.model,
-            "config": mcfg.to_dict(),
-            "train": dataclasses.asdict(cfg),
-            "dataset_fingerprint": fingerprint,
-            "state_dict": model.state_dict(),
-            "step": step,
-            "metrics": final,
-        }
-        save_checkpoint(run_dir / "model.pt", payload)
-        (run_dir / "metrics.json").write_text(json.dumps(final, indent=1))
-        writer.close()
-        metrics = final
+        metrics = {**metrics, "step": run.step, "wall_s": time.perf_counter() - t_start}
+        metrics["precision"] = run.precision
+        run.save(run.dir / "model.pt", metrics)
+        (run.dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
+        run.writer.close()
     if world > 1:
         dist.barrier()
     return metrics
