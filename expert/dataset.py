@@ -11,7 +11,7 @@ Each row is one observation; ``actions``, ``rewards``, ``terminations`` and ``tr
 padded by one row at the end, as Minari's arrow storage does. The dataset's observation space
 stores every camera as its own ``(H, W, 3)`` image so it is PNG-encoded (lossless; Minari decodes
 it with PIL); ``images`` of the environment is their stack in :data:`CAMERA_NAMES` order. The
-labels of DESIGN.md are per-row ``infos``:
+labels of ``docs/design.md`` are per-row ``infos``:
 
 ==================  ================  ========================================================
 ``surface_ctrl``    float32 (5, 7, 3) Bézier control points of the road surface, ego frame [m]

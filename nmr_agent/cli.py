@@ -332,6 +332,7 @@ def drive(
     json_path: Path = typer.Option(
         None, "--json", help="write the route's score to this JSON file"
     ),
+    still: Path = typer.Option(None, help="also write the video's last frame as this PNG"),
 ) -> None:
     """The main job: the shipped NMR agent drives one graded route; score and video."""
     from nmr_agent.evaluation.bench import RouteSpec, run_route
@@ -340,7 +341,15 @@ def drive(
     _check_agent(agent, ckpt)
     terrain = SUITES["flat" if flat else "graded"]
     spec = RouteSpec(0, town_seed, seed, route_length, terrain.max_grade, terrain.flat)
-    r = run_route(spec, agent, str(ckpt) if ckpt else None, str(out), max_steps, progress=True)
+    r = run_route(
+        spec,
+        agent,
+        str(ckpt) if ckpt else None,
+        str(out),
+        max_steps,
+        progress=True,
+        still=str(still) if still else None,
+    )
     typer.echo(
         f"route: town {town_seed} seed {seed} {'flat' if flat else 'graded'}, "
         f"{r['length']:.0f} m, ended: {r['end_reason'] or 'step limit'}"

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-# The ego region (DESIGN.md): X ∈ [−8, 40] m, Y ∈ [−24, 24] m, 0.5 m cells.
+# The ego region (docs/design.md): X ∈ [−8, 40] m, Y ∈ [−24, 24] m, 0.5 m cells.
 X_MIN, X_MAX = -8.0, 40.0
 Y_MIN, Y_MAX = -24.0, 24.0
 CELL = 0.5

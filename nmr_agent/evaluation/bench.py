@@ -87,10 +87,12 @@ def run_route(
     video: str | None = None,
     max_steps: int = 0,
     progress: bool = False,
+    still: str | None = None,
 ) -> dict:
     """Drive one route closed-loop; returns its scored entry for the benchmark JSON.
 
-    ``video`` writes an MP4 of the ``rgb_array`` render; ``max_steps`` > 0 stops early.
+    ``video`` writes an MP4 of the ``rgb_array`` render, ``still`` (with ``video``) its last
+    frame as a PNG; ``max_steps`` > 0 stops early.
     """
     from tqdm import tqdm
 
@@ -109,6 +111,7 @@ def run_route(
         route_length=spec.route_length,
     )
     writer = None
+    last_frame: list[np.ndarray | None] = [None]
     bar = tqdm(desc="drive", unit="step", disable=not progress, mininterval=0.5)
 
     def on_step(step: Transition) -> None:
@@ -121,6 +124,7 @@ def run_route(
                 speed = float(step.obs["speed"][0])
                 frame = side_by_side(frame, prediction_panel(agent, step.action, speed))
             writer = _write_frame(writer, frame, video, env.metadata["render_fps"])
+            last_frame[0] = frame
         bar.update()
         info = step.info
         bar.set_postfix(progress=f"{info['route_progress']:.0f}/{info['route_length']:.0f} m")
@@ -140,6 +144,11 @@ def run_route(
         if writer is not None:
             writer.release()
         env.close()
+    if still and last_frame[0] is not None:
+        import cv2
+
+        Path(still).parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(still, np.ascontiguousarray(last_frame[0][..., ::-1]))
     return {
         **asdict(spec),
         "length": score.route_length,

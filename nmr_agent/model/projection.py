@@ -1,9 +1,9 @@
 """Tokens at a query point's image: the rig's pinhole geometry as an input to the attention field.
 
 With ``ModelConfig.projected_tokens`` on, every query point ``(X, Y, Z)`` [m, ego frame] is
-projected through DESIGN's surround rig (:class:`nmr_env.camera.CameraRig`: the env's cameras,
-field of view and mount) into each camera; the present frame's mixed tokens of that camera,
-laid out as their ``√P × √P`` grid over the image, are sampled bilinearly at the pixel, and the
+projected through the surround rig (:class:`nmr_env.camera.CameraRig`, ``docs/design.md``: the
+env's cameras, field of view and mount) into each camera; the present frame's mixed tokens of
+that camera, laid out as their ``√P × √P`` grid over the image, are sampled bilinearly at the pixel, and the
 samples of the cameras that show the point (in front of the near plane, inside the image) are
 averaged. The attention field reads this beside its attention-pooled tokens, so where a point
 lies in the images is given by geometry instead of learned from data alone. With
@@ -33,7 +33,7 @@ def model_rig(cfg: ModelConfig) -> CameraRig:
     """The surround rig the model's images come from.
 
     ``cfg``'s cameras and image size, the env's field of view (``EnvConfig.camera_fov_deg``) and
-    DESIGN's mount.
+    the rig's mount (:class:`nmr_env.camera.CameraRig`).
     """
     env = dataclasses.replace(
         EnvConfig(),

@@ -9,10 +9,9 @@ runner = CliRunner()
 
 
 def test_drive_writes_video_and_score(tmp_path):
-    video, score = tmp_path / "drive.mp4", tmp_path / "score.json"
-    result = runner.invoke(
-        app, ["drive", "--max-steps", "15", "--out", str(video), "--json", str(score)]
-    )
+    video, score, still = tmp_path / "drive.mp4", tmp_path / "score.json", tmp_path / "still.png"
+    args = ["drive", "--max-steps", "15", "--out", str(video), "--json", str(score)]
+    result = runner.invoke(app, [*args, "--still", str(still)])
     assert result.exit_code == 0, result.output
     assert "driving score" in result.output
     cap = cv2.VideoCapture(str(video))
@@ -20,6 +19,7 @@ def test_drive_writes_video_and_score(tmp_path):
     ok, frame = cap.read()
     cap.release()
     assert ok and frames == 15 and frame.shape[1] > frame.shape[0]
+    assert cv2.imread(str(still)).shape == frame.shape  # the last frame, as a picture
     data = json.loads(score.read_text())
     assert {"driving_score", "route_completion", "infraction_penalty"} <= set(data)
 
