@@ -3,10 +3,10 @@
 With ``ModelConfig.projected_tokens`` on, every query point ``(X, Y, Z)`` [m, ego frame] is
 projected through the surround rig (:class:`nmr_env.camera.CameraRig`, ``docs/design.md``: the
 env's cameras, field of view and mount) into each camera; the present frame's mixed tokens of
-that camera, laid out as their ``√P × √P`` grid over the image, are sampled bilinearly at the pixel, and the
-samples of the cameras that show the point (in front of the near plane, inside the image) are
-averaged. The attention field reads this beside its attention-pooled tokens, so where a point
-lies in the images is given by geometry instead of learned from data alone. With
+that camera, laid out as their ``√P × √P`` grid over the image, are sampled bilinearly at the
+pixel, and the samples of the cameras that show the point (in front of the near plane, inside
+the image) are averaged. The attention field reads this beside its attention-pooled tokens, so
+where a point lies in the images is given by geometry instead of learned from data alone. With
 ``ModelConfig.projected_stages`` the ResNet's finer feature maps of those stages are sampled at
 the same pixels and concatenated to the tokens' channels.
 
