@@ -261,3 +261,18 @@ def test_overfits_one_small_batch_of_real_labels(kind, tiny_dataset):
         opt.step()
         losses.append(terms["total"].item())
     assert losses[-1] < 0.1 * losses[0]
+
+
+def test_token_sampler_pixels_are_the_rigs_projection():
+    """The model projects points through the env's rig geometry (nmr_env.camera), in torch."""
+    cfg = preset("cpu")
+    sampler, rig = TokenSampler(cfg), model_rig(cfg)
+    rng = np.random.default_rng(0)
+    points = np.c_[rng.uniform(-8, 40, 200), rng.uniform(-24, 24, 200), rng.uniform(-2, 3, 200)]
+    uv, shown = rig.project(points)
+    grid, shown_t = sampler.pixels(torch.tensor(points, dtype=torch.float32)[None])
+    size = np.array([cfg.image_width, cfg.image_height])
+    pixels = (grid[0].numpy() + 1) / 2 * size  # grid_sample's [-1, 1] back to pixels
+    np.testing.assert_array_equal(shown_t[0].numpy(), shown)
+    np.testing.assert_allclose(pixels[shown], uv[shown], atol=1e-3)
+    assert shown.any(0).all()  # every camera sees some of the points
