@@ -19,6 +19,7 @@ import fcntl
 import os
 import signal
 import time
+from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass
 from multiprocessing import get_context
@@ -490,6 +491,43 @@ def prepare(out: Path, cfg: CollectConfig) -> tuple[Path, list[EpisodePlan], dic
 BACKENDS = ("processes", "ray")
 
 
+def _recorded(
+    cfg: CollectConfig,
+    todo: list[EpisodePlan],
+    data_dir: Path,
+    workers: int,
+    backend: str,
+    pool: bool | None,
+) -> Iterator[dict]:
+    """Record the episodes ``todo``; yield each one's summary as it finishes.
+
+    On Ray (``backend="ray"``), in this process (one worker, no ``pool``), or in ``workers``
+    spawned processes bound to this one (:func:`_worker_init`).
+    """
+    if backend == "ray":
+        yield from _ray_episodes(cfg, todo, str(data_dir), workers)
+        return
+    if workers == 1 and not pool:
+        for p in todo:
+            yield record_episode(cfg, p, str(data_dir))
+        return
+    init = (str(data_dir), os.getpid())
+    ctx = get_context("spawn")
+    with ProcessPoolExecutor(
+        workers, mp_context=ctx, initializer=_worker_init, initargs=init
+    ) as executor:
+        pending = {executor.submit(record_episode, cfg, p, str(data_dir)) for p in todo}
+        try:
+            while pending:
+                complete, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in complete:
+                    yield f.result()
+        except BaseException:
+            for f in pending:
+                f.cancel()
+            raise
+
+
 def collect(
     out: Path,
     cfg: CollectConfig,
@@ -531,28 +569,8 @@ def collect(
         bar.set_postfix(frames=frames, fps=f"{frames / (time.perf_counter() - t0):.1f}")
 
     try:
-        if backend == "ray":
-            for summary in _ray_episodes(cfg, todo, str(data_dir), workers):
-                finished(summary)
-        elif workers == 1 and not pool:
-            for p in todo:
-                finished(record_episode(cfg, p, str(data_dir)))
-        else:
-            ctx = get_context("spawn")
-            init = (str(data_dir), os.getpid())
-            with ProcessPoolExecutor(
-                workers, mp_context=ctx, initializer=_worker_init, initargs=init
-            ) as pool:
-                pending = {pool.submit(record_episode, cfg, p, str(data_dir)) for p in todo}
-                try:
-                    while pending:
-                        complete, pending = wait(pending, return_when=FIRST_COMPLETED)
-                        for f in complete:
-                            finished(f.result())
-                except BaseException:
-                    for f in pending:
-                        f.cancel()
-                    raise
+        for summary in _recorded(cfg, todo, data_dir, workers, backend, pool):
+            finished(summary)
     finally:
         bar.close()
         ds.refresh_metadata(data_dir)

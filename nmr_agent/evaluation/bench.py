@@ -101,30 +101,20 @@ def run_route(
     from nmr_env.config import EnvConfig
 
     agent = make_agent(agent_name, Path(ckpt) if ckpt else None, EnvConfig().policy_dt)
-    cameras = 4 if (agent.needs_images or video) else None
     env = gym.make(
         "NMR-Graded-v0",
         render_mode="rgb_array" if video else None,
-        cameras=cameras,
+        cameras=4 if (agent.needs_images or video) else None,
         max_grade=spec.max_grade,
         flat=spec.flat,
         route_length=spec.route_length,
     )
-    writer = None
-    last_frame: list[np.ndarray | None] = [None]
+    recorder = _Recorder(env, agent, video) if video else None
     bar = tqdm(desc="drive", unit="step", disable=not progress, mininterval=0.5)
 
     def on_step(step: Transition) -> None:
-        nonlocal writer
-        if video:
-            frame = env.render()
-            if getattr(agent, "last", None):
-                from nmr_agent.evaluation.video import prediction_panel, side_by_side
-
-                speed = float(step.obs["speed"][0])
-                frame = side_by_side(frame, prediction_panel(agent, step.action, speed))
-            writer = _write_frame(writer, frame, video, env.metadata["render_fps"])
-            last_frame[0] = frame
+        if recorder is not None:
+            recorder.add(step)
         bar.update()
         info = step.info
         bar.set_postfix(progress=f"{info['route_progress']:.0f}/{info['route_length']:.0f} m")
@@ -141,14 +131,9 @@ def run_route(
         bar.close()
         score: RouteScore = env.unwrapped.score
     finally:
-        if writer is not None:
-            writer.release()
+        if recorder is not None:
+            recorder.close(still)
         env.close()
-    if still and last_frame[0] is not None:
-        import cv2
-
-        Path(still).parent.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(still, np.ascontiguousarray(last_frame[0][..., ::-1]))
     return {
         **asdict(spec),
         "length": score.route_length,
@@ -166,15 +151,41 @@ def run_route(
     }
 
 
-def _write_frame(writer, frame: np.ndarray, path: str, fps: int):
-    import cv2
+class _Recorder:
+    """An MP4 of a drive: the env's render, beside the learned agent's prediction panel."""
 
-    if writer is None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        h, w = frame.shape[:2]
-        writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-    writer.write(np.ascontiguousarray(frame[..., ::-1]))
-    return writer
+    def __init__(self, env: gym.Env, agent, path: str) -> None:
+        self.env, self.agent, self.path = env, agent, path
+        self.writer = None
+        self.frame: np.ndarray | None = None
+
+    def add(self, step: Transition) -> None:
+        """Render the state after ``step`` and append it."""
+        import cv2
+
+        frame = self.env.render()
+        if getattr(self.agent, "last", None):
+            from nmr_agent.evaluation.video import prediction_panel, side_by_side
+
+            speed = float(step.obs["speed"][0])
+            frame = side_by_side(frame, prediction_panel(self.agent, step.action, speed))
+        if self.writer is None:
+            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+            h, w = frame.shape[:2]
+            fps = self.env.metadata["render_fps"]
+            self.writer = cv2.VideoWriter(self.path, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+        self.writer.write(np.ascontiguousarray(frame[..., ::-1]))
+        self.frame = frame
+
+    def close(self, still: str | None = None) -> None:
+        """Finish the video; with ``still``, write its last frame there as a PNG."""
+        import cv2
+
+        if self.writer is not None:
+            self.writer.release()
+        if still and self.frame is not None:
+            Path(still).parent.mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(still, np.ascontiguousarray(self.frame[..., ::-1]))
 
 
 def run_suite(
