@@ -103,10 +103,6 @@ class ModelConfig:
             raise ValueError("channels must be divisible by transformer_heads")
         if len(self.resnet_layers) != len(self.resnet_widths):
             raise ValueError("resnet_layers and resnet_widths must have the same length")
-        if self.surface_token_channels < 1:
-            raise ValueError(
-                f"surface_token_channels must be >= 1, got {self.surface_token_channels}"
-            )
         stages = range(len(self.resnet_layers))
         if any(k not in stages for k in self.projected_stages):
             raise ValueError(
@@ -115,10 +111,9 @@ class ModelConfig:
             )
         if self.projected_stages and not self.projected_tokens:
             raise ValueError("projected_stages needs projected_tokens=true")
-        if self.iterations < 1:
-            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
-        if self.newton_iterations < 1:
-            raise ValueError(f"newton_iterations must be >= 1, got {self.newton_iterations}")
+        for name in ("iterations", "newton_iterations", "surface_token_channels"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
     @property
     def token_side(self) -> int:
