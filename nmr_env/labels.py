@@ -58,13 +58,8 @@ class Labeller:
         # Static actors do not move: their cells are computed once for all label times.
         static = obstacle_mask(xy, tuple(a for a in snap.actors if a.kind == "static"))
         for t, s in enumerate([snap, *future]):
-            sem[t] = ground
-            if zone.any():
-                red = np.array([li.state != "green" for li in s.lights])
-                inside = zone > 0
-                sem[t][inside] = np.where(red[zone[inside] - 1], RED_LIGHT, GREEN_LIGHT)
             moving = tuple(a for a in s.actors if a.kind != "static")
-            sem[t][static | obstacle_mask(xy, moving)] = OBSTACLE
+            sem[t] = classify(ground, zone, s, static | obstacle_mask(xy, moving))
         o, rot = snap.ego.position, snap.ego.rotation
         waypoints = np.stack([rot.T @ (f.ego.position - o) for f in future])
         return {
@@ -73,6 +68,53 @@ class Labeller:
             "semantics": sem,
             "waypoints": waypoints.astype(np.float32),
         }
+
+
+def classify(
+    ground: np.ndarray, zone: np.ndarray, snap: WorldSnapshot, obstacle: np.ndarray
+) -> np.ndarray:
+    """Classes of surface points: ``ground`` (ROAD / NONE), overwritten by the stop zone's light.
+
+    ``zone`` holds each point's stop zone (approach id + 1, 0: none), coloured by ``snap``'s
+    light states (yellow and red count as red); ``obstacle`` marks points inside an actor's box.
+    The one rule of the class map, shared by the labels and the privileged agent.
+    """
+    sem = ground.astype(np.uint8, copy=True)
+    inside = zone > 0
+    if inside.any():
+        red = np.array([li.state != "green" for li in snap.lights])
+        sem[inside] = np.where(red[zone[inside] - 1], RED_LIGHT, GREEN_LIGHT)
+    sem[obstacle] = OBSTACLE
+    return sem
+
+
+def present_classes(snap: WorldSnapshot, points: np.ndarray) -> np.ndarray:
+    """The true class now (t = 0) at ego-frame plan points ``points`` ``(N, 2+)`` [m].
+
+    The surface point under each point (as for the label cells), classified by :func:`classify`;
+    ``(N,)`` uint8.
+    """
+    from nmr_env.town import GROUND_ROAD
+
+    pts = np.asarray(points, float)
+    xy, _ = surface_under(snap, pts[:, 0], pts[:, 1])
+    town = snap.town
+    ground = np.where(town.raster.ground_at(xy) == GROUND_ROAD, ROAD, NONE).astype(np.uint8)
+    zone = town.raster.stop_zone_at(xy)
+    return classify(ground, zone, snap, in_boxes(xy, snap.actors))
+
+
+def in_boxes(xy: np.ndarray, actors: tuple[ActorSnapshot, ...]) -> np.ndarray:
+    """Whether each plan position ``xy`` ``(N, 2)`` [m] lies in any actor's box (exact)."""
+    if not actors:
+        return np.zeros(len(xy), bool)
+    centres = np.array([a.position[:2] for a in actors])  # (A, 2)
+    yaw = np.array([a.yaw for a in actors])
+    half = np.array([a.size[:2] for a in actors]) / 2
+    rel = xy[:, None, :] - centres[None]  # (N, A, 2)
+    along = rel[..., 0] * np.cos(yaw) + rel[..., 1] * np.sin(yaw)
+    across = -rel[..., 0] * np.sin(yaw) + rel[..., 1] * np.cos(yaw)
+    return ((np.abs(along) <= half[:, 0]) & (np.abs(across) <= half[:, 1])).any(1)
 
 
 def surface_under(

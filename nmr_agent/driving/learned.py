@@ -70,8 +70,9 @@ class LearnedAgent:
         speed = float(obs["speed"][0])
         images = torch.from_numpy(np.asarray(obs["images"]))[None]
         enc = self.model.encode(images, torch.tensor([[max(speed, SPEED_INPUT_FLOOR)]]))
+        enc = self._adjust_encoding(enc, snapshot)
         target = torch.from_numpy(np.asarray(obs["target_point"], np.float32))[None]
-        out = plan(self.model, enc, target, speed)
+        out = self._adjust_plan(plan(self.model, enc, target, speed), snapshot)
         waypoints = out["waypoints"][0].numpy()
         hazard = self._hazard(
             out["check_points"][0].numpy(), out["check_classes"][0].numpy(), speed
@@ -81,6 +82,14 @@ class LearnedAgent:
         self.last = {"waypoints": waypoints, "hazard": hazard, "grade": grade, "enc": enc,
                      "target": target, "decision": self.controller.decision}  # fmt: skip
         return action
+
+    def _adjust_encoding(self, enc: dict, snapshot: WorldSnapshot | None) -> dict:
+        """The frame's encoding as the planner reads it (the model's own here)."""
+        return enc
+
+    def _adjust_plan(self, out: dict, snapshot: WorldSnapshot | None) -> dict:
+        """The planner's output as the decision reads it (the model's own here)."""
+        return out
 
     @staticmethod
     def _hazard(points: np.ndarray, classes: np.ndarray, speed: float) -> str:

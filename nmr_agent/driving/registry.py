@@ -11,8 +11,28 @@ from pathlib import Path
 from nmr_env.dynamics import VehicleParams
 from nmr_env.rollout import Agent
 
-#: Agents ``make_agent`` knows; learned agents need a checkpoint.
-AGENTS = ("expert", "nmr", "planar")
+LEARNED = ("nmr", "planar")
+#: Truth an oracle agent can be given, one part or all (:mod:`nmr_agent.driving.oracle`).
+ORACLE_VARIANTS = {"": ("lights", "obstacles", "surface"), "-lights": ("lights",),
+                   "-obstacles": ("obstacles",), "-surface": ("surface",)}  # fmt: skip
+#: Agents ``make_agent`` knows: the expert, the learned agents and their privileged-perception
+#: variants (``nmr-oracle``: every part; ``nmr-oracle-lights``: the light classes only; …).
+AGENTS = (
+    "expert",
+    *LEARNED,
+    *(
+        f"{k}-oracle{v}"
+        for k in LEARNED
+        for v in ORACLE_VARIANTS
+        if not (k, v) == ("planar", "-surface")
+    ),
+)
+
+
+def learned_kind(name: str) -> str | None:
+    """The model kind (``nmr`` / ``planar``) an agent called ``name`` drives with, if any."""
+    kind = name.split("-", 1)[0]
+    return kind if kind in LEARNED and name in AGENTS else None
 
 
 def make_agent(
@@ -25,8 +45,13 @@ def make_agent(
         if ckpt is not None:
             raise ValueError("--ckpt applies to learned agents, not to 'expert'")
         return Autopilot(params, dt)
-    if name in ("nmr", "planar"):
+    if name in LEARNED:
         from nmr_agent.driving.learned import LearnedAgent
 
         return LearnedAgent(name, ckpt, dt)
+    if name in AGENTS:
+        from nmr_agent.driving.oracle import OracleAgent
+
+        kind, _, variant = name.partition("-oracle")
+        return OracleAgent(kind, ckpt, dt, ORACLE_VARIANTS[variant])
     raise ValueError(f"unknown agent {name!r}; available: {', '.join(AGENTS)}")

@@ -43,16 +43,17 @@ def run_results(
     params = {"routes": routes, "seed": seed, "route_length": route_length, "max_steps": max_steps}
     done = _previous_runs(out / "results.json", params)
     runs = {}
+    from nmr_agent.driving.registry import learned_kind
+
     for suite in suites:
         for agent in agents:
-            key, ident = f"{agent}/{suite}", agent_identity(agent, ckpts.get(agent))
+            ckpt = ckpts.get(learned_kind(agent) or agent)  # an oracle reads its kind's file
+            key, ident = f"{agent}/{suite}", agent_identity(agent, ckpt)
             if key in done and done[key].get("agent_identity") == ident:
                 runs[key] = done[key]
                 continue
             s = Suite(suite, routes, seed, route_length)
-            runs[key] = run_suite(
-                s, agent, ckpts.get(agent), workers, progress=True, max_steps=max_steps
-            )
+            runs[key] = run_suite(s, agent, ckpt, workers, progress=True, max_steps=max_steps)
             runs[key]["agent_identity"] = ident
             # after every run, keeping the earlier runs made with these parameters
             write_json_atomic(out / "results.json", {**params, "runs": {**done, **runs}})
@@ -64,11 +65,14 @@ def run_results(
 
 def agent_identity(agent: str, ckpt: str | None) -> str:
     """``agent`` plus the SHA-256 of its checkpoint (the shipped one by default)."""
-    if agent not in ("nmr", "planar"):
+    from nmr_agent.driving.registry import learned_kind
+
+    kind = learned_kind(agent)
+    if kind is None:
         return agent
     from nmr_agent.model.checkpoint import default_checkpoint
 
-    path = Path(ckpt) if ckpt else default_checkpoint(agent)
+    path = Path(ckpt) if ckpt else default_checkpoint(kind)
     return f"{agent}:{hashlib.sha256(path.read_bytes()).hexdigest()[:16]}"
 
 

@@ -96,3 +96,22 @@ def test_graded_labels_fit_the_terrain(labeller):
         assert np.ptp(z) > 0.3  # graded: the region is not flat
     finally:
         env.close()
+
+
+def test_present_classes_at_points_are_the_labels_cells(labeller):
+    """The privileged agent's truth at any point is the label's class of that cell (t = 0)."""
+    from nmr_env.labels import present_classes
+
+    env = gym.make("NMR-Graded-v0", cameras=None, town_seed=3, traffic_density=12.0)
+    try:
+        env.reset(seed=4)
+        for _ in range(40):
+            env.step(np.array([0.0, 0.5, 0.0]))
+        snap = env.unwrapped.snapshot()
+        labels = labeller.label(snap, _future(env))
+        gx, gy = bezier.cell_centres()
+        truth = present_classes(snap, np.c_[gx.ravel(), gy.ravel()])
+        np.testing.assert_array_equal(truth.reshape(gx.shape), labels["semantics"][0])
+        assert len(set(truth.tolist())) >= 3  # road, none and something else are in view
+    finally:
+        env.close()

@@ -1,0 +1,86 @@
+"""Privileged-perception agents: the learned agent's decision stack fed with the truth.
+
+An oracle agent is a :class:`~nmr_agent.driving.learned.LearnedAgent` (the same checkpoint,
+queries, planner and controller) whose model outputs are replaced by the truth from the world
+snapshot where the truth is defined without the future:
+
+* ``lights``: the red / green class of every path-check point (the true stop zones and light
+  states now);
+* ``obstacles``: the obstacle class of every path-check point (the true actor boxes now);
+* ``surface`` (NMR only): the road surface the points are lifted onto, the waypoints are
+  placed on and the grade is read from (the labels' least-squares Bézier patch).
+
+Everything else (the waypoints' offsets, the road / none classes) stays the model's. Its driving
+score is the ceiling of the decision stack for those outputs; one part at a time says what
+each output's perception costs. The agent checks the path at t = 0 only, so future occupancy
+has no consumer yet and is not replaced.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from nmr_agent.driving.learned import LearnedAgent
+from nmr_env.labels import GREEN_LIGHT, OBSTACLE, RED_LIGHT, Labeller, present_classes
+from nmr_env.snapshot import WorldSnapshot
+
+#: What an oracle can be given the truth of.
+ORACLE_PARTS = ("lights", "obstacles", "surface")
+#: Classes each part decides at the check points.
+_PART_CLASSES = {"lights": (RED_LIGHT, GREEN_LIGHT), "obstacles": (OBSTACLE,)}
+
+
+class OracleAgent(LearnedAgent):
+    """A learned agent with the truth in place of the model's ``parts``.
+
+    Args:
+        kind: ``nmr`` or ``planar``.
+        ckpt: checkpoint (default: the shipped one).
+        dt: control period [s].
+        parts: which outputs are replaced by the truth (a subset of :data:`ORACLE_PARTS`).
+    """
+
+    privileged = True
+
+    def __init__(
+        self,
+        kind: str,
+        ckpt: Path | None = None,
+        dt: float = 0.1,
+        parts: tuple[str, ...] = ORACLE_PARTS,
+    ) -> None:
+        unknown = sorted(set(parts) - set(ORACLE_PARTS))
+        if unknown or not parts:
+            raise ValueError(f"oracle parts must be among {ORACLE_PARTS}, got {parts}")
+        super().__init__(kind, ckpt, dt)
+        self.parts = tuple(parts)
+        self._labeller = Labeller() if "surface" in parts and kind == "nmr" else None
+
+    def _adjust_encoding(self, enc: dict, snapshot: WorldSnapshot | None) -> dict:
+        """NMR's predicted surface replaced by the true one (``surface``)."""
+        if self._labeller is None:
+            return enc
+        _, z = self._labeller.surface_points(self._need(snapshot))
+        ctrl = self._labeller.fitter.fit(z.ravel())
+        return {**enc, "ctrl": torch.as_tensor(ctrl, dtype=enc["ctrl"].dtype)[None]}
+
+    def _adjust_plan(self, out: dict, snapshot: WorldSnapshot | None) -> dict:
+        """The check points' classes of the replaced parts set to the truth."""
+        replaced = [c for p in self.parts for c in _PART_CLASSES.get(p, ())]
+        if not replaced:
+            return out
+        points = out["check_points"][0].numpy()
+        truth = present_classes(self._need(snapshot), points).astype(np.int64)
+        model = out["check_classes"][0].numpy()
+        decided = np.isin(truth, replaced) | np.isin(model, replaced)
+        classes = np.where(decided, truth, model)
+        return {**out, "check_classes": torch.from_numpy(classes)[None]}
+
+    @staticmethod
+    def _need(snapshot: WorldSnapshot | None) -> WorldSnapshot:
+        if snapshot is None:
+            raise ValueError("an oracle agent is privileged: act() needs the world snapshot")
+        return snapshot
