@@ -161,20 +161,39 @@ def paired_differences(a: list[dict], b: list[dict]) -> dict:
 
 
 def paired_table(runs: dict) -> str:
-    """NMR − planar DS paired over each suite's routes (where both drove it)."""
+    """NMR − planar DS paired over each suite's routes (where both drove it).
+
+    With privileged-perception agents among the runs, a second table pairs each with the
+    learned agent whose decision stack it drives (``nmr-oracle`` − ``nmr``): what perfect
+    perception of its parts is worth.
+    """
     rows = [
         "| suite | NMR − planar DS (± s.e.) | NMR better / worse / routes |",
         "|---|---:|---:|",
     ]
-    for suite in dict.fromkeys(k.split("/")[1] for k in runs):
+    suites = list(dict.fromkeys(k.split("/")[1] for k in runs))
+    for suite in suites:
         if f"nmr/{suite}" in runs and f"planar/{suite}" in runs:
-            nmr, planar = runs[f"nmr/{suite}"]["routes"], runs[f"planar/{suite}"]["routes"]
-            p = paired_differences(nmr, planar)
-            rows.append(
-                f"| {suite} | {p['mean']:+.1f} ± {p['se']:.1f} | "
-                f"{p['better']} / {p['worse']} / {p['n']} |"
-            )
+            rows.append(_paired_row(f"| {suite} |", runs[f"nmr/{suite}"], runs[f"planar/{suite}"]))
+    oracles = [k for k in runs if "-oracle" in k.split("/")[0]]
+    base = {k: f"{k.split('/')[0].split('-')[0]}/{k.split('/')[1]}" for k in oracles}
+    oracles = [k for k in oracles if base[k] in runs]
+    if oracles:
+        rows += [
+            "",
+            "| suite | oracle − its learned agent | DS (± s.e.) | oracle better / worse / routes |",
+            "|---|---|---:|---:|",
+        ]
+        for k in oracles:
+            agent, suite = k.split("/")
+            label = f"| {suite} | {agent} − {base[k].split('/')[0]} |"
+            rows.append(_paired_row(label, runs[k], runs[base[k]]))
     return "\n".join(rows) + "\n"
+
+
+def _paired_row(label: str, a: dict, b: dict) -> str:
+    p = paired_differences(a["routes"], b["routes"])
+    return f"{label} {p['mean']:+.1f} ± {p['se']:.1f} | {p['better']} / {p['worse']} / {p['n']} |"
 
 
 def plot(runs: dict, path: Path) -> None:

@@ -108,3 +108,17 @@ def test_paired_differences_by_hand():
     assert (p["better"], p["worse"], p["n"]) == (1, 1, 3)
     with pytest.raises(ValueError, match="same routes"):
         paired_differences(a, b[::-1])
+
+
+def test_oracles_are_paired_with_the_learned_agent_they_drive():
+    from nmr_agent.evaluation.results import paired_table
+
+    def run(scores):
+        return {"routes": [{"index": i, "driving_score": s} for i, s in enumerate(scores)]}
+
+    runs = {"nmr/graded": run([10.0, 20.0, 30.0]), "nmr-oracle-lights/graded": run([40, 20, 60])}
+    table = paired_table(runs)
+    assert (
+        "| graded | nmr-oracle-lights − nmr | +20.0 ± 10.0 | 2 / 0 / 3 |" in table
+    )  # d = 30, 0, 30
+    assert "oracle" not in paired_table({"nmr/graded": run([1.0])})
