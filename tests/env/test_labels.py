@@ -1,3 +1,4 @@
+import contextlib
 import dataclasses
 
 import gymnasium as gym
@@ -102,16 +103,23 @@ def test_present_classes_at_points_are_the_labels_cells(labeller):
     """The privileged agent's truth at any point is the label's class of that cell (t = 0)."""
     from nmr_env.labels import present_classes
 
-    env = gym.make("NMR-Graded-v0", cameras=None, town_seed=3, traffic_density=12.0)
-    try:
-        env.reset(seed=4)
-        for _ in range(40):
-            env.step(np.array([0.0, 0.5, 0.0]))
+    with _driven("NMR-Graded-v0", town_seed=3, traffic_density=12.0, seed=4, steps=40) as env:
         snap = env.unwrapped.snapshot()
         labels = labeller.label(snap, _future(env))
-        gx, gy = bezier.cell_centres()
-        truth = present_classes(snap, np.c_[gx.ravel(), gy.ravel()])
-        np.testing.assert_array_equal(truth.reshape(gx.shape), labels["semantics"][0])
-        assert len(set(truth.tolist())) >= 3  # road, none and something else are in view
+    gx, gy = bezier.cell_centres()
+    truth = present_classes(snap, np.c_[gx.ravel(), gy.ravel()])
+    np.testing.assert_array_equal(truth.reshape(gx.shape), labels["semantics"][0])
+    assert len(set(truth.tolist())) >= 3  # road, none and something else are in view
+
+
+@contextlib.contextmanager
+def _driven(env_id: str, seed: int, steps: int, **options):
+    """A state-only env reset with ``seed`` and driven ``steps`` steps at half throttle."""
+    env = gym.make(env_id, cameras=None, **options)
+    try:
+        env.reset(seed=seed)
+        for _ in range(steps):
+            env.step(np.array([0.0, 0.5, 0.0]))
+        yield env
     finally:
         env.close()
