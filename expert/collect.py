@@ -30,10 +30,10 @@ import gymnasium as gym
 import numpy as np
 
 from expert import dataset as ds
+from expert.config import CollectConfig
 from nmr_env.labels import H_Z, LABEL_DT, Labeller
 from nmr_env.rollout import Transition, rollout
-from nmr_env.splits import split_seeds
-from nmr_env.suites import GRADED_MAX_GRADE, grade_bound
+from nmr_env.suites import grade_bound
 
 SPELL_GAP = 5.0  # mean time between perturbation spells [s]
 SPELL_DURATION = (0.5, 1.2)  # range of spell lengths [s]
@@ -47,71 +47,6 @@ STRAY_TIMEOUT = 10.0  # [s] a starting run waits for an earlier run's workers to
 PR_SET_PDEATHSIG = 1  # prctl option: the signal a process gets when its parent dies
 _PARENT: int | None = None  # the collector's pid, in a worker process
 _WORKER_LOCKS: list = []  # a worker's open lock files (held until it exits)
-
-
-@dataclass(frozen=True)
-class CollectConfig:
-    """What to collect (everything that decides the dataset's content; not where or how fast).
-
-    Attributes:
-        episodes: episodes in the plan.
-        town_seeds: a split name (``train``, ``val``, ``test``), a range ``A-B`` (B exclusive)
-            or a comma-separated list.
-        flat_fraction: share of episodes in flat towns (the rest graded).
-        perturb_fraction: share of episodes with perturbation spells.
-        seed: draws the plan.
-        route_length: length of each episode's route [m].
-        max_grade: terrain gradient bound of the graded towns [m/m].
-        cameras: surround cameras (0: a state-only dataset).
-        max_steps: cap on an episode's steps (0: until the route ends).
-    """
-
-    episodes: int = 20
-    town_seeds: str = "train"
-    flat_fraction: float = 0.25
-    perturb_fraction: float = 0.3
-    seed: int = 0
-    route_length: float = 300.0
-    max_grade: float = GRADED_MAX_GRADE
-    cameras: int = 4
-    max_steps: int = 0
-
-    def __post_init__(self) -> None:
-        if self.episodes < 1:
-            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
-        for name in ("flat_fraction", "perturb_fraction"):
-            v = getattr(self, name)
-            if not 0.0 <= v <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {v}")
-        if self.cameras < 0:
-            raise ValueError(f"cameras must be >= 0, got {self.cameras}")
-        if self.max_steps < 0:
-            raise ValueError(f"max_steps must be >= 0, got {self.max_steps}")
-        if not 20.0 <= self.route_length <= 5000.0:
-            raise ValueError(f"route_length must be in [20, 5000] m, got {self.route_length}")
-        if not 0.0 <= self.max_grade <= 0.5:
-            raise ValueError(f"max_grade must be in [0, 0.5], got {self.max_grade}")
-        self.town_seed_list()  # validates
-
-    def town_seed_list(self) -> list[int]:
-        """The town seeds episodes are drawn from."""
-        spec = self.town_seeds.strip()
-        try:
-            if spec.isalpha():
-                return list(split_seeds(spec))
-            if "-" in spec and "," not in spec:
-                a, b = (int(v) for v in spec.split("-"))
-                if b <= a:
-                    raise ValueError
-                return list(range(a, b))
-            seeds = [int(v) for v in spec.split(",") if v.strip()]
-        except ValueError:
-            raise ValueError(
-                f"town_seeds must be a split (train, val, test), a range A-B or a list: {spec!r}"
-            ) from None
-        if not seeds or min(seeds) < 0:
-            raise ValueError(f"town_seeds must name non-negative seeds, got {spec!r}")
-        return seeds
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import typer
 
-from expert.collect import CollectConfig
+from expert.config import CollectConfig
 from nmr_agent.cli_options import config_options
 from nmr_agent.training.config import TrainConfig
 from nmr_agent.training.paths import TRAIN_DATA, VAL_DATA

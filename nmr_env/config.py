@@ -12,7 +12,9 @@ from typing import Any
 import numpy as np
 
 from nmr_env.dynamics import VehicleParams
-from nmr_env.suites import GRADED_MAX_GRADE, grade_bound
+from nmr_env.suites import GRADED_MAX_GRADE
+
+ROUTE_LENGTHS = (20.0, 5000.0)  # [m] the range of ``route_length``
 
 
 @dataclass(frozen=True)
@@ -64,7 +66,7 @@ class EnvConfig:
         checks = {
             "max_grade": self.max_grade >= 0 and np.isfinite(self.max_grade),
             "town_pool": self.town_pool >= 1,
-            "route_length": 20.0 <= self.route_length <= 5000.0,
+            "route_length": ROUTE_LENGTHS[0] <= self.route_length <= ROUTE_LENGTHS[1],
             "target_spacing": 5.0 <= self.target_spacing,
             "traffic_density": self.traffic_density >= 0 and np.isfinite(self.traffic_density),
             "num_walkers": self.num_walkers >= 0,
@@ -95,11 +97,6 @@ class EnvConfig:
         if "grid" in kwargs:
             kwargs["grid"] = tuple(kwargs["grid"])
         return cls(**kwargs)
-
-    @property
-    def effective_max_grade(self) -> float:
-        """The terrain's gradient bound (0 for a flat town) [m/m]."""
-        return grade_bound(self.max_grade, self.flat)
 
 
 def _accepts(kind: Any, value: object) -> bool:

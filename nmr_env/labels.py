@@ -47,14 +47,10 @@ class Labeller:
         """Labels of the frame ``snap``, given the snapshots at t = 1..H_Z (``future``)."""
         if len(future) != H_Z:
             raise ValueError(f"future must hold {H_Z} snapshots, got {len(future)}")
-        from nmr_env.town import GROUND_ROAD
-
         xy, z = self.surface_points(snap)
         ctrl = self.fitter.fit(z.ravel())
         sem = np.empty((H_Z + 1, *z.shape), np.uint8)
-        town = snap.town
-        ground = np.where(town.raster.ground_at(xy) == GROUND_ROAD, ROAD, NONE).astype(np.uint8)
-        zone = town.raster.stop_zone_at(xy)
+        ground, zone = ground_and_zone(snap, xy)
         # Static actors do not move: their cells are computed once for all label times.
         static = obstacle_mask(xy, tuple(a for a in snap.actors if a.kind == "static"))
         for t, s in enumerate([snap, *future]):
@@ -68,6 +64,15 @@ class Labeller:
             "semantics": sem,
             "waypoints": waypoints.astype(np.float32),
         }
+
+
+def ground_and_zone(snap: WorldSnapshot, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ROAD / NONE and the stop zone (approach id + 1, 0: none) at world plan positions ``xy``."""
+    from nmr_env.town import GROUND_ROAD
+
+    raster = snap.town.raster
+    ground = np.where(raster.ground_at(xy) == GROUND_ROAD, ROAD, NONE).astype(np.uint8)
+    return ground, raster.stop_zone_at(xy)
 
 
 def classify(
@@ -94,13 +99,9 @@ def present_classes(snap: WorldSnapshot, points: np.ndarray) -> np.ndarray:
     The surface point under each point (as for the label cells), classified by :func:`classify`;
     ``(N,)`` uint8.
     """
-    from nmr_env.town import GROUND_ROAD
-
     pts = np.asarray(points, float)
     xy, _ = surface_under(snap, pts[:, 0], pts[:, 1])
-    town = snap.town
-    ground = np.where(town.raster.ground_at(xy) == GROUND_ROAD, ROAD, NONE).astype(np.uint8)
-    zone = town.raster.stop_zone_at(xy)
+    ground, zone = ground_and_zone(snap, xy)
     return classify(ground, zone, snap, in_boxes(xy, snap.actors))
 
 
@@ -160,10 +161,7 @@ def obstacle_mask(xy: np.ndarray, actors: tuple[ActorSnapshot, ...]) -> np.ndarr
         cols = np.nonzero(near[k].any(0))[0]
         i0, i1 = max(rows[0] - 1, 0) * b, (rows[-1] + 2) * b
         j0, j1 = max(cols[0] - 1, 0) * b, (cols[-1] + 2) * b
-        a = actors[k]
-        cos, sin = np.cos(a.yaw), np.sin(a.yaw)
-        rel = xy[i0:i1, j0:j1] - centres[k]
-        along = rel[..., 0] * cos + rel[..., 1] * sin
-        across = -rel[..., 0] * sin + rel[..., 1] * cos
-        mask[i0:i1, j0:j1] |= (np.abs(along) <= a.size[0] / 2) & (np.abs(across) <= a.size[1] / 2)
+        window = xy[i0:i1, j0:j1]
+        inside = in_boxes(window.reshape(-1, 2), (actors[k],))
+        mask[i0:i1, j0:j1] |= inside.reshape(window.shape[:-1])
     return mask

@@ -45,8 +45,7 @@ class Transition:
 
     Attributes:
         obs: the observation the agent acted on.
-        snapshot: the world snapshot at ``obs`` (``None`` unless the agent is privileged or
-            the rollout was asked for snapshots).
+        snapshot: the world snapshot at ``obs`` (``None`` unless the agent is privileged).
         action: the action the agent returned (what ``env.step`` executed).
         next_obs: the observation after the step.
         reward: the step's reward.
@@ -85,11 +84,6 @@ class Rollout:
     info: dict = field(default_factory=dict)
     pitches: list[float] = field(default_factory=list)
 
-    @property
-    def done(self) -> bool:
-        """Whether the episode ended (rather than the step cap)."""
-        return bool(self.info.get("end_reason"))
-
     def grades(self) -> dict[str, float]:
         """``mean_abs_pitch`` and ``max_abs_pitch`` [rad] of what the ego drove."""
         return grade_stats(self.pitches)
@@ -108,7 +102,6 @@ def rollout(
     seed: int | None = None,
     options: dict | None = None,
     max_steps: int = 0,
-    snapshots: bool = False,
     on_step: Callable[[Transition], Any] | None = None,
 ) -> Rollout:
     """Reset ``env`` and ``agent`` and drive one episode.
@@ -119,17 +112,15 @@ def rollout(
         seed: the reset seed.
         options: the reset options (``{"town_seed": …}``).
         max_steps: stop after this many steps (0: until the episode ends).
-        snapshots: pass the snapshot to ``on_step`` even for an unprivileged agent.
         on_step: called after every step with its :class:`Transition`.
     """
     t0 = time.perf_counter()
     obs, info = env.reset(seed=seed, options=options)
     agent.reset()
     out = Rollout(obs=obs, info=info, pitches=[float(info["pitch"])])
-    want_snapshot = agent.privileged or snapshots
     while True:
-        snap = env.unwrapped.snapshot() if want_snapshot else None
-        action = agent.act(obs, snap if agent.privileged else None)
+        snap = env.unwrapped.snapshot() if agent.privileged else None
+        action = agent.act(obs, snap)
         t_step = time.perf_counter()
         next_obs, reward, terminated, truncated, info = env.step(action)
         out.step_s += time.perf_counter() - t_step

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 GRADED_MAX_GRADE = 0.12  # [m/m] gradient bound of graded towns (training, Graded suite)
 STEEP_MAX_GRADE = 0.18  # [m/m] gradient bound of the Steep suite
+MAX_GRADE_LIMIT = 0.5  # [m/m] beyond this no town is generated for a suite or a collection
 
 
 @dataclass(frozen=True)
@@ -25,11 +26,6 @@ class SuiteTerrain:
 
     max_grade: float
     flat: bool
-
-    @property
-    def grade_bound(self) -> float:
-        """The terrain's actual gradient bound [m/m] (0 when flat)."""
-        return grade_bound(self.max_grade, self.flat)
 
 
 #: Suite name → terrain.

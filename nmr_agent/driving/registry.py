@@ -24,7 +24,7 @@ AGENTS = (
         f"{k}-oracle{v}"
         for k in LEARNED
         for v in ORACLE_VARIANTS
-        if not (k, v) == ("planar", "-surface")
+        if (k, v) != ("planar", "-surface")
     ),
 )
 

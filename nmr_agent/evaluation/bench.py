@@ -22,7 +22,7 @@ import numpy as np
 from nmr_env.rollout import Transition, rollout
 from nmr_env.scoring import PENALTIES, RouteScore, suite_summary
 from nmr_env.splits import split_seeds
-from nmr_env.suites import suite_terrain
+from nmr_env.suites import MAX_GRADE_LIMIT, suite_terrain
 
 
 @dataclass(frozen=True)
@@ -60,8 +60,10 @@ class Suite:
         """``{"max_grade": ..., "flat": ...}`` of the suite (``max_grade`` overrides the preset)."""
         terrain = asdict(suite_terrain(self.name))
         if self.max_grade is not None:
-            if not 0 < self.max_grade < 0.5:
-                raise ValueError(f"max_grade must be in (0, 0.5), got {self.max_grade}")
+            if not 0 < self.max_grade < MAX_GRADE_LIMIT:
+                raise ValueError(
+                    f"max_grade must be in (0, {MAX_GRADE_LIMIT:g}), got {self.max_grade}"
+                )
             terrain["max_grade"] = self.max_grade
         return terrain
 

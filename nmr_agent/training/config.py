@@ -10,7 +10,10 @@ from dataclasses import dataclass
 from nmr_agent.model.config import MODELS, ModelConfig, preset
 from nmr_agent.training.paths import TRAIN_DATA, TRAIN_RUNS, VAL_DATA
 from nmr_agent.training.precision import PRECISIONS
-from nmr_agent.training.sampling import SAMPLERS
+
+#: Query sampling of a run: edge-aware (:mod:`nmr_agent.training.sampling`) or the uniform
+#: ablation.
+SAMPLERS = ("edge", "uniform")
 
 
 @dataclass(frozen=True)

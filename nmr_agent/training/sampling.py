@@ -14,7 +14,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-SAMPLERS = ("edge", "uniform")
+from nmr_agent.training.config import SAMPLERS
 
 
 def boundary_distance(grid: np.ndarray) -> np.ndarray:

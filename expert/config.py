@@ -1,0 +1,80 @@
+"""What a collection records (``nmr collect``): one frozen dataclass, validated.
+
+Imports no simulator, dataset or image library, so the CLI can build its options from it cheaply.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from nmr_env.config import ROUTE_LENGTHS
+from nmr_env.splits import split_seeds
+from nmr_env.suites import GRADED_MAX_GRADE, MAX_GRADE_LIMIT
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """What to collect (everything that decides the dataset's content; not where or how fast).
+
+    Attributes:
+        episodes: episodes in the plan.
+        town_seeds: a split name (``train``, ``val``, ``test``), a range ``A-B`` (B exclusive)
+            or a comma-separated list.
+        flat_fraction: share of episodes in flat towns (the rest graded).
+        perturb_fraction: share of episodes with perturbation spells.
+        seed: draws the plan.
+        route_length: length of each episode's route [m].
+        max_grade: terrain gradient bound of the graded towns [m/m].
+        cameras: surround cameras (0: a state-only dataset).
+        max_steps: cap on an episode's steps (0: until the route ends).
+    """
+
+    episodes: int = 20
+    town_seeds: str = "train"
+    flat_fraction: float = 0.25
+    perturb_fraction: float = 0.3
+    seed: int = 0
+    route_length: float = 300.0
+    max_grade: float = GRADED_MAX_GRADE
+    cameras: int = 4
+    max_steps: int = 0
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        for name in ("flat_fraction", "perturb_fraction"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {v}")
+        if self.cameras < 0:
+            raise ValueError(f"cameras must be >= 0, got {self.cameras}")
+        if self.max_steps < 0:
+            raise ValueError(f"max_steps must be >= 0, got {self.max_steps}")
+        low, high = ROUTE_LENGTHS
+        if not low <= self.route_length <= high:
+            raise ValueError(
+                f"route_length must be in [{low:g}, {high:g}] m, got {self.route_length}"
+            )
+        if not 0.0 <= self.max_grade <= MAX_GRADE_LIMIT:
+            raise ValueError(f"max_grade must be in [0, {MAX_GRADE_LIMIT:g}], got {self.max_grade}")
+        self.town_seed_list()  # validates
+
+    def town_seed_list(self) -> list[int]:
+        """The town seeds episodes are drawn from."""
+        spec = self.town_seeds.strip()
+        try:
+            if spec.isalpha():
+                return list(split_seeds(spec))
+            if "-" in spec and "," not in spec:
+                a, b = (int(v) for v in spec.split("-"))
+                if b <= a:
+                    raise ValueError
+                return list(range(a, b))
+            seeds = [int(v) for v in spec.split(",") if v.strip()]
+        except ValueError:
+            raise ValueError(
+                f"town_seeds must be a split (train, val, test), a range A-B or a list: {spec!r}"
+            ) from None
+        if not seeds or min(seeds) < 0:
+            raise ValueError(f"town_seeds must name non-negative seeds, got {spec!r}")
+        return seeds
