@@ -34,6 +34,8 @@ IDM_DECEL = 2.5  # IDM comfortable deceleration b [m/s²]
 IDM_HEADWAY = 1.2  # IDM time headway T [s]
 STANDSTILL_GAP = {"vehicle": 3.0, "pedestrian": 4.0, "red_light": 1.5}  # IDM s0 per hazard [m]
 MAX_DECEL = 7.5  # hardest braking the expert commands [m/s²]
+BRAKE_ACCEL = -0.5  # [m/s²] a hazard-limited command below this is a decision to brake
+HOLD_SPEED = 0.5  # [m/s] below this, a hazard-limited command ≤ 0 is a decision to stay stopped
 
 
 def idm_accel(speed: float, desired: float, hazard: Hazard | None) -> float:
@@ -74,11 +76,13 @@ class Autopilot:
         self.cruise_speed = cruise_speed
         self.speed = SpeedController(self.params, dt)
         self.last_hazard: Hazard | None = None
+        self.brake_cause = ""
 
     def reset(self) -> None:
         """Start a new route."""
         self.speed.reset()
         self.last_hazard = None
+        self.brake_cause = ""
 
     def act(self, obs: dict | None, snapshot: WorldSnapshot | None) -> np.ndarray:
         """The agent interface (:class:`nmr_env.rollout.Agent`): drives from the snapshot."""
@@ -87,7 +91,12 @@ class Autopilot:
         return self.control(snapshot)
 
     def control(self, snap: WorldSnapshot) -> np.ndarray:
-        """``(steer, throttle, brake)`` for the state ``snap``."""
+        """``(steer, throttle, brake)`` for the state ``snap``.
+
+        Sets :attr:`last_hazard` (the hazard that limits the acceleration, if any) and
+        :attr:`brake_cause` (its kind when the expert decides to brake or stay stopped for it,
+        else ``""``).
+        """
         ego = snap.ego
         steer = self._steer(snap)
         window = RouteWindow(snap)
@@ -103,6 +112,9 @@ class Autopilot:
             if a < accel:
                 accel, self.last_hazard = a, h
         accel = max(accel, -MAX_DECEL)
+        h = self.last_hazard
+        braking = accel < BRAKE_ACCEL or (ego.speed < HOLD_SPEED and accel <= 0.0)
+        self.brake_cause = h.kind if h is not None and braking else ""
         throttle, brake = self.speed.command(ego.speed, accel, self._preview_pitch(snap))
         return np.array([steer, throttle, brake], np.float32)
 

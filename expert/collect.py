@@ -31,7 +31,7 @@ import numpy as np
 
 from expert import dataset as ds
 from expert.config import CollectConfig
-from nmr_env.labels import H_Z, LABEL_DT, Labeller
+from nmr_env.labels import BRAKE_CAUSES, H_Z, LABEL_DT, Labeller, light_label
 from nmr_env.rollout import Transition, rollout
 from nmr_env.suites import grade_bound
 
@@ -157,7 +157,7 @@ class PerturbedExpert:
         return executed
 
 
-ROW_FIELDS = ("actions", "executed", "perturbed", "rewards", "term", "trunc")
+ROW_FIELDS = ("actions", "executed", "perturbed", "brake_cause", "rewards", "term", "trunc")
 
 
 def drive_episode(
@@ -186,7 +186,8 @@ def drive_episode(
 
     def keep_row(step: Transition) -> None:
         keep_state(step.obs, step.snapshot)
-        row = (driver.expert_action, step.action, driver.in_spell, step.reward)
+        cause = BRAKE_CAUSES.index(driver.expert.brake_cause or "none")
+        row = (driver.expert_action, step.action, driver.in_spell, cause, step.reward)
         for key, value in zip(ROW_FIELDS, (*row, step.terminated, step.truncated), strict=True):
             rec[key].append(value)
 
@@ -243,8 +244,10 @@ def label_recording(rec: dict, dt: float, labeller: Labeller) -> dict[str, np.nd
         out["time"][i] = snap.time
         out["pitch"][i] = snap.ego.pitch
         out["roll"][i] = snap.ego.roll
+        out["light_state"][i], out["light_distance"][i] = light_label(snap)
     out["executed_action"][:-1] = np.array(rec["executed"], np.float32)
     out["perturbed"][:-1] = perturbed[:-1]
+    out["brake_cause"][:-1] = np.array(rec["brake_cause"], np.uint8)
     return out
 
 
@@ -271,6 +274,7 @@ def record_episode(cfg: CollectConfig, plan: EpisodePlan, data_dir: str) -> dict
         np.array(rec["term"]),
         np.array(rec["trunc"]),
         labels,
+        ds.camera_names(_env(cfg, plan.flat)),
     )
     meta = {
         "seed": plan.seed,

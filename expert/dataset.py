@@ -10,7 +10,8 @@ Layout (``DIR`` is a Minari dataset directory; ``minari.load_dataset(DIR.name)``
 Each row is one observation; ``actions``, ``rewards``, ``terminations`` and ``truncations`` are
 padded by one row at the end, as Minari's arrow storage does. The dataset's observation space
 stores every camera as its own ``(H, W, 3)`` image so it is PNG-encoded (lossless; Minari decodes
-it with PIL); ``images`` of the environment is their stack in :data:`CAMERA_NAMES` order. The
+it with PIL), named after the rig's cameras (:attr:`nmr_env.camera.CameraRig.names`); ``images``
+of the environment is their stack in that order. The
 labels of ``docs/design.md`` are per-row ``infos``:
 
 ==================  ================  ========================================================
@@ -25,6 +26,11 @@ labels of ``docs/design.md`` are per-row ``infos``:
 ``perturbed``       uint8             1 while a perturbation spell acts on the executed action
 ``time``            float32           simulation time [s]
 ``pitch``, ``roll`` float32           the ego's attitude [rad]
+``light_state``     uint8             light governing the ego's lane within 40 m (0 none,
+                                      1 green, 2 yellow, 3 red; ``nmr_env.labels.light_label``)
+``light_distance``  float32           front bumper to that light's stop line along the route [m]
+``brake_cause``     uint8             what the expert brakes or holds for at this state (0 none,
+                                      1 red light, 2 pedestrian, 3 vehicle)
 ==================  ================  ========================================================
 
 An episode becomes visible only by the atomic rename of its finished temporary directory, so a
@@ -56,7 +62,6 @@ from nmr_env.records import write_json_atomic
 FORMAT_VERSION = 1
 EPISODE_FILE = "part-0.arrow"
 METADATA = "metadata.json"
-CAMERA_NAMES = ("front", "left", "right", "rear")
 PNG_LEVEL = 1  # zlib level of the PNG images: fast, and the rendered views compress well
 READER_OPEN_FILES = 64  # episode files the reader keeps memory-mapped at once
 
@@ -73,6 +78,9 @@ LABEL_FIELDS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
     "time": (np.dtype(np.float32), ()),
     "pitch": (np.dtype(np.float32), ()),
     "roll": (np.dtype(np.float32), ()),
+    "light_state": (np.dtype(np.uint8), ()),
+    "light_distance": (np.dtype(np.float32), ()),
+    "brake_cause": (np.dtype(np.uint8), ()),
 }
 
 
@@ -80,24 +88,23 @@ class DatasetError(ValueError):
     """A dataset file is missing, truncated or inconsistent; the message names the file."""
 
 
-def camera_names(count: int) -> tuple[str, ...]:
-    """Names of ``count`` surround cameras (front, left, right, rear for four)."""
-    return (
-        CAMERA_NAMES[:count]
-        if count <= len(CAMERA_NAMES)
-        else tuple(f"cam{k}" for k in range(count))
-    )
+def camera_names(env: gym.Env) -> tuple[str, ...]:
+    """The image fields of a dataset recorded by ``env``: its rig's camera names, in order."""
+    from nmr_env.camera import CameraRig
+
+    cfg = env.unwrapped.config
+    return CameraRig.of(cfg).names if cfg.cameras else ()
 
 
-def dataset_observation_space(env_space: spaces.Dict) -> spaces.Dict:
-    """The dataset's observation space: the env's, with one image space per camera."""
+def dataset_observation_space(env_space: spaces.Dict, names: tuple[str, ...]) -> spaces.Dict:
+    """The dataset's observation space: the env's, with one image space per camera ``names``."""
     out = OrderedDict()
     for key, space in env_space.spaces.items():
         if key == "images":
             s, h, w, c = space.shape
-            out[key] = spaces.Dict(
-                {name: spaces.Box(0, 255, (h, w, c), np.uint8) for name in camera_names(s)}
-            )
+            if len(names) != s:
+                raise ValueError(f"{s} images per frame need {s} camera names, got {names}")
+            out[key] = spaces.Dict({n: spaces.Box(0, 255, (h, w, c), np.uint8) for n in names})
         else:
             out[key] = space
     return spaces.Dict(out)
@@ -127,6 +134,7 @@ def episode_batch(
     terminations: np.ndarray,
     truncations: np.ndarray,
     labels: dict[str, np.ndarray],
+    names: tuple[str, ...] = (),
 ) -> pa.RecordBatch:
     """One episode as the record batch Minari's arrow storage reads.
 
@@ -139,18 +147,19 @@ def episode_batch(
         terminations: ``(N,)`` bool.
         truncations: ``(N,)`` bool.
         labels: every field of :data:`LABEL_FIELDS`, ``N+1`` rows each.
+        names: the ``S`` camera names (:func:`camera_names`), with ``images``.
     """
     rows = len(speed)
     if len(actions) != rows - 1:
         raise ValueError(f"actions must have {rows - 1} rows, got {len(actions)}")
     obs_arrays, obs_names = [], []
     if images is not None:
+        if len(names) != images.shape[1]:
+            raise ValueError(f"{images.shape[1]} images per frame need as many names, got {names}")
         cams = [
             pa.array([_png(f[k]) for f in images], type=pa.binary()) for k in range(images.shape[1])
         ]
-        obs_arrays.append(
-            pa.StructArray.from_arrays(cams, names=list(camera_names(images.shape[1])))
-        )
+        obs_arrays.append(pa.StructArray.from_arrays(cams, names=list(names)))
         obs_names.append("images")
     obs_arrays += [
         _fixed_list(speed.astype(np.float32)),
@@ -268,7 +277,7 @@ def create_metadata(
     from minari.serialization import serialize_space
 
     data_dir.mkdir(parents=True, exist_ok=True)
-    obs_space = dataset_observation_space(env.observation_space)
+    obs_space = dataset_observation_space(env.observation_space, camera_names(env))
     meta = {
         "dataset_id": dataset_id,
         "minari_version": minari.__version__,

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nmr_env.route import START_OFFSET
+from nmr_env.lights import governing_light
 from nmr_env.snapshot import ActorSnapshot, WorldSnapshot
 
 HORIZON = 70.0  # route distance ahead that is searched [m]
@@ -154,23 +154,14 @@ def light_hazard(snap: WorldSnapshot, speed: float) -> Hazard | None:
     front reaches the line at its current speed and a comfortable stop is still possible; the
     expert never enters a junction on yellow.
     """
-    front = snap.route_progress + snap.ego.size[0] / 2
-    town = snap.town
-    s = -START_OFFSET  # the route starts START_OFFSET metres into its first lane
-    for key in snap.route.lanes:
-        s += town.lane(key).length
-        aid = town.approach_of_lane.get(key)
-        if aid is None or s < front - 0.5:
-            continue
-        gap = s - front
-        if gap > HORIZON:
-            return None
-        light = snap.lights[aid]
-        if light.state != "green":
-            return Hazard(gap, 0.0, "red_light")
-        reach = time_to_cover(gap, speed)
-        can_stop = speed * speed / (2 * COMFORT_STOP) < gap
-        if reach > light.time_to_change - COMMIT_MARGIN and can_stop:
-            return Hazard(gap, 0.0, "red_light")
+    ahead = governing_light(snap, HORIZON)
+    if ahead is None:
         return None
+    light, gap = ahead.light, ahead.distance
+    if light.state != "green":
+        return Hazard(gap, 0.0, "red_light")
+    reach = time_to_cover(gap, speed)
+    can_stop = speed * speed / (2 * COMFORT_STOP) < gap
+    if reach > light.time_to_change - COMMIT_MARGIN and can_stop:
+        return Hazard(gap, 0.0, "red_light")
     return None

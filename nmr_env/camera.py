@@ -1,4 +1,8 @@
-"""The surround camera rig: mount, intrinsics, extrinsics and projection, in pure numpy.
+"""The camera rig: mount, intrinsics, extrinsics and projection, in pure numpy.
+
+Up to four surround cameras of one wide field of view (front, left, right, rear) and, by
+default, a narrow forward camera tilted up for the signal heads (:data:`NARROW_FOV_DEG`), all
+rendering images of one size so that ``images`` stays one array.
 
 One home for the rig's geometry, shared by the renderer (:mod:`nmr_env.world`) and the model
 (:mod:`nmr_agent.model.projection`), so importing it loads neither pybullet nor torch.
@@ -16,62 +20,115 @@ import numpy as np
 
 from nmr_env.config import EnvConfig
 
+SURROUND_TILT = float(np.radians(6.0))  # [rad] downward pitch of the surround cameras
+SURROUND_NAMES = ("front", "left", "right", "rear")  # of the surround rig of up to four
+
+
+#: The narrow forward camera (``EnvConfig.narrow_camera``): horizontal field of view and
+#: upward pitch, so the signal heads of the ego's junction stay in view from 30 m before the stop
+#: line to the line itself (a real rig's telephoto forward camera, about 30°).
+NARROW_FOV_DEG = 34.0
+NARROW_PITCH_UP_DEG = 5.0
+
 
 @dataclass(frozen=True)
 class CameraRig:
-    """Surround cameras mounted on the ego body.
+    """Cameras mounted on the ego body, sharing one optical centre and one image size.
 
     Attributes:
         yaws: mounting yaw of each camera about body Z [rad] (0 forward, +π/2 left).
         width: image width [px].
         height: image height [px].
-        fov: horizontal field of view [rad].
+        fovs: horizontal field of view of each camera [rad].
         mount: ``(x, y, z)`` of the camera centre in the ego frame [m] (same for all; the
             cameras share one optical centre above the car, as a compact surround rig).
-        tilt: downward pitch of every camera [rad].
+        tilts: downward pitch of each camera [rad] (negative: looking up).
         near: near clip distance [m].
         far: far clip distance [m].
+        names: each camera's name (``front``, ``left``, ``right``, ``rear``, ``narrow``; the
+            dataset's image fields).
     """
 
     yaws: tuple[float, ...]
     width: int = 128
     height: int = 96
-    fov: float = np.radians(100.0)
+    fovs: tuple[float, ...] = ()
     mount: tuple[float, float, float] = (0.4, 0.0, 1.6)
-    tilt: float = np.radians(6.0)
+    tilts: tuple[float, ...] = ()
     near: float = 0.3
     far: float = 120.0
+    names: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        n = len(self.yaws)
+        if not self.names:
+            object.__setattr__(self, "names", tuple(f"cam{k}" for k in range(n)))
+        if not len(self.fovs) == len(self.tilts) == len(self.names) == n:
+            raise ValueError(
+                f"a rig of {n} cameras needs {n} fovs, tilts and names, got "
+                f"{len(self.fovs)}, {len(self.tilts)} and {len(self.names)}"
+            )
 
     @staticmethod
-    def surround(count: int, width: int, height: int, fov: float) -> CameraRig:
-        """Front, left, right, rear for ``count <= 4``; evenly spaced yaws otherwise."""
+    def surround(
+        count: int,
+        width: int,
+        height: int,
+        fov: float,
+        narrow: bool = False,
+        tilt: float = SURROUND_TILT,
+    ) -> CameraRig:
+        """A rig of ``count`` surround cameras and, with ``narrow``, the narrow camera last.
+
+        Front, left, right, rear for ``count <= 4`` (evenly spaced yaws otherwise), all of
+        horizontal field of view ``fov`` [rad].
+        """
         table = {
             1: (0.0,),
             2: (0.0, np.pi),
             3: (0.0, np.pi / 2, -np.pi / 2),
             4: (0.0, np.pi / 2, -np.pi / 2, np.pi),
         }
-        yaws = table.get(count, tuple(2 * np.pi * k / count for k in range(count)))
-        return CameraRig(tuple(float(y) for y in yaws), width, height, fov)
+        yaws = [float(y) for y in table.get(count, [2 * np.pi * k / count for k in range(count)])]
+        fovs, tilts = [fov] * count, [tilt] * count
+        names = list(SURROUND_NAMES[:count] if count <= 4 else (f"cam{k}" for k in range(count)))
+        if narrow:
+            yaws.append(0.0)
+            fovs.append(float(np.radians(NARROW_FOV_DEG)))
+            tilts.append(-float(np.radians(NARROW_PITCH_UP_DEG)))
+            names.append("narrow")
+        return CameraRig(
+            tuple(yaws), width, height, tuple(fovs), tilts=tuple(tilts), names=tuple(names)
+        )
 
     @staticmethod
     def of(cfg: EnvConfig) -> CameraRig:
-        """The surround rig an env with options ``cfg`` renders with (``cfg.cameras`` ≥ 1)."""
+        """The rig an env with options ``cfg`` renders with (``cfg.cameras`` ≥ 1)."""
         if cfg.cameras is None:
             raise ValueError("cameras is None: this env config renders no images")
         return CameraRig.surround(
-            cfg.cameras, cfg.camera_width, cfg.camera_height, np.radians(cfg.camera_fov_deg)
+            cfg.cameras,
+            cfg.camera_width,
+            cfg.camera_height,
+            np.radians(cfg.camera_fov_deg),
+            narrow=cfg.narrow_camera,
         )
 
-    @property
-    def vertical_fov(self) -> float:
-        """Vertical field of view [rad] for the image's aspect ratio."""
-        return 2 * np.arctan(np.tan(self.fov / 2) * self.height / self.width)
+    def __len__(self) -> int:
+        """Number of cameras (images per frame)."""
+        return len(self.yaws)
+
+    def vertical_fov(self, k: int = 0) -> float:
+        """Vertical field of view [rad] of camera ``k`` for the image's aspect ratio."""
+        return 2 * np.arctan(np.tan(self.fovs[k] / 2) * self.height / self.width)
 
     def intrinsics(self) -> np.ndarray:
-        """Pinhole matrix ``K`` (3×3) [px] of every camera of the rig."""
-        f = self.width / 2 / np.tan(self.fov / 2)
-        return np.array([[f, 0, self.width / 2], [0, f, self.height / 2], [0, 0, 1.0]])
+        """Pinhole matrices ``K`` ``(S, 3, 3)`` [px] of the cameras."""
+        f = self.width / 2 / np.tan(np.asarray(self.fovs) / 2)
+        k = np.zeros((len(self), 3, 3))
+        k[:, 0, 0] = k[:, 1, 1] = f
+        k[:, 0, 2], k[:, 1, 2], k[:, 2, 2] = self.width / 2, self.height / 2, 1.0
+        return k
 
     def ground_footprint(self, x_edges: np.ndarray, y_edges: np.ndarray) -> np.ndarray:
         """Image area [px²] of each ground cell in the camera that shows it largest.
@@ -87,9 +144,8 @@ class CameraRig:
         gx, gy = np.meshgrid(np.asarray(x_edges, float), np.asarray(y_edges, float), indexing="ij")
         corners = np.stack([gx, gy, np.zeros_like(gx), np.ones_like(gx)], -1)
         centres = (corners[:-1, :-1] + corners[1:, 1:]) / 2
-        k = self.intrinsics()
         best = np.zeros((gx.shape[0] - 1, gx.shape[1] - 1))
-        for ego_to_cam in np.linalg.inv(self.extrinsics()):
+        for ego_to_cam, k in zip(np.linalg.inv(self.extrinsics()), self.intrinsics(), strict=True):
             cam, c = corners @ ego_to_cam.T, centres @ ego_to_cam.T
             depth = cam[..., 2]
             # points on the camera plane divide by zero; such cells are not shown (below)
@@ -118,8 +174,8 @@ class CameraRig:
     def extrinsics(self) -> np.ndarray:
         """``(S, 4, 4)`` camera → ego transforms; camera axes x right, y down, z forward."""
         out = []
-        for yaw in self.yaws:
-            cy, sy, ct, st = np.cos(yaw), np.sin(yaw), np.cos(self.tilt), np.sin(self.tilt)
+        for yaw, tilt in zip(self.yaws, self.tilts, strict=True):
+            cy, sy, ct, st = np.cos(yaw), np.sin(yaw), np.cos(tilt), np.sin(tilt)
             fwd = np.array([cy * ct, sy * ct, -st])
             left = np.array([-sy, cy, 0.0])
             up = np.cross(fwd, left)
@@ -143,7 +199,11 @@ class CameraRig:
         safe = np.where(front, depth, 1.0)
         k = self.intrinsics()
         uv = np.stack(
-            [k[0, 0] * cam[..., 0] / safe + k[0, 2], k[1, 1] * cam[..., 1] / safe + k[1, 2]], -1
+            [
+                k[:, 0, 0] * cam[..., 0] / safe + k[:, 0, 2],
+                k[:, 1, 1] * cam[..., 1] / safe + k[:, 1, 2],
+            ],
+            -1,
         )
         inside = (uv[..., 0] >= 0) & (uv[..., 0] <= self.width)
         inside &= (uv[..., 1] >= 0) & (uv[..., 1] <= self.height)

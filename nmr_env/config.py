@@ -36,7 +36,9 @@ class EnvConfig:
         cameras: number of surround cameras; ``None`` disables images (state-only).
         camera_width: image width [px].
         camera_height: image height [px].
-        camera_fov_deg: horizontal field of view [deg].
+        camera_fov_deg: horizontal field of view of the surround cameras [deg].
+        narrow_camera: add the narrow forward camera for the signal heads (the last image;
+            :data:`nmr_env.camera.NARROW_FOV_DEG`).
         policy_dt: duration of one ``step`` [s].
         physics_substeps: ego integration steps per ``step``.
         vehicle: physical parameters of the ego.
@@ -57,6 +59,7 @@ class EnvConfig:
     camera_width: int = 128
     camera_height: int = 96
     camera_fov_deg: float = 100.0
+    narrow_camera: bool = True
     policy_dt: float = 0.1
     physics_substeps: int = 5
     vehicle: VehicleParams = field(default_factory=VehicleParams)

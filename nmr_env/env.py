@@ -14,7 +14,7 @@ from nmr_env.camera import CameraRig
 from nmr_env.config import EnvConfig
 from nmr_env.dynamics import EgoState, step_ego
 from nmr_env.lights import LIGHT_STATES, SignalPlan
-from nmr_env.pedestrians import PEDESTRIAN_SIZE, Crowd, crest_crossings
+from nmr_env.pedestrians import PEDESTRIAN_SIZE, Crowd, EgoBody, crest_crossings
 from nmr_env.route import Route, RouteTracker, plan_route
 from nmr_env.scoring import (
     BLOCKED_SPEED,
@@ -138,7 +138,7 @@ class NMRDrivingEnv(gym.Env):
             "target_point": spaces.Box(-OBS_LIMIT, OBS_LIMIT, (3,), np.float32),
         }
         if self.rig is not None:
-            shape = (cfg.cameras, cfg.camera_height, cfg.camera_width, 3)
+            shape = (len(self.rig), cfg.camera_height, cfg.camera_width, 3)
             obs["images"] = spaces.Box(0, 255, shape, np.uint8)
         self.observation_space = spaces.Dict(obs)
         self.scene = Scene(self.rig)
@@ -190,9 +190,11 @@ class NMRDrivingEnv(gym.Env):
         return self._observation(), self._info([], {}, None)
 
     def _static_actors(self, town: Town) -> list[ActorSnapshot]:
-        """Buildings and light poles as static actors, ids 0..n-1."""
+        """Buildings and signal poles (near, far of each approach) as static actors, ids 0..n-1."""
         boxes = [(b.centre, b.yaw, tuple(b.size)) for b in town.buildings]
-        boxes += [(ap.light_position, ap.heading, LIGHT_POLE_SIZE) for ap in town.approaches]
+        boxes += [
+            (xy, ap.heading, LIGHT_POLE_SIZE) for ap in town.approaches for xy in ap.signal_poles
+        ]
         zeros = frozen(np.zeros(3))
         return [
             ActorSnapshot(
@@ -233,7 +235,7 @@ class NMRDrivingEnv(gym.Env):
             lane, s_ego, _ = self._ego_lane
             occupant = LaneOccupant(s_ego, cfg.vehicle.size[0], self.ego.speed, -1)
         self.traffic.step(dt, self.time, self._light_state, self.crowd.positions(), occupant, lane)
-        self.crowd.step(dt, self.time, ego_xy)
+        self.crowd.step(dt, self.time, EgoBody(ego_xy, self.ego.yaw, *cfg.vehicle.size[:2]))
         self._sync_scene()
 
         infractions = self._collisions(before)
@@ -402,6 +404,13 @@ class NMRDrivingEnv(gym.Env):
         if self._images is None:
             self._images = self.scene.render(self._ego_origin, self._ego_rot)
         return self._images
+
+    def lamp_pixels(self, approach_id: int) -> np.ndarray:
+        """Pixels ``(S,)`` each camera shows now of approach ``approach_id``'s lit lamps."""
+        self._check_open()
+        if self.rig is None:
+            raise RuntimeError("lamp_pixels needs cameras (cameras=None)")
+        return self.scene.lamp_pixels(self._ego_origin, self._ego_rot, approach_id)
 
     def _info(self, infractions: list[Infraction], rewards: dict, end_reason: str | None) -> dict:
         return {

@@ -30,6 +30,26 @@ H_Z = 4  # future label times
 LABEL_DT = 0.5  # [s] between label times
 NEWTON_ITERATIONS = 2  # from Z = 0; the residual after two is ~1e-5 m on these terrains
 CULL_BLOCK = 8  # cells per side of the blocks used to cull actors in obstacle_mask
+#: Classes of the ``light_state`` label: the light governing the ego's lane ahead.
+LIGHT_CLASSES = ("none", "green", "yellow", "red")
+LIGHT_RANGE = 40.0  # [m] a stop line farther than this ahead of the front bumper is "none"
+#: Classes of the ``brake_cause`` label: what the expert brakes or holds for (none: it does not).
+BRAKE_CAUSES = ("none", "red_light", "pedestrian", "vehicle")
+
+
+def light_label(snap: WorldSnapshot) -> tuple[int, float]:
+    """``(light_state, light_distance)`` of a frame.
+
+    The class (:data:`LIGHT_CLASSES`) of the light governing the ego's lane within
+    :data:`LIGHT_RANGE` and the route distance [m] from the front bumper to its stop line
+    (``LIGHT_RANGE`` when none).
+    """
+    from nmr_env.lights import governing_light
+
+    ahead = governing_light(snap, LIGHT_RANGE)
+    if ahead is None:
+        return 0, LIGHT_RANGE
+    return LIGHT_CLASSES.index(ahead.light.state), float(ahead.distance)
 
 
 class Labeller:

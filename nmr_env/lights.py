@@ -10,10 +10,14 @@ any light at any future label time.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from nmr_env.town import Town
+
+if TYPE_CHECKING:
+    from nmr_env.snapshot import LightSnapshot, WorldSnapshot
 
 GREEN = 9.0  # [s]
 YELLOW = 2.5  # [s]
@@ -64,3 +68,42 @@ class SignalPlan:
             np.where(state == 1, GREEN + YELLOW - within, self.cycle - within),
         )
         return state, to_change
+
+
+#: [m] a stop line this far behind the ego's front bumper still governs it (it stands on it).
+LINE_BEHIND = 0.5
+
+
+@dataclass(frozen=True)
+class GoverningLight:
+    """The light of the next stop line on the ego's route.
+
+    Attributes:
+        light: its snapshot (state, time to change, stop line).
+        distance: route distance from the ego's front bumper to the stop line [m] (≥ −0.5).
+    """
+
+    light: LightSnapshot
+    distance: float
+
+
+def governing_light(snap: WorldSnapshot, horizon: float = np.inf) -> GoverningLight | None:
+    """The light governing the ego's lane ahead, ``None`` if none.
+
+    The first stop line on its route from :data:`LINE_BEHIND` behind its front bumper up to
+    ``horizon`` [m] ahead.
+    """
+    from nmr_env.route import START_OFFSET
+
+    front = snap.route_progress + snap.ego.size[0] / 2
+    town = snap.town
+    s = -START_OFFSET  # the route starts START_OFFSET metres into its first lane
+    for key in snap.route.lanes:
+        s += town.lane(key).length
+        aid = town.approach_of_lane.get(key)
+        if aid is None or s < front - LINE_BEHIND:
+            continue
+        if s - front > horizon:
+            return None
+        return GoverningLight(snap.lights[aid], s - front)
+    return None

@@ -3,9 +3,11 @@
 A jaywalker waits on the sidewalk at a crossing point and steps onto the road when the ego comes
 within its trigger distance (CARLA's "pedestrian crossing" scenario) or when its own timer runs
 out and the ego is not within ``LOOK_DISTANCE`` (it looks before it steps out), walks straight
-across at walking speed, and waits on the far side. Crossing points are put on the ego's route
-just past crests where possible (see :func:`crest_crossings`), where the cameras see the
-pedestrian late.
+across at walking speed, and waits on the far side. A crossing walker never walks into the ego:
+while the ego's body stands in its next :data:`YIELD_LOOKAHEAD` seconds of walking it waits, and
+after :data:`YIELD_PATIENCE` seconds of waiting it turns back to the kerb it came from.
+Crossing points are put on the ego's route just past crests where possible (see
+:func:`crest_crossings`), where the cameras see the pedestrian late.
 """
 
 from __future__ import annotations
@@ -20,6 +22,9 @@ PEDESTRIAN_SIZE = (0.5, 0.6, 1.75)  # (length, width, height) [m]
 JAYWALK_COOLDOWN = (20.0, 50.0)  # range of waiting times between two crossings [s]
 TRIGGER_DISTANCE = (22.0, 34.0)  # range of ego distances that start a crossing [m]
 LOOK_DISTANCE = 18.0  # a timer-started crossing waits while the ego is closer than this [m]
+YIELD_LOOKAHEAD = 0.8  # [s] of walking ahead that must be clear of the ego's body
+YIELD_MARGIN = 0.3  # [m] kept between a walker and the ego's body
+YIELD_PATIENCE = 6.0  # [s] a walker waits for the ego before it turns back
 
 
 @dataclass
@@ -40,6 +45,7 @@ class Pedestrian:
         wait_until: a waiting jaywalker crosses by itself at this time [s].
         trigger_distance: a waiting jaywalker crosses when the ego is this close [m].
         armed: whether the ego's approach can still trigger a crossing.
+        yielding: seconds a crossing walker has been waiting for the ego (0: walking) [s].
     """
 
     actor_id: int
@@ -52,6 +58,7 @@ class Pedestrian:
     wait_until: float = np.inf
     trigger_distance: float = 0.0
     armed: bool = True
+    yielding: float = 0.0
 
     def __post_init__(self) -> None:
         seg = np.linalg.norm(np.diff(self.path, axis=0), axis=1)
@@ -75,7 +82,31 @@ class Pedestrian:
     @property
     def speed(self) -> float:
         """Current speed [m/s]."""
-        return self.walk_speed if (self.crossing or not self.jaywalker) else 0.0
+        if self.jaywalker and (not self.crossing or self.yielding > 0):
+            return 0.0
+        return self.walk_speed
+
+    def ahead(self, distance: float) -> np.ndarray:
+        """Plan position ``(2,)`` [m] ``distance`` metres further along its walking direction."""
+        s = float(np.clip(self.s + self.direction * distance, 0.0, self.length))
+        return np.array([np.interp(s, self._s, self.path[:, k]) for k in (0, 1)])
+
+
+@dataclass(frozen=True)
+class EgoBody:
+    """The ego's footprint as the walkers see it: plan centre ``(2,)`` [m], yaw [rad], size [m]."""
+
+    centre: np.ndarray
+    yaw: float
+    length: float
+    width: float
+
+    def contains(self, xy: np.ndarray, margin: float) -> bool:
+        """Whether plan point ``xy`` [m] lies within the footprint grown by ``margin`` [m]."""
+        rel = np.asarray(xy, float) - self.centre
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        along, across = c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]
+        return abs(along) <= self.length / 2 + margin and abs(across) <= self.width / 2 + margin
 
 
 def crest_crossings(town: Town, route_lanes: list, rng: np.random.Generator, count: int) -> list:
@@ -168,8 +199,9 @@ class Crowd:
             )
             self.people.append(p)
 
-    def step(self, dt: float, time: float, ego_xy: np.ndarray) -> None:
-        """Advance every pedestrian by ``dt`` [s]; ``ego_xy`` [m] triggers jaywalkers."""
+    def step(self, dt: float, time: float, ego: EgoBody) -> None:
+        """Advance every pedestrian by ``dt`` [s]; the ego triggers jaywalkers and is yielded to."""
+        ego_xy = ego.centre
         for p in self.people:
             if not p.jaywalker:
                 p.s += p.direction * p.walk_speed * dt
@@ -183,6 +215,8 @@ class Crowd:
                 if timer or (p.armed and gap < p.trigger_distance):
                     p.crossing = True
                 continue
+            if self._yields(p, ego, dt):
+                continue
             p.s += p.direction * p.walk_speed * dt
             if p.s >= p.length or p.s <= 0.0:
                 p.s = float(np.clip(p.s, 0.0, p.length))
@@ -190,6 +224,26 @@ class Crowd:
                 p.crossing = False
                 p.wait_until = time + float(self.rng.uniform(*JAYWALK_COOLDOWN))
                 p.armed = False  # the ego triggers one crossing; later ones follow the timer
+
+    @staticmethod
+    def _yields(p: Pedestrian, ego: EgoBody, dt: float) -> bool:
+        """Whether crossing walker ``p`` waits this step for the ego's body in its way.
+
+        It waits while a point of its next :data:`YIELD_LOOKAHEAD` seconds of walking (its own
+        half-length ahead of its centre included) lies within the ego's footprint grown by
+        :data:`YIELD_MARGIN`; after :data:`YIELD_PATIENCE` seconds it turns back.
+        """
+        reach = p.walk_speed * YIELD_LOOKAHEAD + PEDESTRIAN_SIZE[0] / 2
+        steps = np.linspace(0.0, reach, 5)[1:]
+        if not any(ego.contains(p.ahead(d), YIELD_MARGIN) for d in steps):
+            p.yielding = 0.0
+            return False
+        p.yielding += dt
+        if p.yielding >= YIELD_PATIENCE:
+            p.direction *= -1.0  # back to the kerb it came from
+            p.yielding = 0.0
+            return False
+        return True
 
     def positions(self) -> np.ndarray:
         """Plan positions ``(N, 2)`` [m]."""

@@ -98,7 +98,10 @@ class Approach:
         lane_keys: incoming lanes that stop at this line.
         stop_line: ``(2, 2)`` end points of the stop line in the plan [m].
         heading: direction of travel across the stop line [rad].
-        light_position: ``(2,)`` plan position of the light's pole [m].
+        light_position: ``(2,)`` plan position of the near-side signal pole, beside the stop
+            line on the kerb side [m].
+        far_light_position: ``(2,)`` plan position of the far-side signal pole, across the
+            junction on the far kerb side, where a car standing at the line sees it ahead [m].
     """
 
     approach_id: int
@@ -108,6 +111,12 @@ class Approach:
     stop_line: np.ndarray
     heading: float
     light_position: np.ndarray
+    far_light_position: np.ndarray
+
+    @property
+    def signal_poles(self) -> tuple[np.ndarray, np.ndarray]:
+        """Plan positions [m] of the approach's two signal heads' poles (near side, far side)."""
+        return self.light_position, self.far_light_position
 
 
 @dataclass(frozen=True)
@@ -340,7 +349,9 @@ def generate_town(seed: int, config: TownConfig | None = None) -> Town:
     terrain = Terrain.generate(terrain_rng, bounds, grade_bound(config.max_grade, config.flat))
     network = RoadNetwork()
     roads, road_of_lane = _lay_roads(rng, config, nodes, edges, network)
-    links = _connect_junctions(network, nodes, roads, config.lanes_per_direction)
+    links = _connect_junctions(
+        network, nodes, roads, config.lanes_per_direction, config.junction_radius
+    )
     half_w = config.road_half_width
     sidewalks = [
         offset_polyline(r.centreline, side * (half_w + SIDEWALK_WIDTH / 2))
@@ -439,9 +450,16 @@ class _Links:
 
 
 def _connect_junctions(
-    network: RoadNetwork, nodes: dict[str, np.ndarray], roads: list[Road], n_l: int
+    network: RoadNetwork,
+    nodes: dict[str, np.ndarray],
+    roads: list[Road],
+    n_l: int,
+    r_j: float,
 ) -> _Links:
-    """Connector lanes through every junction (no U-turns) and the signalled approaches."""
+    """Connector lanes through every junction (no U-turns) and the signalled approaches.
+
+    ``r_j``: the junction radius [m] (:attr:`TownConfig.junction_radius`).
+    """
     names = list(nodes)
     incoming: dict[str, list[tuple[tuple[LaneKey, ...], str]]] = {n: [] for n in names}
     outgoing: dict[str, list[tuple[tuple[LaneKey, ...], str]]] = {n: [] for n in names}
@@ -461,11 +479,13 @@ def _connect_junctions(
         for slot, (in_keys, src) in enumerate(ins):
             in_lanes = [network.get_lane(k) for k in in_keys]
             h_in = in_lanes[0].heading_at(in_lanes[0].length)
+            straight = None
             for out_keys, dst in outgoing[jn]:
                 if dst != src:  # no U-turns
-                    _add_connectors(network, links, jn, in_keys, h_in, out_keys, n_l)
+                    if _add_connectors(network, links, jn, in_keys, h_in, out_keys, n_l):
+                        straight = out_keys
             if links.degree[jn] >= 3:
-                _add_approach(network, links, jn, slot, in_keys, h_in)
+                _add_approach(network, links, jn, slot, in_keys, h_in, centre_j, r_j, straight)
     return links
 
 
@@ -477,8 +497,11 @@ def _add_connectors(
     h_in: float,
     out_keys: tuple[LaneKey, ...],
     n_l: int,
-) -> None:
-    """Connector lanes from ``in_keys`` to ``out_keys``: every lane straight on, one for a turn."""
+) -> bool:
+    """Connector lanes from ``in_keys`` to ``out_keys``: every lane straight on, one for a turn.
+
+    Returns whether ``out_keys`` is the straight-on exit.
+    """
     in_lanes = [network.get_lane(k) for k in in_keys]
     out_lanes = [network.get_lane(k) for k in out_keys]
     h_out = out_lanes[0].heading_at(0.0)
@@ -501,6 +524,7 @@ def _add_connectors(
         links.successors.setdefault(in_keys[ki], []).append(key_c)
         links.successors[key_c] = [out_keys[ko]]
         links.turns[key_c] = turn
+    return turn == "straight"
 
 
 def _add_approach(
@@ -510,16 +534,36 @@ def _add_approach(
     slot: int,
     in_keys: tuple[LaneKey, ...],
     h_in: float,
+    centre: np.ndarray,
+    radius: float,
+    straight: tuple[LaneKey, ...] | None,
 ) -> None:
-    """The signalled approach of the lanes ``in_keys``: stop line kerb to kerb, light pole."""
+    """The signalled approach of the lanes ``in_keys``: stop line kerb to kerb, signal poles.
+
+    The near pole stands on the sidewalk beside the line's kerb end; the far pole on the kerb-side
+    sidewalk where the ``straight`` exit's lanes begin, or, at an approach with no straight exit
+    (a T junction's stem), straight ahead beyond the junction (``radius`` [m] from its
+    ``centre``, plus half a sidewalk) at the near pole's offset to the right.
+    """
     aid = len(links.approaches)
     ends = np.stack([network.get_lane(k).points[-1] for k in in_keys])
     right = np.array([np.sin(h_in), -np.cos(h_in)])
     kerb_right = ends[0] + right * LANE_WIDTH / 2
     kerb_left = ends[-1] - right * LANE_WIDTH / 2
     pole = ends[0] + right * (LANE_WIDTH / 2 + SIDEWALK_WIDTH / 2)
+    if straight is not None:
+        out = network.get_lane(straight[0])
+        h_out = out.heading_at(0.0)
+        right_out = np.array([np.sin(h_out), -np.cos(h_out)])
+        far = out.points[0] + right_out * (LANE_WIDTH / 2 + SIDEWALK_WIDTH / 2)
+    else:
+        forward = np.array([np.cos(h_in), np.sin(h_in)])
+        lateral = float((pole - centre) @ right)
+        far = centre + forward * (radius + SIDEWALK_WIDTH / 2) + right * lateral
     stop_line = np.stack([kerb_right, kerb_left])
-    links.approaches.append(Approach(aid, junction, slot, tuple(in_keys), stop_line, h_in, pole))
+    links.approaches.append(
+        Approach(aid, junction, slot, tuple(in_keys), stop_line, h_in, pole, far)
+    )
     for k in in_keys:
         links.approach_of_lane[k] = aid
 

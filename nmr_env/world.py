@@ -24,7 +24,9 @@ LIGHT_POLE_HEIGHT = LIGHT_POLE_SIZE[2]  # [m]
 
 TERRAIN_MESH_STEP = 5.0  # [m] between heightfield vertices (rendering only)
 BODY_CLEARANCE = 0.3  # [m] from the ground to the underside of vehicle boxes
-LAMP_SIZE = 0.32  # [m] edge of a lamp cube
+LAMP_SIZE = 0.4  # [m] edge of a lamp cube (a signal head's lens housing)
+LAMP_GAP = 0.05  # [m] between two lamps of a head
+BACKPLATE = 0.06  # [m] thickness of a head's backplate
 PALETTE = {  # BGR for cv2 (the texture is written as a PNG)
     "grass": (60, 125, 70),
     "road": (70, 70, 70),
@@ -67,17 +69,20 @@ class Scene:
         self.static_bodies: dict[int, int] = {}  # body id -> static actor id
         self.actor_bodies: dict[int, int] = {}  # body id -> actor id
         self._actor_body: dict[int, int] = {}  # actor id -> body id
-        self._lamps: list[tuple[int, int, int]] = []
+        self._lamps: list[tuple[tuple[int, int, int], ...]] = []  # per approach, per head
         self._lamp_state: np.ndarray | None = None
         self.ego_body = -1
         if rig is not None:
-            self._proj = p.computeProjectionMatrixFOV(
-                np.degrees(rig.vertical_fov),
-                rig.width / rig.height,
-                rig.near,
-                rig.far,
-                physicsClientId=self.client,
-            )
+            self._proj = [
+                p.computeProjectionMatrixFOV(
+                    np.degrees(rig.vertical_fov(k)),
+                    rig.width / rig.height,
+                    rig.near,
+                    rig.far,
+                    physicsClientId=self.client,
+                )
+                for k in range(len(rig))
+            ]
 
     # -- construction -------------------------------------------------------------------
     def load_town(self, town: Town, static_ids: list[int]) -> None:
@@ -106,31 +111,49 @@ class Scene:
             )
             self.static_bodies[body] = next(ids)
         for ap in town.approaches:
-            x, y = ap.light_position
-            z = float(terrain.height(x, y))
-            pole = self._box(
-                (LIGHT_POLE_SIZE[0] / 2, LIGHT_POLE_SIZE[1] / 2, LIGHT_POLE_HEIGHT / 2),
-                (x, y, z + LIGHT_POLE_HEIGHT / 2),
-                ap.heading,
-                (0.25, 0.25, 0.25, 1.0),
-                collide=True,
-                mass=0.0,
-            )
-            self.static_bodies[pole] = next(ids)
-            if self.rig is None:
-                continue
-            # Lamps face the incoming traffic (opposite the approach heading), red on top.
-            back = -np.array([np.cos(ap.heading), np.sin(ap.heading)])
-            lamps = []
-            for k in range(3):  # red, yellow, green from the top
-                cz = z + LIGHT_POLE_HEIGHT - 0.2 - k * (LAMP_SIZE + 0.05)
-                lp = (x + back[0] * 0.2, y + back[1] * 0.2, cz)
-                lamps.append(
-                    self._box(
-                        (LAMP_SIZE / 2,) * 3, lp, ap.heading, LAMP_OFF, collide=False, mass=0.0
-                    )
+            heads = []
+            for x, y in ap.signal_poles:
+                z = float(terrain.height(x, y))
+                pole = self._box(
+                    (LIGHT_POLE_SIZE[0] / 2, LIGHT_POLE_SIZE[1] / 2, LIGHT_POLE_HEIGHT / 2),
+                    (x, y, z + LIGHT_POLE_HEIGHT / 2),
+                    ap.heading,
+                    (0.25, 0.25, 0.25, 1.0),
+                    collide=True,
+                    mass=0.0,
                 )
-            self._lamps.append(tuple(lamps))
+                self.static_bodies[pole] = next(ids)
+                if self.rig is not None:
+                    heads.append(self._signal_head(x, y, z, ap.heading))
+            self._lamps.append(tuple(heads))
+
+    def _signal_head(self, x: float, y: float, z: float, heading: float) -> tuple[int, int, int]:
+        """A signal head on the pole at ``(x, y, z)`` [m]; the lamps' body ids (red, yellow, green).
+
+        It faces traffic that travels along ``heading`` [rad]: a dark backplate (so the lamps do
+        not show from behind) and three lamp cubes, red on top.
+        """
+        back = -np.array([np.cos(heading), np.sin(heading)])  # towards the incoming traffic
+        top = z + LIGHT_POLE_HEIGHT - 0.15
+        height = 3 * LAMP_SIZE + 2 * LAMP_GAP + 0.2
+        plate_off = LIGHT_POLE_SIZE[0] / 2 + BACKPLATE / 2
+        self._box(
+            (BACKPLATE / 2, LAMP_SIZE / 2 + 0.08, height / 2),
+            (x + back[0] * plate_off, y + back[1] * plate_off, top - height / 2),
+            heading,
+            LAMP_OFF,
+            collide=False,
+            mass=0.0,
+        )
+        lamp_off = plate_off + BACKPLATE / 2 + LAMP_SIZE / 2
+        lamps = []
+        for k in range(3):  # red, yellow, green from the top
+            cz = top - 0.1 - LAMP_SIZE / 2 - k * (LAMP_SIZE + LAMP_GAP)
+            lp = (x + back[0] * lamp_off, y + back[1] * lamp_off, cz)
+            lamps.append(
+                self._box((LAMP_SIZE / 2,) * 3, lp, heading, LAMP_OFF, collide=False, mass=0.0)
+            )
+        return tuple(lamps)
 
     def _build_ground(self, town: Town) -> None:
         x0, y0, x1, y1 = town.bounds
@@ -250,20 +273,42 @@ class Scene:
         if self.rig is None or not self._lamps:
             return
         old = self._lamp_state
-        for aid, lamps in enumerate(self._lamps):
+        for aid, heads in enumerate(self._lamps):
             if old is not None and old[aid] == states[aid]:
                 continue
-            for body, lamp_state in zip(lamps, (2, 1, 0), strict=True):
-                rgba = LAMP_ON[lamp_state] if lamp_state == states[aid] else LAMP_OFF
-                p.changeVisualShape(body, -1, rgbaColor=rgba, physicsClientId=self.client)
+            for lamps in heads:
+                for body, lamp_state in zip(lamps, (2, 1, 0), strict=True):
+                    rgba = LAMP_ON[lamp_state] if lamp_state == states[aid] else LAMP_OFF
+                    p.changeVisualShape(body, -1, rgbaColor=rgba, physicsClientId=self.client)
         self._lamp_state = np.array(states, copy=True)
 
     def render(self, origin: np.ndarray, rot: np.ndarray) -> np.ndarray:
         """Images ``(S, H, W, 3)`` uint8 of the rig on a body at ``origin`` with ``rot``."""
+        return self._render(origin, rot, segmentation=False)[0]
+
+    def lamp_pixels(self, origin: np.ndarray, rot: np.ndarray, approach_id: int) -> np.ndarray:
+        """Pixels ``(S,)`` each camera shows of approach ``approach_id``'s lit lamps (any head).
+
+        Rendered with pybullet's segmentation mask, so a lamp hidden behind a vehicle or a
+        building does not count; the measurement behind the rig's signal-visibility criterion.
+        """
+        states = self._lamp_state
+        if states is None:
+            raise RuntimeError("set_lights() before lamp_pixels()")
+        lit = {lamps[(2, 1, 0).index(int(states[approach_id]))]
+               for lamps in self._lamps[approach_id]}  # fmt: skip
+        _, seg = self._render(origin, rot, segmentation=True)
+        body = seg & ((1 << 24) - 1)  # pybullet packs the link index above bit 24
+        return np.isin(np.where(seg >= 0, body, -1), list(lit)).sum(axis=(1, 2))
+
+    def _render(
+        self, origin: np.ndarray, rot: np.ndarray, segmentation: bool
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         rig = self.rig
         if rig is None:
             raise RuntimeError("this scene has no cameras (cameras=None)")
         out = np.empty((len(rig.yaws), rig.height, rig.width, 3), np.uint8)
+        seg = np.empty((len(rig.yaws), rig.height, rig.width), np.int64) if segmentation else None
         eye = origin + rot @ np.array(rig.mount)
         if self.ego_body >= 0:
             ego_pose = p.getBasePositionAndOrientation(self.ego_body, physicsClientId=self.client)
@@ -276,13 +321,13 @@ class Scene:
             view = p.computeViewMatrix(
                 eye.tolist(), (eye + fwd).tolist(), up.tolist(), physicsClientId=self.client
             )
-            _, _, rgba, _, _ = p.getCameraImage(
+            _, _, rgba, _, mask = p.getCameraImage(
                 rig.width,
                 rig.height,
                 view,
-                self._proj,
+                self._proj[k],
                 renderer=p.ER_TINY_RENDERER,
-                flags=p.ER_NO_SEGMENTATION_MASK,
+                flags=0 if segmentation else p.ER_NO_SEGMENTATION_MASK,
                 shadow=0,
                 lightDirection=[0.4, 0.3, 1.0],
                 # No specular term: at a camera's grazing angle it washes the road out to white.
@@ -292,11 +337,13 @@ class Scene:
                 physicsClientId=self.client,
             )
             out[k] = np.asarray(rgba, np.uint8).reshape(rig.height, rig.width, 4)[..., :3]
+            if seg is not None:
+                seg[k] = np.asarray(mask, np.int64).reshape(rig.height, rig.width)
         if self.ego_body >= 0:
             p.resetBasePositionAndOrientation(
                 self.ego_body, ego_pose[0], ego_pose[1], physicsClientId=self.client
             )
-        return out
+        return out, seg
 
     def close(self) -> None:
         """Disconnect the pybullet client and remove temporary files."""

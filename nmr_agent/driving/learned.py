@@ -68,7 +68,7 @@ class LearnedAgent:
         if "images" not in obs:
             raise ValueError("the learned agents need camera images in the observation")
         speed = float(obs["speed"][0])
-        images = torch.from_numpy(np.asarray(obs["images"]))[None]
+        images = self.model.cfg.views(torch.from_numpy(np.asarray(obs["images"]))[None])
         enc = self.model.encode(images, torch.tensor([[max(speed, SPEED_INPUT_FLOOR)]]))
         enc = self._adjust_encoding(enc, snapshot)
         target = torch.from_numpy(np.asarray(obs["target_point"], np.float32))[None]

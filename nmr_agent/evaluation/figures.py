@@ -83,7 +83,7 @@ def measure(
         u = env.unwrapped
         rig = u.rig
         cam = np.array(rig.mount)
-        half_fov = rig.fov / 2
+        half_fov = rig.fovs[0] / 2  # the front camera's
         taken = 0
 
         def measure(step: Transition, cam=cam, half_fov=half_fov) -> None:
@@ -118,7 +118,8 @@ def _frame_rows(snap, images, obs, cam, half_fov, agent) -> list[dict]:
     if agent is not None:
         with torch.inference_mode():
             enc = agent.model.encode(
-                torch.from_numpy(images)[None], torch.tensor([[float(obs["speed"][0])]])
+                agent.model.cfg.views(torch.from_numpy(images)[None]),
+                torch.tensor([[float(obs["speed"][0])]]),
             )
         nmr = ray_surface(cam, pts, enc["ctrl"])
     out = []

@@ -41,7 +41,7 @@ from nmr_agent.model.checkpoint import model_from_checkpoint
 from nmr_env import bezier
 from nmr_env.camera import CameraRig
 from nmr_env.config import EnvConfig
-from nmr_env.labels import CLASSES, RED_LIGHT
+from nmr_env.labels import CLASSES, LIGHT_CLASSES, RED_LIGHT
 
 RED_MIN_CELLS = 2
 CHUNK = 4608  # queries per model call
@@ -90,7 +90,8 @@ def encode_frame(model, f: dict) -> tuple[dict, torch.Tensor, torch.Tensor]:
     predicted surface for NMR (on the ego plane for planar).
     """
     pts = cell_points()
-    enc = model.encode(torch.from_numpy(f["images"])[None], torch.from_numpy(f["speed"])[None])
+    images = model.cfg.views(torch.from_numpy(f["images"])[None])
+    enc = model.encode(images, torch.from_numpy(f["speed"])[None])
     if model.kind == "nmr":
         pts = lift_to_surface(pts, enc["ctrl"])
     return enc, torch.from_numpy(f["target_point"])[None], pts
@@ -157,6 +158,13 @@ def _evaluate_frame(model: torch.nn.Module, f: dict, tally: _Tally) -> None:
     else:
         z = np.zeros(tally.grid)  # the coplanar assumption
     tally.add_height(z, f["height"])
+    if "decision" in enc:
+        d = enc["decision"]
+        tally.add_decision(
+            int(d["light_logits"][0].argmax()), int(f["light_state"]),
+            float(d["light_distance"][0]), float(f["light_distance"]),
+            int(d["brake_logits"][0].argmax()), int(f["brake_cause"]),
+        )  # fmt: skip
     if f["label_valid"].all() and f["clean_future"]:
         w = plan(model, enc, target, float(f["speed"][0]))["waypoints"][0].numpy()
         tally.disp.append(np.linalg.norm(w - f["waypoints"], axis=-1))
@@ -190,6 +198,19 @@ class _Tally:
         self.h_err: list[float] = []
         self.h_err_near: list[float] = []
         self.arc_err: list[torch.Tensor] = []
+        self.decisions: list[tuple[int, int, float, float, int, int]] = []
+
+    def add_decision(
+        self,
+        light: int,
+        light_true: int,
+        distance: float,
+        distance_true: float,
+        cause: int,
+        cause_true: int,
+    ) -> None:
+        """One frame's decision-head outputs (argmax classes, distance [m]) against the labels."""
+        self.decisions.append((light, light_true, distance, distance_true, cause, cause_true))
 
     def add_cells(self, t: int, pred: np.ndarray, label: np.ndarray) -> None:
         """Count the predicted and true classes of every cell at label time ``t``."""
@@ -237,7 +258,32 @@ class _Tally:
             out[f"resolved_share_{name}"] = float(n_resolved / n_true) if n_true else None
             out[f"precision_{name}"] = float(n_hit / n_pred) if n_pred else None
             out[f"recall_{name}"] = float(n_hit / n_true) if n_true else None
-        return {**out, **self._errors()}
+        return {**out, **self._errors(), **self._decision_metrics()}
+
+    def _decision_metrics(self) -> dict:
+        """Light-state accuracy (and per class), stop-line distance error, brake P / R."""
+        if not self.decisions:
+            return {}
+        light, light_true, dist, dist_true, cause, cause_true = map(
+            np.array, zip(*self.decisions, strict=True)
+        )
+        out = {"decision_frames": int(len(light)),
+               "light_state_accuracy": float(np.mean(light == light_true))}  # fmt: skip
+        for k, name in enumerate(LIGHT_CLASSES):
+            sel = light_true == k
+            out[f"light_state_recall_{name}"] = (
+                float(np.mean(light[sel] == k)) if sel.any() else None
+            )
+        governed = light_true > 0
+        out["light_distance_mae_m"] = (
+            float(np.mean(np.abs(dist - dist_true)[governed])) if governed.any() else None
+        )
+        brake, brake_true = cause > 0, cause_true > 0
+        tp = int(np.sum(brake & brake_true))
+        out["brake_precision"] = float(tp / brake.sum()) if brake.any() else None
+        out["brake_recall"] = float(tp / brake_true.sum()) if brake_true.any() else None
+        out["brake_cause_accuracy"] = float(np.mean(cause == cause_true))
+        return out
 
     def _errors(self) -> dict:
         h, tp, fp, fn = self.horizon, self.tp, self.fp, self.fn

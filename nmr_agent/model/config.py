@@ -25,6 +25,15 @@ RETIRED: dict[str, object] = {
     "projected_heights": (0.0,),  # projected samples at the query point itself
 }
 
+#: Options added after checkpoints were stored, with the value those older files computed.
+ADDED: dict[str, object] = {
+    "narrow_camera": False,  # surround cameras only
+    "decision_heads": False,  # no light-state / brake heads
+    "eta_light": 1.0,
+    "eta_light_distance": 0.05,
+    "eta_brake": 1.0,
+}
+
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -32,7 +41,9 @@ class ModelConfig:
 
     Attributes:
         name: preset name, for the run name and checkpoints.
-        cameras: S, images per frame.
+        cameras: S, images per frame (with :attr:`narrow_camera`, the last is the narrow one).
+        narrow_camera: whether the images include the env's narrow forward camera, last
+            (:attr:`nmr_env.config.EnvConfig.narrow_camera`); the others are the surround rig.
         image_height: input image height [px].
         image_width: input image width [px].
         resnet_layers: residual blocks per ResNet stage (output stride 16).
@@ -62,6 +73,11 @@ class ModelConfig:
             present mixed tokens sampled at the point's pixel in each camera that shows it
             (:mod:`nmr_agent.model.projection`; NMR projects its points at their surface
             height, planar from the ego plane).
+        decision_heads: whether the model predicts, per frame, the governing light's state and
+            stop-line distance and the expert's brake cause (:mod:`nmr_agent.model.decision`).
+        eta_light: weight of the light-state cross-entropy.
+        eta_light_distance: weight of the stop-line distance L1, where a light governs [1/m].
+        eta_brake: weight of the brake-cause cross-entropy.
         projected_stages: ResNet stages (0-based) whose feature maps :attr:`projected_tokens`
             samples too, beside the tokens (stage 2 of the cpu preset: 64 channels at stride 8,
             a 12 × 16 map of a 96 × 128 image); each adds its width to the field's inputs.
@@ -69,6 +85,7 @@ class ModelConfig:
 
     name: str = "cpu"
     cameras: int = 4
+    narrow_camera: bool = False
     image_height: int = 96
     image_width: int = 128
     resnet_layers: tuple[int, ...] = (1, 1, 1, 1)
@@ -95,8 +112,14 @@ class ModelConfig:
     surface_token_channels: int = 16
     projected_tokens: bool = True
     projected_stages: tuple[int, ...] = (2,)
+    decision_heads: bool = False
+    eta_light: float = 1.0
+    eta_light_distance: float = 0.05
+    eta_brake: float = 1.0
 
     def __post_init__(self) -> None:
+        if self.surround_cameras < 1:
+            raise ValueError(f"cameras must count at least one surround camera, got {self.cameras}")
         if self.token_side**2 != self.tokens_per_image:
             raise ValueError(f"tokens_per_image must be a square, got {self.tokens_per_image}")
         if self.channels % self.transformer_heads:
@@ -119,6 +142,29 @@ class ModelConfig:
     def token_side(self) -> int:
         """Side of each image's square token grid, ``√P`` (rounded; ``P`` is checked square)."""
         return int(round(self.tokens_per_image**0.5))
+
+    @property
+    def surround_cameras(self) -> int:
+        """Images per frame from the surround rig (all but the narrow camera)."""
+        return self.cameras - int(self.narrow_camera)
+
+    def views(self, images):
+        """The images this model reads from ``images`` ``(..., S_env, H, W, 3)``.
+
+        ``images`` come from an env or dataset with four surround cameras and, possibly, the
+        narrow camera last.
+        A surround-only model given the full rig reads its first :attr:`cameras` images;
+        ``ValueError`` when the images cannot be what the model was trained on.
+        """
+        n = images.shape[-4]
+        if n == self.cameras:
+            return images
+        if not self.narrow_camera and n == self.cameras + 1:
+            return images[..., : self.cameras, :, :, :]
+        raise ValueError(
+            f"images: the model reads {self.cameras} images per frame"
+            f"{' (the narrow camera last)' if self.narrow_camera else ''}, got {n}"
+        )
 
     @property
     def tokens(self) -> int:
@@ -165,9 +211,11 @@ class ModelConfig:
         """Inverse of :meth:`to_dict`; ``ValueError`` names an unknown, missing or retired option.
 
         A :data:`RETIRED` option is accepted with the value the code computes (configs stored
-        before it was removed name it) and refused with any other.
+        before it was removed name it) and refused with any other; an :data:`ADDED` option a
+        config lacks takes the value the code computed before it was added.
         """
         d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        d = {**ADDED, **d}
         for name, value in RETIRED.items():
             if name in d and d.pop(name) != value:
                 raise ValueError(

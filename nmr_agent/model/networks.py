@@ -22,6 +22,7 @@ from torch import nn
 
 from nmr_agent.model.attention_field import AttentionField, Fourier, mlp
 from nmr_agent.model.config import MODELS, ModelConfig
+from nmr_agent.model.decision import DecisionHeads
 from nmr_agent.model.declarative import project
 from nmr_agent.model.encoder import Encoder
 from nmr_agent.model.projection import TokenSampler
@@ -53,6 +54,7 @@ class _Base(nn.Module):
         self.field = AttentionField(cfg, self.query_dims, extra)
         self.coords = Fourier(self.coord_dims, cfg.fourier_bands)
         width = cfg.hidden + self.coords.out_dim + 1
+        self.decision = DecisionHeads(cfg) if cfg.decision_heads else None
         self.cls_head = mlp([width, cfg.hidden, cfg.classes])
         self.off_head = mlp([width, cfg.hidden, 2])
         # Per-class logit offsets of the decision rule: zeros in training, fitted afterwards on
@@ -95,8 +97,20 @@ class _Base(nn.Module):
         return t[..., :dims].clamp(-TARGET_CLIP, TARGET_CLIP)
 
     def forward(self, images, speed, target, points, t) -> dict:
-        """Encode and query in one call (training); see :meth:`encode` and :meth:`query`."""
-        return self.query(self.encode(images, speed), target, points, t)
+        """Encode and query in one call (training); see :meth:`encode` and :meth:`query`.
+
+        With ``decision_heads`` the output also holds the frame's decision outputs.
+        """
+        enc = self.encode(images, speed)
+        out = self.query(enc, target, points, t)
+        return {**out, **enc.get("decision", {})}
+
+    def _encoded(self, tokens: torch.Tensor, maps: list, **extra) -> dict:
+        """The encoding of a frame: tokens, maps, ``extra`` and the decision outputs."""
+        enc = {"tokens": tokens, "maps": maps, **extra}
+        if self.decision is not None:
+            enc["decision"] = self.decision(tokens)
+        return enc
 
     def parameter_count(self) -> int:
         """Trainable parameters."""
@@ -132,7 +146,7 @@ class NMRModel(_Base):
     def encode(self, images: torch.Tensor, speed: torch.Tensor) -> dict:
         """Tokens, ResNet ``maps`` and the predicted surface ``ctrl`` ``(B, E, F, 3)`` [m]."""
         tokens, maps = self.encoder.encode(images, speed)
-        return {"tokens": tokens, "maps": maps, "ctrl": self.surface(tokens)}
+        return self._encoded(tokens, maps, ctrl=self.surface(tokens))
 
     def surface(self, tokens: torch.Tensor) -> torch.Tensor:
         """Control points ``(B, E, F, 3)`` [m, ego frame] from the tokens ``(B, S·P, C)``."""
@@ -189,7 +203,7 @@ class PlanarModel(_Base):
     def encode(self, images: torch.Tensor, speed: torch.Tensor) -> dict:
         """Tokens and the ResNet maps of ``projected_stages`` of a frame."""
         tokens, maps = self.encoder.encode(images, speed)
-        return {"tokens": tokens, "maps": maps}
+        return self._encoded(tokens, maps)
 
     def query(self, enc: dict, target: torch.Tensor, points: torch.Tensor, t: torch.Tensor) -> dict:
         """Query plan ``points`` ``(B, Q, 2+)`` [m] (z ignored) at label times ``t`` ``(B, Q)``.

@@ -37,7 +37,8 @@ def model_rig(cfg: ModelConfig) -> CameraRig:
     """
     env = dataclasses.replace(
         EnvConfig(),
-        cameras=cfg.cameras,
+        cameras=cfg.surround_cameras,
+        narrow_camera=cfg.narrow_camera,
         camera_width=cfg.image_width,
         camera_height=cfg.image_height,
     )
@@ -80,9 +81,9 @@ class TokenSampler(nn.Module):
         depth = cam[..., 2]
         front = depth > self.near
         safe = torch.where(front, depth, torch.ones_like(depth))
-        k = self.intrinsics
-        u = (k[0, 0] * cam[..., 0] / safe + k[0, 2]) / self.cfg.image_width
-        v = (k[1, 1] * cam[..., 1] / safe + k[1, 2]) / self.cfg.image_height
+        k = self.intrinsics  # (S, 3, 3)
+        u = (k[:, 0, 0] * cam[..., 0] / safe + k[:, 0, 2]) / self.cfg.image_width
+        v = (k[:, 1, 1] * cam[..., 1] / safe + k[:, 1, 2]) / self.cfg.image_height
         grid = torch.stack([u, v], -1) * 2 - 1
         shown = front & (grid.abs() <= 1).all(-1)
         return grid, shown

@@ -88,8 +88,16 @@ class TrainingFrames(torch.utils.data.Dataset):
         tw = nq + np.clip(t - 1, 0, None)  # each query's waypoint
         su_w, sv_w = su[tw], sv[tw]
         arc_s = np.stack([su[nq + nw :], sv[nq + nw :]], -1)
+        decision = {}
+        if cfg.decision_heads:
+            decision = {
+                "light_state": torch.tensor(int(f["light_state"]), dtype=torch.long),
+                "light_distance": torch.tensor(float(f["light_distance"]), dtype=torch.float32),
+                "brake_cause": torch.tensor(int(f["brake_cause"]), dtype=torch.long),
+            }
         return {
-            "images": torch.from_numpy(f["images"]),
+            **decision,
+            "images": cfg.views(torch.from_numpy(f["images"])),
             "speed": torch.from_numpy(f["speed"]),
             "target_point": torch.from_numpy(f["target_point"]),
             "surface_ctrl": torch.from_numpy(f["surface_ctrl"]),

@@ -9,8 +9,8 @@ def test_ground_footprint_is_the_projected_trapezoid():
     # One level camera at height h: a cell X ∈ [x1, x2], |Y| ≤ a straight ahead projects to a
     # trapezoid of height f·h·(1/x1 − 1/x2) and parallel sides 2·a·f/x1, 2·a·f/x2.
     h, a, x1, x2 = 1.6, 0.25, 10.0, 10.5
-    rig = CameraRig((0.0,), 128, 96, np.radians(100.0), mount=(0.0, 0.0, h), tilt=0.0)
-    f = rig.intrinsics()[0, 0]
+    rig = CameraRig((0.0,), 128, 96, (np.radians(100.0),), mount=(0.0, 0.0, h), tilts=(0.0,))
+    f = rig.intrinsics()[0, 0, 0]
     area = rig.ground_footprint(np.array([x1, x2]), np.array([-a, a]))
     assert area.shape == (1, 1)
     assert area[0, 0] == pytest.approx(a * f**2 * h * (1 / x1**2 - 1 / x2**2), rel=1e-9)
@@ -20,7 +20,7 @@ def test_ground_footprint_is_the_projected_trapezoid():
 
 
 def test_ground_footprint_of_the_surround_rig_is_symmetric_and_shrinks_with_distance():
-    rig = CameraRig.of(EnvConfig())
+    rig = CameraRig.of(EnvConfig(narrow_camera=False))
     edges = np.arange(-20.0, 20.5, 0.5)
     x0 = rig.mount[0]  # the cameras' common centre is x0 ahead of the ego origin
     area = rig.ground_footprint(x0 + edges, edges)

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from nmr_env.pedestrians import YIELD_LOOKAHEAD, YIELD_MARGIN, YIELD_PATIENCE, Crowd, EgoBody
 from nmr_env.town import generate_town
 from nmr_env.traffic import IDM_GAP, STOP_LINE_MARGIN, Traffic, idm_acceleration
 
@@ -49,3 +50,42 @@ def test_idm_free_road_and_standstill():
     assert idm_acceleration(0.0, 10.0, np.inf, 0.0) == pytest.approx(2.0)
     assert idm_acceleration(10.0, 10.0, np.inf, 0.0) == pytest.approx(0.0)
     assert idm_acceleration(5.0, 10.0, 3.0, 0.0) < -3.0  # closing fast on a stopped leader
+
+
+def _crossing_walker(town):
+    """A crowd of one jaywalker already crossing road 0 at its middle, and the crossing's line."""
+    road = town.roads[0]
+    line = road.centreline
+    s = float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum()) / 2
+    crowd = Crowd(town, np.random.default_rng(0), 0, [(road.road_id, s)], first_id=100)
+    walker = crowd.people[0]
+    walker.crossing = True
+    return crowd, walker
+
+
+def test_walker_waits_for_a_standing_ego_then_turns_back(town):
+    crowd, walker = _crossing_walker(town)
+    a, b = walker.path
+    across = (b - a) / np.linalg.norm(b - a)
+    # the ego stands across the walker's line, its side 2 m ahead of the walker
+    ego = EgoBody(a + across * (2.0 + 1.0), float(np.arctan2(across[0], -across[1])), 4.5, 2.0)
+    dt, waited = 0.1, 0.0
+    for k in range(int((YIELD_PATIENCE + 3.0) / dt)):
+        crowd.step(dt, 0.1 * k, ego)
+        assert not ego.contains(walker.position(), 0.0)
+        waited += dt * (walker.yielding > 0)
+        if walker.direction < 0:
+            break
+    assert walker.direction < 0  # it gave up and walks back to its kerb
+    assert waited == pytest.approx(YIELD_PATIENCE, abs=0.15)
+    gap = np.linalg.norm(walker.position() - a)
+    assert 2.0 - YIELD_MARGIN - walker.walk_speed * YIELD_LOOKAHEAD - 0.5 < gap < 2.0
+
+
+def test_walker_crosses_when_the_ego_is_elsewhere(town):
+    crowd, walker = _crossing_walker(town)
+    ego = EgoBody(walker.path[0] + 30.0, 0.0, 4.5, 2.0)
+    for k in range(200):
+        crowd.step(0.1, 0.1 * k, ego)
+        assert walker.yielding == 0.0
+    assert not walker.crossing and walker.s == pytest.approx(walker.length)

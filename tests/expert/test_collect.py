@@ -47,13 +47,19 @@ def test_reader_matches_minari_and_the_label_format(tiny, monkeypatch):
     assert len(reader) == 50  # final observations carry no action and are not frames
     frame = reader[25 + 7]
     assert reader.locate(32) == (1, 7)
-    names = ["front", "left", "right", "rear"]
+    names = ["front", "left", "right", "rear", "narrow"]
+    assert sorted(ep.observations["images"]) == sorted(names)  # gymnasium sorts Dict keys
     for k, name in enumerate(names):
         assert np.array_equal(frame["images"][k], ep.observations["images"][name][7])
     assert np.array_equal(frame["semantics"], ep.infos["semantics"][7])
     assert np.allclose(frame["action"], ep.actions[7])
     assert frame["semantics"].max() < 5 and frame["label_valid"][0] == 1
     assert frame["height"].dtype == np.float32 and frame["waypoints"].shape == (4, 3)
+    # the decision labels: a light state with its stop-line distance, the expert's brake cause
+    states = np.array([reader[i]["light_state"] for i in range(50)])
+    dist = np.array([reader[i]["light_distance"] for i in range(50)])
+    assert set(states.tolist()) <= {0, 1, 2, 3} and reader[0]["brake_cause"] in (0, 1, 2, 3)
+    assert np.all((dist >= -0.5) & (dist <= 40.0)) and np.all(dist[states == 0] == 40.0)
     # the last label times of the final frames lie past the episode's end
     assert reader[24]["label_valid"].tolist() == [1, 0, 0, 0, 0]
     with pytest.raises(IndexError):

@@ -103,7 +103,7 @@ def test_projected_tokens_read_the_token_under_a_points_pixel():
             for col in range(1, side - 1):  # the outer columns overlap the next camera's image
                 tokens[0, cam * p + row * side + col, :3] = torch.tensor([cam, row, col])
                 pixel = [(col + 0.5) * width, (row + 0.5) * height]
-                ray = np.linalg.solve(rig.intrinsics(), [*pixel, 1.0]) * 15.0  # 15 m deep
+                ray = np.linalg.solve(rig.intrinsics()[cam], [*pixel, 1.0]) * 15.0  # 15 m deep
                 points.append((to_ego @ [*ray, 1.0])[:3])
                 expected.append([cam, row, col])
     points = torch.tensor(np.array(points), dtype=torch.float32)[None]
@@ -145,7 +145,7 @@ def test_projected_stages_sample_the_finer_resnet_map_at_the_same_pixel():
             for col in range(3, cols - 3):  # the outer columns overlap the next camera's image
                 fine[cam, :3, row, col] = torch.tensor([cam, row, col])
                 pixel = [(col + 0.5) * stride, (row + 0.5) * stride]
-                ray = np.linalg.solve(rig.intrinsics(), [*pixel, 1.0]) * 15.0  # 15 m deep
+                ray = np.linalg.solve(rig.intrinsics()[cam], [*pixel, 1.0]) * 15.0  # 15 m deep
                 points.append((to_ego @ [*ray, 1.0])[:3])
                 expected.append([cam, row, col])
     points = torch.tensor(np.array(points), dtype=torch.float32)[None]

@@ -89,8 +89,9 @@ def test_cli_train_then_eval_writes_every_key(tiny_dataset, tmp_path, cli_eval):
                 assert iou == (b if a is None else a)
             else:
                 assert min(a, b) - 1e-12 <= iou <= max(a, b) + 1e-12  # the pooled mediant
-    # the default rig (four 128 × 96 cameras, 100°) shows 1590 of the 9216 cells at ≥ 1 px²
-    assert metrics["resolved_cell_share"] == pytest.approx(1590 / 9216, abs=1e-12)
+    # the default rig (four 128 × 96 cameras of 100° and the narrow one of 34°) shows 2250 of
+    # the 9216 cells at ≥ 1 px² (1590 without the narrow camera)
+    assert metrics["resolved_cell_share"] == pytest.approx(2250 / 9216, abs=1e-12)
     # planar's surface is the ego plane z = 0: its height error is the true height itself
     reader = FrameReader(tiny_dataset)
     picks = np.linspace(0, len(reader) - 1, 3).round().astype(int)
@@ -150,3 +151,22 @@ def test_perf_train_measures_the_overridden_preset(tiny_dataset, tmp_path):
         assert figures[key] > 0
     bad = runner.invoke(app, [*args, "--set", "hidden=wide"])
     assert bad.exit_code != 0 and "hidden" in bad.output and "--set" in bad.output
+
+
+def test_decision_heads_train_and_their_losses_fall(tiny_dataset, tmp_path):
+    heads = ("decision_heads=true", "tokens_per_image=4", "hidden=64")
+    short = train(_cfg(tiny_dataset, tmp_path, overrides=heads, epochs=1, run_name="short"))
+    long = train(_cfg(tiny_dataset, tmp_path, overrides=heads, epochs=8, run_name="long"))
+    for term in ("light", "brake"):
+        assert 0 < long[f"val/{term}"] < short[f"val/{term}"]
+    model, _ = model_from_checkpoint(tmp_path / "long" / "model.pt", "nmr")
+    assert model.cfg.decision_heads
+    images = torch.zeros(2, model.cfg.cameras, 96, 128, 3, dtype=torch.uint8)
+    d = model.encode(images, torch.zeros(2, 1))["decision"]
+    assert d["light_logits"].shape == (2, 4) and d["brake_logits"].shape == (2, 4)
+    assert torch.all((d["light_distance"] >= 0) & (d["light_distance"] <= 40.0))
+    from nmr_agent.evaluation.offline import evaluate
+
+    metrics = evaluate(tmp_path / "long" / "model.pt", tiny_dataset, frames=4, progress=False)
+    assert metrics["decision_frames"] == 4 and 0 <= metrics["light_state_accuracy"] <= 1
+    assert "brake_precision" in metrics and "brake_recall" in metrics
