@@ -100,6 +100,7 @@ def run_route(
 
     import nmr_env  # noqa: F401  (registers the ids)
     from nmr_agent.driving.registry import make_agent
+    from nmr_agent.evaluation.attribution import Tracer, attribute
     from nmr_env.config import EnvConfig
 
     agent = make_agent(agent_name, Path(ckpt) if ckpt else None, EnvConfig().policy_dt)
@@ -112,11 +113,13 @@ def run_route(
         route_length=spec.route_length,
     )
     recorder = _Recorder(env, agent, video) if video else None
+    tracer = Tracer()
     bar = tqdm(desc="drive", unit="step", disable=not progress, mininterval=0.5)
 
     def on_step(step: Transition) -> None:
         if recorder is not None:
             recorder.add(step)
+        tracer.add(env.unwrapped.snapshot(), agent)
         bar.update()
         info = step.info
         bar.set_postfix(progress=f"{info['route_progress']:.0f}/{info['route_length']:.0f} m")
@@ -146,6 +149,9 @@ def run_route(
         "infractions": score.counts(),
         "infraction_log": [i.as_dict() for i in score.infractions],
         "end_reason": run.info["end_reason"],
+        "attribution": attribute(
+            tracer.records, [i.as_dict() for i in score.infractions], run.info["end_reason"]
+        ),
         "grades": run.grades(),  # of the ego's body pitch along what it drove [rad]
         "steps": run.steps,
         "sim_time_s": run.info["time"],
@@ -266,6 +272,9 @@ def summarise(results: list[dict]) -> dict:
     out["clean_route_fraction"] = float(np.mean(clean))
     out["routes"] = len(results)
     out["end_reasons"] = {e: sum(r["end_reason"] == e for r in results) for e in _ends(results)}
+    from nmr_agent.evaluation.attribution import cause_counts
+
+    out["causes"] = cause_counts(results)
     return out
 
 
@@ -299,4 +308,6 @@ def format_table(result: dict) -> str:
         f"IS {s['infraction_score']:.3f}  clean routes {100 * s['clean_route_fraction']:.0f} %"
     )
     lines.append(f"infractions per km: {per_km}")
+    causes = ", ".join(f"{k} {v}" for k, v in s.get("causes", {}).items() if v)
+    lines.append(f"attributed causes: {causes or 'none'}")
     return "\n".join(lines)

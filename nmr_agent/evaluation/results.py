@@ -91,7 +91,29 @@ def _previous_runs(path: Path, params: dict) -> dict:
 
 def report(runs: dict) -> str:
     """The Markdown of ``results.md``: scores, how routes ended, and the paired differences."""
-    return "\n".join([markdown_table(runs), analysis_table(runs), paired_table(runs)])
+    return "\n".join(
+        [markdown_table(runs), analysis_table(runs), attribution_table(runs), paired_table(runs)]
+    )
+
+
+def attribution_table(runs: dict) -> str:
+    """Events (infractions and unfinished route ends) per attributed cause, per agent and suite.
+
+    Only causes that occur in some run get a column; their meanings are listed below the table
+    (:data:`nmr_agent.evaluation.attribution.CAUSES`).
+    """
+    from nmr_agent.evaluation.attribution import CAUSES, cause_counts
+
+    counts = {k: cause_counts(r["routes"]) for k, r in runs.items()}
+    used = [c for c in CAUSES if any(n[c] for n in counts.values())]
+    if not used:
+        return "No infraction or unfinished route to attribute.\n"
+    rows = ["| suite | agent | " + " | ".join(used) + " |", "|---|---|" + "---:|" * len(used)]
+    for key, n in counts.items():
+        agent, suite = key.split("/")
+        rows.append(f"| {suite} | {agent} | " + " | ".join(str(n[c]) for c in used) + " |")
+    rows += ["", *(f"- `{c}`: {CAUSES[c]}" for c in used)]
+    return "\n".join(rows) + "\n"
 
 
 def markdown_table(runs: dict) -> str:

@@ -1,0 +1,205 @@
+"""Failure attribution: why each infraction happened and why a route ended unfinished.
+
+While a benchmark route runs, a :class:`Tracer` keeps one :class:`StepRecord` per step: what the
+agent believed (its flagged hazard, whether its controller was creeping or overriding a red) and
+the truth at that state — the light governing the ego's lane, what the privileged expert would
+brake for at that state (a shadow :class:`~expert.autopilot.Autopilot` on the same snapshot),
+and the ego's signed lateral offset from its route. :func:`attribute` then classifies every
+infraction and every blocked / timed-out / deviated route end into one of :data:`CAUSES`
+from the records of the seconds before it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from nmr_env.lights import governing_light
+from nmr_env.snapshot import WorldSnapshot
+
+#: Every cause an event can be attributed to, with what it means.
+CAUSES: dict[str, str] = {
+    "red_not_seen": "ran a red light it never flagged in the seconds before",
+    "red_seen_late": "flagged the red, but too late to stop before the line",
+    "red_overridden": "stood at the red past the controller's patience and crept through it",
+    "obstacle_missed": "the expert would have braked for it; the agent flagged nothing",
+    "braked_too_late": "flagged an obstacle, but still hit it",
+    "off_lane": "left its lane (waypoints or steering), hit what stood beside it",
+    "struck_while_standing": "stood still and was hit",
+    "unforeseen": "a collision neither the agent nor the expert saw coming",
+    "stuck_after_collision": "stood for good where a collision left it",
+    "false_stop_red": "stood at a green light or a free road it read as red",
+    "false_stop_obstacle": "stood for an obstacle that was not there",
+    "waiting_on_hazard": "stood behind a true hazard that never cleared",
+    "plan_stands_still": "stood with nothing flagged: its waypoints asked for no speed",
+    "too_slow": "drove, but too slowly to finish in time",
+    "off_route": "left its route",
+}
+WINDOW = 3.0  # [s] of records before an event that explain it
+LANE_OFF = 1.2  # [m] of lateral offset from the route that counts as off the lane
+STANDING = 0.1  # [m/s]
+STRUCK_SPEED = 0.3  # [m/s] at most this fast when hit: struck while standing
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """One step's belief and truth.
+
+    Attributes:
+        time: simulation time [s].
+        speed: the ego's speed [m/s].
+        lateral: signed offset of the ego from its route, left positive [m].
+        belief: the agent's flagged hazard (``"red_light"``, ``"obstacle"`` or ``""``).
+        creeping: its controller creeps (unsticks itself).
+        red_override: the creep overrides a predicted red.
+        target_speed: the speed its plan asked for [m/s] (NaN when unknown).
+        light: state of the light governing the ego's lane within 60 m (``""``: none).
+        light_distance: front bumper to that light's stop line [m] (inf: none).
+        expert_brake: what the expert would brake for here (``"red_light"``, ``"pedestrian"``,
+            ``"vehicle"`` or ``""``).
+    """
+
+    time: float
+    speed: float
+    lateral: float
+    belief: str
+    creeping: bool
+    red_override: bool
+    target_speed: float
+    light: str
+    light_distance: float
+    expert_brake: str
+
+
+class Tracer:
+    """Collects the :class:`StepRecord` of every step of one route (an ``on_step`` helper)."""
+
+    def __init__(self) -> None:
+        from expert.autopilot import Autopilot
+
+        self.shadow = Autopilot()
+        self.records: list[StepRecord] = []
+
+    def add(self, snap: WorldSnapshot, agent) -> None:
+        """Record the state ``snap`` with what ``agent`` decided last."""
+        self.shadow.control(snap)
+        light = governing_light(snap, 60.0)
+        belief, creeping, override, target = _belief(agent)
+        self.records.append(
+            StepRecord(
+                time=float(snap.time),
+                speed=float(snap.ego.speed),
+                lateral=route_offset(snap),
+                belief=belief,
+                creeping=creeping,
+                red_override=override,
+                target_speed=target,
+                light=light.light.state if light else "",
+                light_distance=float(light.distance) if light else float("inf"),
+                expert_brake=self.shadow.brake_cause,
+            )
+        )
+
+
+def _belief(agent) -> tuple[str, bool, bool, float]:
+    """``(hazard, creeping, red_override, target_speed)`` of the agent's last decision."""
+    controller = getattr(agent, "controller", None)
+    if controller is not None:  # a learned agent (or an oracle)
+        d = controller.decision
+        override = bool(d.creeping and controller.creep_through_red)
+        return d.hazard, bool(d.creeping), override, float(d.target_speed)
+    hazard = getattr(agent, "last_hazard", None)  # the expert
+    kind = "" if hazard is None else ("red_light" if hazard.kind == "red_light" else "obstacle")
+    return kind, False, False, float("nan")
+
+
+def route_offset(snap: WorldSnapshot) -> float:
+    """Signed lateral offset [m] of the ego from the nearest segment of its route (left +)."""
+    pts = snap.route.points
+    xy = snap.ego.position[:2]
+    i = int(np.argmin(np.linalg.norm(pts - xy, axis=1)))
+    j = min(i, len(pts) - 2)
+    d = pts[j + 1] - pts[j]
+    rel = xy - pts[j]
+    return float((d[0] * rel[1] - d[1] * rel[0]) / max(np.linalg.norm(d), 1e-9))
+
+
+def attribute(records: list[StepRecord], infractions: list[dict], end_reason: str) -> list[dict]:
+    """One ``{"event", "time", "cause"}`` per infraction and per unfinished route end."""
+    times = np.array([r.time for r in records])
+    out = []
+    for inf in infractions:
+        near = (times <= inf["time"] + 1e-6) & (times >= inf["time"] - WINDOW)
+        before = [records[k] for k in np.flatnonzero(near)]
+        cause = _infraction_cause(inf["kind"], before)
+        out.append({"event": inf["kind"], "time": float(inf["time"]), "cause": cause})
+    if end_reason in ("blocked", "timeout", "route_deviation"):
+        last = records[-1].time if records else 0.0
+        cause = _end_cause(records, infractions, end_reason)
+        out.append({"event": end_reason, "time": float(last), "cause": cause})
+    return out
+
+
+def _infraction_cause(kind: str, before: list[StepRecord]) -> str:
+    if not before:
+        return "unforeseen"
+    if kind == "red_light":
+        if any(r.red_override for r in before):
+            return "red_overridden"
+        if any(r.belief == "red_light" for r in before):
+            return "red_seen_late"
+        return "red_not_seen"
+    at = before[-1]
+    if kind == "collision_static":
+        return "off_lane" if max(abs(r.lateral) for r in before) > LANE_OFF else "unforeseen"
+    if abs(at.speed) <= STRUCK_SPEED:
+        return "struck_while_standing"
+    actor = "pedestrian" if kind == "collision_pedestrian" else "vehicle"
+    if any(r.belief == "obstacle" for r in before):
+        return "braked_too_late"
+    if any(r.expert_brake == actor for r in before):
+        return "obstacle_missed"
+    if max(abs(r.lateral) for r in before) > LANE_OFF:
+        return "off_lane"
+    return "unforeseen"
+
+
+def _end_cause(records: list[StepRecord], infractions: list[dict], end_reason: str) -> str:
+    """Why a route ended unfinished, from the final spell of standing (if any)."""
+    if end_reason == "route_deviation":
+        return "off_route"
+    k = len(records)
+    while k > 0 and abs(records[k - 1].speed) < STANDING:
+        k -= 1
+    spell = records[k:]
+    if len(spell) < 10:  # it was still moving at the end: a timeout while driving
+        return "too_slow"
+    start = spell[0].time
+    if any(start - WINDOW <= i["time"] <= start + 1.0 for i in infractions
+           if i["kind"].startswith("collision")):  # fmt: skip
+        return "stuck_after_collision"
+    red = sum(r.belief == "red_light" for r in spell)
+    obstacle = sum(r.belief == "obstacle" for r in spell)
+    truth = sum(bool(r.expert_brake) for r in spell)
+    if truth > len(spell) / 2:
+        return "waiting_on_hazard"
+    if red >= obstacle and red > len(spell) / 4:
+        return "false_stop_red"
+    if obstacle > len(spell) / 4:
+        return "false_stop_obstacle"
+    return "plan_stands_still"
+
+
+def cause_counts(routes: list[dict]) -> dict[str, int]:
+    """How many events of ``routes`` (bench entries with ``attribution``) have each cause."""
+    counts = dict.fromkeys(CAUSES, 0)
+    for r in routes:
+        for e in r.get("attribution", []):
+            counts[e["cause"]] += 1
+    return counts
+
+
+def records_as_dicts(records: list[StepRecord]) -> list[dict]:
+    """Plain dicts of ``records`` (for a trace file)."""
+    return [asdict(r) for r in records]
