@@ -1,8 +1,9 @@
 """``nmr perf model``: latency of one closed-loop agent step, on one CPU thread.
 
-One step = encoding the surround cameras and the speed, then querying the points of
-:func:`nmr_agent.driving.queries.agent_queries` (waypoint priors and path checks; for NMR lifted
-onto the predicted surface and inverted by the declarative layer).
+One step = encoding the cameras and the speed, then the planner's two queries
+(:func:`nmr_agent.driving.planner.plan`: the waypoint priors, then the path checks along the
+planned trajectory; for NMR lifted onto the predicted surface and inverted by the declarative
+layer).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import time
 import numpy as np
 import torch
 
-from nmr_agent.driving.queries import agent_queries, lift_to_surface
+from nmr_agent.driving.planner import plan
 from nmr_agent.model.config import PRESETS, preset
 from nmr_agent.model.networks import build_model
 from nmr_env.records import machine
@@ -32,16 +33,12 @@ def step_latency(
     images = images.to(torch.uint8)
     speed = torch.tensor([[6.0]])
     target = torch.tensor([[25.0, 1.0, 0.5]])
-    points, t, _ = agent_queries(6.0, cfg.horizon)
     times = []
     with torch.inference_mode():
         for k in range(warmup + runs):
             t0 = time.perf_counter()
             enc = model.encode(images, speed)
-            pts = points[None]
-            if kind == "nmr":
-                pts = lift_to_surface(pts, enc["ctrl"])
-            model.query(enc, target, pts, t[None])
+            out = plan(model, enc, target, 6.0)
             if k >= warmup:
                 times.append(time.perf_counter() - t0)
     ms = 1e3 * np.array(times)
@@ -49,7 +46,7 @@ def step_latency(
         "latency_ms": float(np.median(ms)),
         "latency_p90_ms": float(np.percentile(ms, 90)),
         "params": model.parameter_count(),
-        "queries": int(points.shape[0]),
+        "queries": int(9 * cfg.horizon + out["check_points"].shape[1]),
         "runs": runs,
     }
 

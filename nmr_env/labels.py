@@ -113,16 +113,22 @@ def classify(
     return sem
 
 
-def present_classes(snap: WorldSnapshot, points: np.ndarray) -> np.ndarray:
-    """The true class now (t = 0) at ego-frame plan points ``points`` ``(N, 2+)`` [m].
+def present_classes(snap: WorldSnapshot, points: np.ndarray, ahead: float = 0.0) -> np.ndarray:
+    """The true class at ego-frame plan points ``points`` ``(N, 2+)`` [m], now or ``ahead``.
 
-    The surface point under each point (as for the label cells), classified by :func:`classify`;
-    ``(N,)`` uint8.
+    The surface point under each point (as for the label cells), classified by :func:`classify`
+    with the lights of now and the actors now or, with ``ahead`` > 0 [s], where they will be
+    holding their velocity (the privileged constant-velocity forecast); ``(N,)`` uint8.
     """
     pts = np.asarray(points, float)
     xy, _ = surface_under(snap, pts[:, 0], pts[:, 1])
     ground, zone = ground_and_zone(snap, xy)
-    return classify(ground, zone, snap, in_boxes(xy, snap.actors))
+    actors = snap.actors
+    if ahead > 0:
+        from dataclasses import replace
+
+        actors = tuple(replace(a, position=a.position + ahead * a.velocity) for a in actors)
+    return classify(ground, zone, snap, in_boxes(xy, actors))
 
 
 def in_boxes(xy: np.ndarray, actors: tuple[ActorSnapshot, ...]) -> np.ndarray:

@@ -8,8 +8,12 @@ From four waypoints (ego frame [m], 0.5 s apart) to ``(steer, throttle, brake)``
   :data:`SPEED_SEGMENTS` waypoint segments over 0.5 s (the mean over the whole plan lags behind an
   expert that accelerates from a stop), capped; a PID on
   the speed error gives the acceleration command, plus a grade feed-forward ``g·sin(θ)`` from the
-  road ahead when the agent predicts a surface (NMR); brake when the target is (nearly) zero, when
-  the ego is much faster than the target, or when a hazard is flagged;
+  road ahead when the agent predicts a surface (NMR); brake when the target is (nearly) zero or
+  when the ego is much faster than the target;
+* **hazards**: a flagged hazard with its distance along the path becomes the standing leader of
+  the expert's Intelligent Driver Model (:func:`expert.autopilot.idm_accel`), which caps the
+  acceleration, so the car slows behind it and stops short of it instead of braking in full at
+  first sight; a hazard without a distance brakes in full;
 * **creep**: after :data:`CREEP_AFTER` seconds at standstill with nothing flagged ahead, drive at
   :data:`CREEP_SPEED` for :data:`CREEP_DURATION` seconds, so a timid model cannot stall forever
   (the ego rolls up until the model flags the stop zone, as a driver rolls up to the line);
@@ -28,7 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nmr_env.dynamics import GRAVITY
+from expert.autopilot import idm_accel
+from expert.hazards import Hazard
+from nmr_env.dynamics import GRAVITY, VehicleParams
 from nmr_env.labels import LABEL_DT
 
 MAX_SPEED = 9.0  # [m/s] cap on the target speed (the expert's cruise speed)
@@ -45,6 +51,43 @@ CREEP_DURATION = 2.0  # [s]
 CREEP_SPEED = 2.0  # [m/s]
 RED_PATIENCE = 45.0  # [s] held by a predicted red before it is overridden (reds last ≤ 40.5 s)
 RED_OVERRIDE = 5.0  # [s] the override lasts (long enough to clear the stop zone at creep speed)
+ROUTE_GAIN = 1.0  # share of the route target's bearing miss added to the aim
+ROUTE_MIN_X, ROUTE_MAX_X = 10.0, 40.0  # [m] ahead, where the next route target corrects the aim
+ROUTE_MAX_MISS = 2.5  # [m] a larger miss is a turn the plan knows better
+#: Leader kind of the car-following law for each flagged hazard (its standstill gap s0).
+IDM_LEADER = {"red_light": "red_light", "obstacle": "vehicle"}
+BRAKE_DEADBAND = 0.3  # [m/s²] decelerations below this coast instead of braking
+HOLD_SPEED = 0.3  # [m/s] below this, a hazard that still asks to slow holds the full brake
+MAX_BRAKE_DECEL = VehicleParams().max_brake_decel  # [m/s²] at brake = 1
+
+
+def route_correction(waypoints: np.ndarray, target_point: np.ndarray | None) -> float:
+    """Heading correction [rad] that steers the plan back onto the route's next target.
+
+    The route's sparse targets lie on the lane centres. Where the next target is ahead and
+    nearly in line with the plan (between :data:`ROUTE_MIN_X` and :data:`ROUTE_MAX_X` ahead,
+    within :data:`ROUTE_MAX_MISS` of the plan, extended straight past its end), the plan's
+    lateral miss ``e`` at the target's distance ``x`` turns the aim by
+    ``ROUTE_GAIN · atan(e / x)``: a plan that only holds the car's heading (the clone's copy of
+    its own motion) no longer lets it drift out of its lane. Turns, where the target lies off the plan, are left to the plan.
+    """
+    if target_point is None:
+        return 0.0
+    tx, ty = float(target_point[0]), float(target_point[1])
+    if not ROUTE_MIN_X <= tx <= ROUTE_MAX_X:
+        return 0.0
+    path = np.vstack([np.zeros(2), np.asarray(waypoints, float)[:, :2]])
+    if np.any(np.diff(path[:, 0]) <= 1e-3):  # a plan that stands or turns back: no straight line
+        return 0.0
+    end, prev = path[-1], path[-2]
+    if tx <= end[0]:
+        y = float(np.interp(tx, path[:, 0], path[:, 1]))
+    else:  # beyond the plan: extended straight
+        y = end[1] + (end[1] - prev[1]) / (end[0] - prev[0]) * (tx - end[0])
+    miss = ty - y
+    if abs(miss) > ROUTE_MAX_MISS:
+        return 0.0
+    return ROUTE_GAIN * math.atan2(miss, tx)
 
 
 class PID:
@@ -109,16 +152,25 @@ class WaypointController:
         self.decision = Decision()
 
     def control(
-        self, waypoints: np.ndarray, speed: float, hazard: str = "", grade: float = 0.0
+        self,
+        waypoints: np.ndarray,
+        speed: float,
+        hazard: str = "",
+        grade: float = 0.0,
+        hazard_distance: float | None = None,
+        target_point: np.ndarray | None = None,
     ) -> np.ndarray:
         """``(steer, throttle, brake)`` for ``waypoints`` ``(H, 3)`` at ``speed`` [m/s].
 
-        ``hazard`` (``"red_light"``, ``"obstacle"`` or empty) forces braking; ``grade`` [rad] is
-        the predicted road pitch ahead relative to the body (0 for planar).
+        ``hazard`` (``"red_light"``, ``"obstacle"`` or empty) at ``hazard_distance`` [m] from the
+        front bumper along the path is followed with the IDM (in full braking when no distance
+        is given); ``grade`` [rad] is the predicted road pitch ahead relative to the body (0 for
+        planar); ``target_point`` (ego frame [m]), the route's next target, corrects the aim
+        where the plan misses it (:func:`route_correction`).
         """
         wp = np.asarray(waypoints, np.float64)
         aim = wp[:2, :2].mean(0)
-        angle = math.atan2(aim[1], max(aim[0], 1e-3))
+        angle = math.atan2(aim[1], max(aim[0], 1e-3)) + route_correction(wp, target_point)
         steer = float(np.clip(self.lateral(angle), -1.0, 1.0))
         spacing = np.linalg.norm(np.diff(np.vstack([np.zeros(2), wp[:, :2]]), axis=0), axis=1)
         target = float(min(np.mean(spacing[-SPEED_SEGMENTS:]) / LABEL_DT, MAX_SPEED))
@@ -138,12 +190,20 @@ class WaypointController:
         if creeping:
             target = max(target, CREEP_SPEED)
         self.decision = Decision(target, angle, hazard, creeping)
-        brake = bool(hazard) or target < STOP_SPEED or speed > OVERSPEED * target + 0.5
-        if brake:
+        full_stop = (bool(hazard) and hazard_distance is None) or target < STOP_SPEED
+        if full_stop or speed > OVERSPEED * target + 0.5:
             self.longitudinal.reset()
-            return np.array([steer, 0.0, 1.0 if hazard or target < STOP_SPEED else 0.5], np.float32)
-        accel = ACCEL_SCALE * self.longitudinal(target - speed) + GRADE_GAIN * GRAVITY * math.sin(
-            grade
-        )
+            return np.array([steer, 0.0, 1.0 if full_stop else 0.5], np.float32)
+        ff = GRADE_GAIN * GRAVITY * math.sin(grade)
+        accel = ACCEL_SCALE * self.longitudinal(target - speed) + ff
+        if hazard:
+            leader = Hazard(max(float(hazard_distance), 0.0), 0.0, IDM_LEADER[hazard])
+            follow = idm_accel(speed, target, leader)
+            if follow < accel - ff:
+                if follow < -BRAKE_DEADBAND or (speed < HOLD_SPEED and follow < 0):
+                    self.longitudinal.reset()
+                    brake = 1.0 if speed < HOLD_SPEED else -follow / MAX_BRAKE_DECEL
+                    return np.array([steer, 0.0, float(np.clip(brake, 0.0, 1.0))], np.float32)
+                accel = follow + ff
         throttle = float(np.clip(accel / ACCEL_SCALE, 0.0, 0.75))
         return np.array([steer, throttle, 0.0], np.float32)

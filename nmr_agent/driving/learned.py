@@ -1,10 +1,11 @@
 """The closed-loop learned agents: a checkpoint of NMR or planar, the planner and the controller.
 
-Each step: encode the surround cameras and the speed, query the waypoint priors and the path
-checks (:func:`nmr_agent.driving.planner.plan`), flag a hazard when a red-light stop zone or an
-obstacle is predicted on the path ahead within stopping range, and drive the waypoints with
-the shared :class:`~nmr_agent.driving.controller.WaypointController` (NMR adds the grade
-feed-forward from its predicted surface).
+Each step: encode the cameras and the speed, query the waypoint priors and then the path checks
+along the planned trajectory (:func:`nmr_agent.driving.planner.plan`), find the nearest hazard
+on it (a red stop zone within stopping range, or an obstacle where the car will be when it gets
+there) and its distance, and drive the waypoints with the shared
+:class:`~nmr_agent.driving.controller.WaypointController`, which follows the hazard with the
+expert's car-following law (NMR adds the grade feed-forward from its predicted surface).
 """
 
 from __future__ import annotations
@@ -17,20 +18,21 @@ import torch
 
 from nmr_agent.driving.controller import WaypointController
 from nmr_agent.driving.planner import plan
+from nmr_agent.driving.queries import LIGHT_STEP
 from nmr_agent.model.checkpoint import default_checkpoint, model_from_checkpoint
 from nmr_env import bezier
+from nmr_env.dynamics import VehicleParams
 from nmr_env.labels import GREEN_LIGHT, OBSTACLE, RED_LIGHT
 from nmr_env.snapshot import WorldSnapshot
 
-STOP_DECEL = 3.0  # [m/s²] deceleration assumed for the red-light window
-#: [m] beyond the stopping distance (from the contact point) that a red stop zone is heeded: the
-#: front bumper (2 m ahead) plus 1 m, so the ego stops at the zone's edge as the expert does, and
-#: a zone under the car (stopped in it) still holds it.
+#: [m] from the contact point to the front bumper (the ego's half length).
+FRONT = VehicleParams().size[0] / 2
+STOP_DECEL = 2.5  # [m/s²] deceleration assumed for the red-light window
+#: [m] beyond the front bumper's stopping distance that a red stop zone is heeded (a zone under
+#: the car, stopped in it, still holds it: light rows start at the contact point).
 RED_MARGIN = 3.0
-OBSTACLE_TIME = 1.5  # [s] of travel within which a predicted obstacle stops the ego
-OBSTACLE_MARGIN = 5.0  # [m]
-OBSTACLE_MIN_X = 3.0  # [m] obstacles count from here on (ahead of the ego's own front)
-MIN_HAZARD_CELLS = 2  # check points of a class needed to flag it
+MIN_HAZARD_POINTS = 2  # check points of a class needed to flag it (per 1 m of path for obstacles)
+OBSTACLE_WINDOW = 1.0  # [m] of path the obstacle points are counted over
 GRADE_NEAR, GRADE_FAR = 4.0, 12.0  # [m] ahead where the predicted grade is measured
 #: [m/s] floor on the speed the model is given. The expert stands still almost only at red
 #: lights, so at speed 0 the clones predict red stop zones and standing waypoints whatever the
@@ -74,13 +76,16 @@ class LearnedAgent:
         target = torch.from_numpy(np.asarray(obs["target_point"], np.float32))[None]
         out = self._adjust_plan(plan(self.model, enc, target, speed), snapshot)
         waypoints = out["waypoints"][0].numpy()
-        hazard = self._hazard(
-            out["check_points"][0].numpy(), out["check_classes"][0].numpy(), speed
+        hazard, distance = self._hazard(
+            out["check_arc"], out["check_light"], out["check_classes"][0].numpy(), speed
         )
         grade = self._grade(out["ctrl"]) if "ctrl" in out else 0.0
-        action = self.controller.control(waypoints, speed, hazard, grade)
-        self.last = {"waypoints": waypoints, "hazard": hazard, "grade": grade, "enc": enc,
-                     "target": target, "decision": self.controller.decision}  # fmt: skip
+        action = self.controller.control(
+            waypoints, speed, hazard, grade, distance, np.asarray(obs["target_point"])
+        )
+        self.last = {"waypoints": waypoints, "hazard": hazard, "hazard_distance": distance,
+                     "grade": grade, "enc": enc, "target": target,
+                     "decision": self.controller.decision}  # fmt: skip
         return action
 
     def _adjust_encoding(self, enc: dict, snapshot: WorldSnapshot | None) -> dict:
@@ -92,23 +97,38 @@ class LearnedAgent:
         return out
 
     @staticmethod
-    def _hazard(points: np.ndarray, classes: np.ndarray, speed: float) -> str:
-        """``"red_light"``, ``"obstacle"`` or ``""`` from the path checks' predicted classes.
+    def _hazard(
+        arc: np.ndarray, light: np.ndarray, classes: np.ndarray, speed: float
+    ) -> tuple[str, float | None]:
+        """``(kind, distance)`` of the nearest hazard on the planned path, else ``("", None)``.
 
-        A red stop zone counts within stopping range when its check points outnumber the green
-        ones there (one light governs one stop zone; the model's red/green confusion is the
-        dominant error); an obstacle counts within :data:`OBSTACLE_TIME` of travel.
+        ``kind`` is ``"red_light"`` or ``"obstacle"``; ``distance`` [m] runs from the front
+        bumper along the path: to the end of the first red stop zone (its stop line) for a red
+        light, to the first obstacle point for an obstacle. A red counts within stopping range
+        (:data:`STOP_DECEL`, :data:`RED_MARGIN`) when its check points outnumber the green ones
+        there (one light governs one stop zone; the model's red/green confusion is the dominant
+        error); an obstacle counts where :data:`MIN_HAZARD_POINTS` of the plan's points at their
+        arrival times fall within :data:`OBSTACLE_WINDOW` of path ahead of the bumper.
         """
-        x = points[:, 0]
-        near = x <= speed * speed / (2 * STOP_DECEL) + RED_MARGIN
-        red, green = np.sum((classes == RED_LIGHT) & near), np.sum((classes == GREEN_LIGHT) & near)
-        if red >= MIN_HAZARD_CELLS and red > green:
-            return "red_light"
-        obstacle_reach = speed * OBSTACLE_TIME + OBSTACLE_MARGIN
-        ahead = (x >= OBSTACLE_MIN_X) & (x <= obstacle_reach)
-        if np.sum((classes == OBSTACLE) & ahead) >= MIN_HAZARD_CELLS:
-            return "obstacle"
-        return ""
+        found: list[tuple[float, str]] = []
+        near = light & (arc <= FRONT + speed * speed / (2 * STOP_DECEL) + RED_MARGIN)
+        red, green = near & (classes == RED_LIGHT), near & (classes == GREEN_LIGHT)
+        if red.sum() >= MIN_HAZARD_POINTS and red.sum() > green.sum():
+            samples = np.unique(arc[red])
+            gaps = np.flatnonzero(np.diff(samples) > 1.5 * LIGHT_STEP)
+            line = samples[gaps[0]] if len(gaps) else samples[-1]  # end of the first red run
+            found.append((max(float(line) - FRONT, 0.0), "red_light"))
+        hit = ~light & (classes == OBSTACLE) & (arc > FRONT)
+        if hit.any():
+            a = np.sort(arc[hit])
+            dense = np.searchsorted(a, a + OBSTACLE_WINDOW, side="right") - np.arange(len(a))
+            first = np.flatnonzero(dense >= MIN_HAZARD_POINTS)
+            if len(first):
+                found.append((max(float(a[first[0]]) - FRONT, 0.0), "obstacle"))
+        if not found:
+            return "", None
+        distance, kind = min(found)
+        return kind, distance
 
     @staticmethod
     def _grade(ctrl: torch.Tensor) -> float:

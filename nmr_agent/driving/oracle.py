@@ -6,14 +6,14 @@ snapshot where the truth is defined without the future:
 
 * ``lights``: the red / green class of every path-check point (the true stop zones and light
   states now);
-* ``obstacles``: the obstacle class of every path-check point (the true actor boxes now);
+* ``obstacles``: the obstacle class of every path-check point at its label time (the true
+  actor boxes now, moved on at their velocity for the later times);
 * ``surface`` (NMR only): the road surface the points are lifted onto, the waypoints are
   placed on and the grade is read from (the labels' least-squares Bézier patch).
 
 Everything else (the waypoints' offsets, the road / none classes) stays the model's. Its driving
 score is the ceiling of the decision stack for those outputs; one part at a time says what
-each output's perception costs. The agent checks the path at t = 0 only, so future occupancy
-has no consumer yet and is not replaced.
+each output's perception costs.
 """
 
 from __future__ import annotations
@@ -24,7 +24,14 @@ import numpy as np
 import torch
 
 from nmr_agent.driving.learned import LearnedAgent
-from nmr_env.labels import GREEN_LIGHT, OBSTACLE, RED_LIGHT, Labeller, present_classes
+from nmr_env.labels import (
+    GREEN_LIGHT,
+    LABEL_DT,
+    OBSTACLE,
+    RED_LIGHT,
+    Labeller,
+    present_classes,
+)
 from nmr_env.snapshot import WorldSnapshot
 
 #: What an oracle can be given the truth of.
@@ -68,12 +75,21 @@ class OracleAgent(LearnedAgent):
         return {**enc, "ctrl": torch.as_tensor(ctrl, dtype=enc["ctrl"].dtype)[None]}
 
     def _adjust_plan(self, out: dict, snapshot: WorldSnapshot | None) -> dict:
-        """The check points' classes of the replaced parts set to the truth."""
+        """The check points' classes of the replaced parts set to the truth.
+
+        Each point is classified at its label time: the lights now, the actors where they will
+        be holding their velocity (:func:`nmr_env.labels.present_classes`).
+        """
         replaced = [c for p in self.parts for c in _PART_CLASSES.get(p, ())]
         if not replaced:
             return out
+        snap = self._need(snapshot)
         points = out["check_points"][0].numpy()
-        truth = present_classes(self._need(snapshot), points).astype(np.int64)
+        t = np.asarray(out.get("check_t", np.zeros(len(points), np.int64)))
+        truth = np.empty(len(points), np.int64)
+        for k in np.unique(t):
+            at = t == k
+            truth[at] = present_classes(snap, points[at], ahead=float(k) * LABEL_DT)
         model = out["check_classes"][0].numpy()
         decided = np.isin(truth, replaced) | np.isin(model, replaced)
         classes = np.where(decided, truth, model)

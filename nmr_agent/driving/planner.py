@@ -1,7 +1,7 @@
 """From model outputs to waypoints and path checks (shared by ``nmr eval`` and the agent).
 
 Waypoints: for every time ``t``, the model's offsets from the prior points of
-:func:`nmr_agent.driving.queries.agent_queries` are added to the points and averaged. For NMR the
+:func:`nmr_agent.driving.queries.waypoint_queries` are added to the points and averaged. For NMR the
 sum is taken in arc-length coordinates on the *predicted* surface (quadrature, :func:`arc_to_uv`
 inverts it) and the waypoint is the surface point there; for the planar model in ``(x, y)`` on
 the ego plane (``z = 0``).
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from nmr_agent.driving.queries import agent_queries, lift_to_surface
+from nmr_agent.driving.queries import lift_to_surface, path_checks, waypoint_queries
 from nmr_env import bezier
 
 ARC_NEWTON = 6  # iterations of the arc-length inversion
@@ -35,24 +35,27 @@ def arc_to_uv(ctrl: torch.Tensor, s: torch.Tensor, iterations: int = ARC_NEWTON)
 
 @torch.no_grad()
 def plan(model, enc: dict, target: torch.Tensor, speed: float) -> dict:
-    """Waypoints ``(B, H_z, 3)`` [m] and the check points' classes for one encoded frame.
+    """Waypoints ``(B, H_z, 3)`` [m] and the path checks' classes for one encoded frame.
 
-    Returns ``waypoints``, ``check_points`` ``(B, Qc, 3)``, ``check_classes`` ``(B, Qc)`` (the
-    last iteration's argmax) and, for NMR, the surface ``ctrl``.
+    Two queries: the waypoint priors give the waypoints; the path checks
+    (:func:`nmr_agent.driving.queries.path_checks`) then follow the planned trajectory of the
+    first sample. Returns ``waypoints``, ``check_points`` ``(B, Qc, 3)``, ``check_t``,
+    ``check_arc`` [m], ``check_light`` ``(Qc,)``, ``check_classes`` ``(B, Qc)`` (the last
+    iteration's argmax) and, for NMR, the surface ``ctrl``.
     """
     cfg = model.cfg
-    points, t, n_way = agent_queries(speed, cfg.horizon)
+    points, t = waypoint_queries(speed, cfg.horizon)
     b = target.shape[0]
     points = points[None].expand(b, -1, -1)
     t = t[None].expand(b, -1)
     if model.kind == "nmr":
         points = lift_to_surface(points, enc["ctrl"])
     out = model.query(enc, target, points, t)
-    offsets = out["offsets"][-1][:, :n_way].reshape(b, cfg.horizon, 9, 2)
-    way_pts = points[:, :n_way].reshape(b, cfg.horizon, 9, 3)
+    offsets = out["offsets"][-1].reshape(b, cfg.horizon, 9, 2)
+    way_pts = points.reshape(b, cfg.horizon, 9, 3)
     if model.kind == "nmr":
         ctrl = enc["ctrl"]
-        uv = out["uv"][:, :n_way]
+        uv = out["uv"]
         s_prior = torch.stack(bezier.arc_lengths(ctrl, uv[..., 0], uv[..., 1]), -1)
         s_goal = (s_prior.reshape(b, cfg.horizon, 9, 2) + offsets).mean(2)
         uv_goal = arc_to_uv(ctrl, s_goal)
@@ -60,10 +63,19 @@ def plan(model, enc: dict, target: torch.Tensor, speed: float) -> dict:
     else:
         xy = (way_pts[..., :2] + offsets).mean(2)
         waypoints = torch.cat([xy, torch.zeros_like(xy[..., :1])], -1)
+    checks = path_checks(waypoints[0].numpy(), speed, cfg.horizon)
+    c_pts = torch.from_numpy(checks["points"]).to(points.dtype)[None].expand(b, -1, -1)
+    c_t = torch.from_numpy(checks["t"])[None].expand(b, -1)
+    if model.kind == "nmr":
+        c_pts = lift_to_surface(c_pts, enc["ctrl"])
+    c_out = model.query(enc, target, c_pts, c_t)
     result = {
         "waypoints": waypoints,
-        "check_points": points[:, n_way:],
-        "check_classes": out["logits"][-1][:, n_way:].argmax(-1),
+        "check_points": c_pts,
+        "check_t": checks["t"],
+        "check_arc": checks["arc"],
+        "check_light": checks["light"],
+        "check_classes": c_out["logits"][-1].argmax(-1),
     }
     if model.kind == "nmr":
         result["ctrl"] = enc["ctrl"]

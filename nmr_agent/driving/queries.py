@@ -3,8 +3,10 @@
 * **waypoint priors**: for each future time ``t = 1..H_z``, a ``3 × 3`` grid spaced
   :data:`PRIOR_SPACING` around the position the ego would reach holding its speed; the model's
   offsets from these points, averaged, give the waypoint of time ``t``;
-* **path checks**: points along the ego's corridor ahead at ``t = 0``, whose predicted classes
-  say whether a red light or an obstacle is on the path.
+* **path checks** (:func:`path_checks`): points across the car's body along its *planned*
+  trajectory (the waypoints, extended straight ahead to a minimum reach), each queried at the
+  label time the car will be there (t = 0..H_z) for obstacles, and at t = 0 for the stop zones
+  of red lights (they do not move); as InterFuser's safety controller and NEAT check the plan.
 
 For NMR the points are lifted onto the predicted surface (their ``z``); the planar model ignores
 ``z``.
@@ -20,15 +22,18 @@ from nmr_env.labels import LABEL_DT
 
 PRIOR_SPACING = 2.0  # [m]
 MIN_PRIOR_SPEED = 2.0  # priors assume at least this speed [m/s]
-CHECK_X = tuple(1.0 + 2.0 * k for k in range(16))  # [m] ahead of the ego contact point
-CHECK_Y = (-1.0, 0.0, 1.0)  # [m] across the corridor
+#: [m] of arc length between samples, and offsets across the body at each (it is 1.9 m wide):
+#: stop zones are large and static; obstacles (a pedestrian is 0.5 × 0.6 m) need a finer net.
+LIGHT_STEP, LIGHT_ACROSS = 1.0, (-0.9, 0.0, 0.9)
+OBSTACLE_STEP, OBSTACLE_ACROSS = 0.5, (-0.9, -0.45, 0.0, 0.45, 0.9)
+CHECK_MIN_REACH = 20.0  # [m] the checked path reaches at least this far from the contact point
+CHECK_TIME_REACH = 3.0  # [s] of travel at the current speed it reaches at least
 
 
-def agent_queries(speed: float, horizon: int) -> tuple[torch.Tensor, torch.Tensor, int]:
-    """``(points (Q, 3), t (Q,), n_waypoint_queries)`` for an ego at ``speed`` [m/s].
+def waypoint_queries(speed: float, horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The waypoint priors ``(points (9·H, 3), t (9·H,))`` for an ego at ``speed`` [m/s].
 
-    The first ``n_waypoint_queries`` are the waypoint priors (9 per time), the rest the path
-    checks; ``z`` is 0 (lift with :func:`lift_to_surface`).
+    ``z`` is 0 (lift with :func:`lift_to_surface`); nine points per label time 1..H.
     """
     v = max(speed, MIN_PRIOR_SPEED)
     d = torch.tensor([-PRIOR_SPACING, 0.0, PRIOR_SPACING])
@@ -38,11 +43,54 @@ def agent_queries(speed: float, horizon: int) -> tuple[torch.Tensor, torch.Tenso
         x = v * LABEL_DT * t + gx.reshape(-1)
         pts.append(torch.stack([x, gy.reshape(-1), torch.zeros(9)], -1))
         ts.append(torch.full((9,), t))
-    n_way = 9 * horizon
-    cx, cy = torch.meshgrid(torch.tensor(CHECK_X), torch.tensor(CHECK_Y), indexing="ij")
-    pts.append(torch.stack([cx.reshape(-1), cy.reshape(-1), torch.zeros(cx.numel())], -1))
-    ts.append(torch.zeros(cx.numel(), dtype=torch.long))
-    return torch.cat(pts), torch.cat(ts).long(), n_way
+    return torch.cat(pts), torch.cat(ts).long()
+
+
+def path_checks(waypoints: np.ndarray, speed: float, horizon: int) -> dict[str, np.ndarray]:
+    """Path-check points along the planned trajectory ``waypoints`` ``(H, 2+)`` [m].
+
+    The path is the polyline from the contact point through the waypoints, extended straight
+    along its last direction (ahead, for a plan that stands still) to
+    ``max(CHECK_MIN_REACH, speed · CHECK_TIME_REACH)``. ``light`` rows sample it every
+    :data:`LIGHT_STEP` metres at t = 0 (stop zones); obstacle rows every :data:`OBSTACLE_STEP`
+    metres at the label time the plan reaches each sample.
+
+    Returns ``points`` ``(Q, 3)`` (``z`` = 0), ``t`` ``(Q,)``, ``arc`` ``(Q,)`` [m along the path]
+    and ``light`` ``(Q,)`` bool.
+    """
+    wp = np.asarray(waypoints, float)[:, :2]
+    poly = np.vstack([np.zeros(2), wp])
+    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-3])  # drop standing-still repeats
+    poly, times = poly[keep], (LABEL_DT * np.arange(len(wp) + 1))[keep]
+    direction = poly[-1] - poly[-2] if len(poly) > 1 else np.array([1.0, 0.0])
+    direction = direction / max(np.linalg.norm(direction), 1e-9)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
+    reach = max(CHECK_MIN_REACH, speed * CHECK_TIME_REACH)
+    if arc[-1] < reach:
+        poly = np.vstack([poly, poly[-1] + direction * (reach - arc[-1])])
+        arc = np.append(arc, reach)
+        times = np.append(times, times[-1])  # past the plan: its last label time
+    rows = []
+    for light, step, across in ((True, LIGHT_STEP, LIGHT_ACROSS),
+                                (False, OBSTACLE_STEP, OBSTACLE_ACROSS)):  # fmt: skip
+        s = np.arange(step, reach + 1e-6, step)
+        xy = np.stack([np.interp(s, arc, poly[:, k]) for k in (0, 1)], -1)
+        i = np.clip(np.searchsorted(arc, s) - 1, 0, len(poly) - 2)
+        d = poly[i + 1] - poly[i]
+        normal = np.stack([-d[:, 1], d[:, 0]], -1)
+        normal /= np.maximum(np.linalg.norm(d, axis=1), 1e-9)[:, None]
+        t = np.clip(np.round(np.interp(s, arc, times) / LABEL_DT), 0, horizon).astype(np.int64)
+        a = np.asarray(across)
+        pts = (xy[:, None, :] + a[None, :, None] * normal[:, None, :]).reshape(-1, 2)
+        n = len(pts)
+        rows.append({
+            "points": np.c_[pts, np.zeros(n)],
+            "t": np.zeros(n, np.int64) if light else np.repeat(t, len(a)),
+            "arc": np.repeat(s, len(a)),
+            "light": np.full(n, light),
+        })  # fmt: skip
+    return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
 
 
 def cell_points(stride: int = 1) -> torch.Tensor:

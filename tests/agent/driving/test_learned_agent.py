@@ -72,22 +72,93 @@ def test_pid_integrates_and_takes_dt():
         PID(1, 0, 0, 0.0)
 
 
-def test_path_checks_flag_a_red_zone_within_stopping_range_unless_green_outvotes_it():
-    from nmr_agent.driving.learned import LearnedAgent
-    from nmr_env.labels import GREEN_LIGHT, OBSTACLE, RED_LIGHT, ROAD
+def _checks(classes_of, speed=0.0, waypoints=None):
+    """Path checks of a straight plan, with classes given per point by ``classes_of``."""
+    from nmr_agent.driving.queries import path_checks
 
-    x = np.repeat(np.arange(1.0, 33.0, 2.0), 3)
-    points = np.stack([x, np.tile([-1.0, 0.0, 1.0], 16), np.zeros_like(x)], -1)
-    classes = np.full(len(x), ROAD)
-    classes[:2] = RED_LIGHT  # at 1 m: the ego stands in the stop zone
-    assert LearnedAgent._hazard(points, classes, 0.0) == "red_light"
-    far = np.roll(classes, 18)  # the red zone 12 m further on: out of reach at rest, not at 9 m/s
-    assert LearnedAgent._hazard(points, far, 0.0) == ""
-    assert LearnedAgent._hazard(points, far, 9.0) == "red_light"
-    classes[2:5] = GREEN_LIGHT
-    assert LearnedAgent._hazard(points, classes, 0.0) == ""
-    classes[:] = ROAD
-    classes[:3] = OBSTACLE  # under the ego's own body: not an obstacle ahead
-    assert LearnedAgent._hazard(points, classes, 0.0) == ""
-    classes[3:5] = OBSTACLE  # at 3 m
-    assert LearnedAgent._hazard(points, classes, 0.0) == "obstacle"
+    wp = _straight(speed) if waypoints is None else waypoints
+    c = path_checks(wp, speed, 4)
+    return c["arc"], c["light"], classes_of(c)
+
+
+def test_path_checks_flag_a_red_zone_within_stopping_range_unless_green_outvotes_it():
+    from nmr_agent.driving.learned import FRONT, LearnedAgent
+    from nmr_env.labels import GREEN_LIGHT, RED_LIGHT, ROAD
+
+    def zone(lo, hi, cls=RED_LIGHT):
+        return lambda c: np.where(c["light"] & (c["arc"] >= lo) & (c["arc"] <= hi), cls, ROAD)
+
+    # the ego stands in the stop zone (from 1 m to its line 4 m ahead of the contact point)
+    kind, dist = LearnedAgent._hazard(*_checks(zone(1.0, 4.0)), 0.0)
+    assert kind == "red_light" and dist == pytest.approx(4.0 - FRONT)
+    # a zone 14-18 m ahead: out of reach at rest, in reach at 9 m/s, its line at 18 m
+    assert LearnedAgent._hazard(*_checks(zone(14.0, 18.0)), 0.0) == ("", None)
+    kind, dist = LearnedAgent._hazard(*_checks(zone(14.0, 18.0), 9.0), 9.0)
+    assert kind == "red_light" and dist == pytest.approx(18.0 - FRONT)
+    green = lambda c: np.where(c["light"] & (c["arc"] <= 4.0),  # noqa: E731
+                               np.where(c["arc"] <= 1.0, RED_LIGHT, GREEN_LIGHT), ROAD)  # fmt: skip
+    assert LearnedAgent._hazard(*_checks(green), 0.0) == ("", None)
+
+
+def test_obstacles_count_at_the_plans_arrival_times_ahead_of_the_bumper():
+    from nmr_agent.driving.learned import FRONT, LearnedAgent
+    from nmr_env.labels import OBSTACLE, ROAD
+
+    def box(lo, hi, t=None):
+        def classes(c):
+            at = ~c["light"] & (c["arc"] >= lo) & (c["arc"] <= hi)
+            if t is not None:
+                at &= c["t"] == t
+            return np.where(at, OBSTACLE, ROAD)
+
+        return classes
+
+    assert LearnedAgent._hazard(*_checks(box(0.0, FRONT - 0.1)), 0.0) == ("", None)  # own body
+    kind, dist = LearnedAgent._hazard(*_checks(box(8.0, 9.0)), 0.0)
+    assert kind == "obstacle" and dist == pytest.approx(8.0 - FRONT)
+    arc, light, classes = _checks(box(0.0, 30.0, t=2), 6.0)  # only where the ego is at t = 1 s
+    kind, dist = LearnedAgent._hazard(arc, light, classes, 6.0)
+    assert kind == "obstacle" and 4.5 <= dist + FRONT <= 7.5
+
+
+def test_path_checks_follow_a_curving_plan_across_the_body():
+    from nmr_agent.driving.queries import OBSTACLE_ACROSS, path_checks
+
+    t = np.arange(1, 5) * 0.5
+    turn = np.stack([6 * np.sin(t / 2) * 4, 24 * (1 - np.cos(t / 2)), np.zeros(4)], -1)
+    c = path_checks(turn, 6.0, 4)
+    obstacle = ~c["light"]
+    pts, arc = c["points"][obstacle], c["arc"][obstacle]
+    centre = pts[len(OBSTACLE_ACROSS) // 2 :: len(OBSTACLE_ACROSS)]
+    assert centre[-1, 1] > 5.0  # the checked path turns left with the plan
+    assert np.all(np.diff(arc[:: len(OBSTACLE_ACROSS)]) > 0) and arc.max() == pytest.approx(20.0)
+    assert set(c["t"][obstacle].tolist()) == {0, 1, 2, 3}  # 20 m of a plan of 24 m in 2 s
+
+
+def test_a_flagged_hazard_is_followed_not_slammed():
+    from nmr_env.dynamics import VehicleParams, longitudinal_accel
+
+    params, dt = VehicleParams(), 0.1
+    c = WaypointController(dt)
+    far = c.control(_straight(9.0), 3.0, hazard="obstacle", hazard_distance=25.0)
+    assert far[1] > 0.0 and far[2] == 0.0  # slow, with the hazard far ahead: it still drives
+    c.reset()
+    x, v, gap0 = 0.0, 9.0, 40.0
+    for _ in range(300):  # a standing obstacle 40 m ahead of the bumper
+        a = c.control(_straight(9.0), v, hazard="obstacle", hazard_distance=gap0 - x)
+        assert a[2] < 1.0 or v < 0.5  # never a full brake while rolling
+        v = max(0.0, v + longitudinal_accel(params, v, a[1], a[2], 0.0) * dt)
+        x += v * dt
+    assert v < 0.05 and 1.0 < gap0 - x < 6.0  # stopped short of it, at about the standstill gap
+
+
+def test_route_target_pulls_a_drifting_plan_back_but_leaves_turns_alone():
+    from nmr_agent.driving.controller import route_correction
+
+    plan = _straight(9.0)  # the plan holds the heading; the route's target is 2 m to the left
+    assert route_correction(plan, np.array([25.0, 2.0, 0.0])) == pytest.approx(np.arctan2(2, 25))
+    assert route_correction(plan, np.array([25.0, -1.0, 0.0])) < 0
+    assert route_correction(plan, np.array([16.0, -16.0, 0.0])) == 0.0  # a turn: the plan's call
+    assert route_correction(plan, np.array([5.0, 1.0, 0.0])) == 0.0  # too close to steer by
+    assert route_correction(_straight(0.0), np.array([25.0, 2.0, 0.0])) == 0.0  # standing plan
+    assert route_correction(plan, None) == 0.0
