@@ -69,7 +69,8 @@ def route_correction(waypoints: np.ndarray, target_point: np.ndarray | None) -> 
     within :data:`ROUTE_MAX_MISS` of the plan, extended straight past its end), the plan's
     lateral miss ``e`` at the target's distance ``x`` turns the aim by
     ``ROUTE_GAIN · atan(e / x)``: a plan that only holds the car's heading (the clone's copy of
-    its own motion) no longer lets it drift out of its lane. Turns, where the target lies off the plan, are left to the plan.
+    its own motion) no longer lets it drift out of its lane. Turns, where the target lies off
+    the plan, are left to the plan.
     """
     if target_point is None:
         return 0.0
