@@ -144,7 +144,8 @@ class Autopilot:
         dist = np.maximum(
             route.s[max(lo - 1, 0) + 1 : max(lo - 1, 0) + 1 + len(kappa)] - snap.route_progress, 0.0
         )
-        return float(np.min(np.sqrt(v_curve**2 + 2 * CURVE_DECEL * dist)))
+        n = len(dist)  # shorter than kappa where the stretch runs into the route's end
+        return float(np.min(np.sqrt(v_curve[:n] ** 2 + 2 * CURVE_DECEL * dist)))
 
     def _preview_pitch(self, snap: WorldSnapshot) -> float:
         """Pitch [rad] for the feed-forward: now blended with the road ``GRADE_PREVIEW`` s ahead."""
