@@ -49,7 +49,7 @@ def _write_json(path: Path | None, payload: dict) -> None:
 @perf_app.command("env")
 def perf_env(
     json_path: Path = typer.Option(None, "--json", help="write the figures to this JSON file"),
-    steps: int = typer.Option(300, min=1, help="steps timed with the four cameras"),
+    steps: int = typer.Option(300, min=1, help="steps timed with the full camera rig"),
     steps_no_cameras: int = typer.Option(2000, min=1, help="steps timed without cameras"),
     env_id: str = typer.Option("NMR-Graded-v0", help="environment id"),
 ) -> None:
@@ -67,6 +67,38 @@ def perf_env(
     for key in ("steps_per_s", "steps_per_s_no_cameras", "reset_s", "reset_s_same_town"):
         typer.echo(f"{key:24s} {figures[key]:10.3f}")
     _write_json(json_path, figures)
+
+
+@perf_app.command("signals")
+def perf_signals(
+    json_path: Path = typer.Option(None, "--json", help="write the rows and bins to this JSON"),
+    town_seeds: str = typer.Option(
+        "901,903,906,915,922,926", help="comma-separated Graded town seeds the expert drives"
+    ),
+    max_steps: int = typer.Option(500, min=1, help="steps driven per town"),
+) -> None:
+    """Pixels of the ego's own lit lamps per camera, 0-30 m before its stop line.
+
+    The rig's criterion: the best camera's 10th percentile >= 4 px in every 5 m bin.
+    """
+    from expert.autopilot import Autopilot
+    from nmr_env.camera import CameraRig
+    from nmr_env.config import EnvConfig
+    from nmr_env.visibility import MIN_LAMP_PIXELS, lamp_pixels_along_routes, summarise_visibility
+
+    seeds = [int(v) for v in town_seeds.split(",") if v.strip()]
+    rows = lamp_pixels_along_routes(Autopilot(), seeds, max_steps=max_steps)
+    bins = summarise_visibility(rows, CameraRig.of(EnvConfig()).names)
+    for b in bins:
+        lo, hi = b["bin_m"]
+        cams = " ".join(f"{k} {v:.0f}" for k, v in b["median_per_camera"].items())
+        typer.echo(f"{lo:4.0f}-{hi:<4.0f} m  frames {b['frames']:4d}  best p10 "
+                   f"{b['best_p10']:5.1f}  median {b['best_median']:5.1f}  | medians: {cams}")  # fmt: skip
+    ok = all(b["best_p10"] >= MIN_LAMP_PIXELS for b in bins)
+    typer.echo(
+        f"criterion (p10 >= {MIN_LAMP_PIXELS} px in every bin): {'met' if ok else 'NOT met'}"
+    )
+    _write_json(json_path, {"rows": rows, "bins": bins, "town_seeds": seeds})
 
 
 def _agent_option(default: str):
@@ -112,7 +144,7 @@ def perf_model(
     presets: str = typer.Option("cpu,paper", help="comma-separated presets to measure"),
     overrides: list[str] = _set_option("measured presets'"),
 ) -> None:
-    """Latency of one closed-loop agent step (encode 4 cameras + queries), one CPU thread."""
+    """Latency of one closed-loop agent step (encode the cameras + the planner), one CPU thread."""
     from nmr_agent.model.config import PRESETS
     from nmr_agent.perf import measure_model
 

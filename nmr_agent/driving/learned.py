@@ -22,7 +22,7 @@ from nmr_agent.driving.queries import LIGHT_STEP
 from nmr_agent.model.checkpoint import default_checkpoint, model_from_checkpoint
 from nmr_env import bezier
 from nmr_env.dynamics import VehicleParams
-from nmr_env.labels import GREEN_LIGHT, OBSTACLE, RED_LIGHT
+from nmr_env.labels import BRAKE_CAUSES, GREEN_LIGHT, OBSTACLE, RED_LIGHT
 from nmr_env.snapshot import WorldSnapshot
 
 #: [m] from the contact point to the front bumper (the ego's half length).
@@ -39,6 +39,10 @@ GRADE_NEAR, GRADE_FAR = 4.0, 12.0  # [m] ahead where the predicted grade is meas
 #: light shows (the copycat/inertia shortcut of behaviour cloning; Codevilla et al. 2019). Given
 #: a rolling speed they still see a real red (the hazard check stops the car) but also a green.
 SPEED_INPUT_FLOOR = 3.0
+#: Hysteresis on the brake head's p(the expert brakes for a red light) (models with decision
+#: heads): a light stop starts above ``LIGHT_ON`` and holds until it falls below ``LIGHT_OFF``.
+LIGHT_ON, LIGHT_OFF = 0.5, 0.3
+ACTOR_ON = 0.5  # p(the expert brakes for a pedestrian or a vehicle) that brakes the car
 
 
 class LearnedAgent:
@@ -58,11 +62,13 @@ class LearnedAgent:
         self.kind = kind
         self.controller = WaypointController(dt)
         self.last: dict = {}
+        self.light_stop = False
 
     def reset(self) -> None:
         """Start a new route."""
         self.controller.reset()
         self.last = {}
+        self.light_stop = False
 
     @torch.inference_mode()
     def act(self, obs: dict, snapshot: WorldSnapshot | None = None) -> np.ndarray:
@@ -79,6 +85,9 @@ class LearnedAgent:
         hazard, distance = self._hazard(
             out["check_arc"], out["check_light"], out["check_classes"][0].numpy(), speed
         )
+        decision = self._adjust_decision(enc.get("decision"), snapshot)
+        if decision is not None:
+            hazard, distance = self._decide(decision, hazard, distance)
         grade = self._grade(out["ctrl"]) if "ctrl" in out else 0.0
         action = self.controller.control(
             waypoints, speed, hazard, grade, distance, np.asarray(obs["target_point"])
@@ -95,6 +104,37 @@ class LearnedAgent:
     def _adjust_plan(self, out: dict, snapshot: WorldSnapshot | None) -> dict:
         """The planner's output as the decision reads it (the model's own here)."""
         return out
+
+    def _adjust_decision(self, decision: dict | None, snapshot: WorldSnapshot | None):
+        """The decision heads' outputs as the agent reads them (the model's own here)."""
+        return decision
+
+    def _decide(
+        self, decision: dict, hazard: str, distance: float | None
+    ) -> tuple[str, float | None]:
+        """The hazard to follow, from the decision heads and the path checks' obstacle.
+
+        The brake head decides the light stop (with hysteresis, :data:`LIGHT_ON` /
+        :data:`LIGHT_OFF`; the path checks' red zones are not used) at the light head's stop-line
+        distance; the path checks' obstacle is kept; where the brake head says the expert would
+        brake for an actor (:data:`ACTOR_ON`) and the path checks found none, the car brakes in
+        full.
+        """
+        p = torch.softmax(decision["brake_logits"][0].float(), -1).numpy()
+        light_p = float(p[BRAKE_CAUSES.index("red_light")])
+        actor_p = float(p[BRAKE_CAUSES.index("pedestrian")] + p[BRAKE_CAUSES.index("vehicle")])
+        self.light_stop = light_p > (LIGHT_OFF if self.light_stop else LIGHT_ON)
+        found: list[tuple[float, str]] = []
+        if self.light_stop:
+            found.append((max(float(decision["light_distance"][0]), 0.0), "red_light"))
+        if hazard == "obstacle" and distance is not None:
+            found.append((distance, "obstacle"))
+        elif actor_p > ACTOR_ON:
+            return "obstacle", None
+        if not found:
+            return "", None
+        d, kind = min(found)
+        return kind, d
 
     @staticmethod
     def _hazard(

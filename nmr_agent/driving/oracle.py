@@ -25,11 +25,14 @@ import torch
 
 from nmr_agent.driving.learned import LearnedAgent
 from nmr_env.labels import (
+    BRAKE_CAUSES,
     GREEN_LIGHT,
     LABEL_DT,
+    LIGHT_CLASSES,
     OBSTACLE,
     RED_LIGHT,
     Labeller,
+    light_label,
     present_classes,
 )
 from nmr_env.snapshot import WorldSnapshot
@@ -94,6 +97,24 @@ class OracleAgent(LearnedAgent):
         decided = np.isin(truth, replaced) | np.isin(model, replaced)
         classes = np.where(decided, truth, model)
         return {**out, "check_classes": torch.from_numpy(classes)[None]}
+
+    def _adjust_decision(self, decision: dict | None, snapshot: WorldSnapshot | None):
+        """With ``lights``, the decision heads' light outputs set to the truth.
+
+        The light head becomes the true state and stop-line distance; the brake head's red-light
+        cause becomes certain where the light is yellow or red (its other causes keep the
+        model's proportions).
+        """
+        if decision is None or "lights" not in self.parts:
+            return decision
+        state, dist = light_label(self._need(snapshot))
+        stop = LIGHT_CLASSES[state] in ("yellow", "red")
+        light = torch.full((1, len(LIGHT_CLASSES)), -1e4)
+        light[0, state] = 1e4
+        brake = decision["brake_logits"].clone()
+        brake[0, BRAKE_CAUSES.index("red_light")] = 1e4 if stop else -1e4
+        return {**decision, "light_logits": light, "light_distance": torch.tensor([dist]),
+                "brake_logits": brake}  # fmt: skip
 
     @staticmethod
     def _need(snapshot: WorldSnapshot | None) -> WorldSnapshot:

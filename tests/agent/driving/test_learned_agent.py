@@ -162,3 +162,25 @@ def test_route_target_pulls_a_drifting_plan_back_but_leaves_turns_alone():
     assert route_correction(plan, np.array([5.0, 1.0, 0.0])) == 0.0  # too close to steer by
     assert route_correction(_straight(0.0), np.array([25.0, 2.0, 0.0])) == 0.0  # standing plan
     assert route_correction(plan, None) == 0.0
+
+
+def test_decision_heads_stop_for_the_light_with_hysteresis_and_brake_for_actors():
+    import torch
+
+    from nmr_agent.driving.learned import LearnedAgent
+
+    agent = LearnedAgent.__new__(LearnedAgent)  # the decision rule alone, no checkpoint
+    agent.light_stop = False
+
+    def heads(p_light, p_actor=0.0, dist=12.0):
+        p = torch.tensor([[1 - p_light - p_actor, p_light, p_actor, 0.0]]).clamp_min(1e-6)
+        return {"brake_logits": p.log(), "light_distance": torch.tensor([dist])}
+
+    assert agent._decide(heads(0.4), "", None) == ("", None)  # below LIGHT_ON: no stop
+    assert agent._decide(heads(0.6), "", None) == ("red_light", 12.0)
+    assert agent._decide(heads(0.4), "", None) == ("red_light", 12.0)  # held above LIGHT_OFF
+    assert agent._decide(heads(0.2), "", None) == ("", None)  # released: go
+    # a path-check red zone is not a stop any more; a path-check obstacle is kept, nearest first
+    assert agent._decide(heads(0.0), "red_light", 3.0) == ("", None)
+    assert agent._decide(heads(0.6), "obstacle", 5.0) == ("obstacle", 5.0)
+    assert agent._decide(heads(0.0, 0.7), "", None) == ("obstacle", None)  # actor: full brake
