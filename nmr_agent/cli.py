@@ -92,12 +92,13 @@ def perf_signals(
     for b in bins:
         lo, hi = b["bin_m"]
         cams = " ".join(f"{k} {v:.0f}" for k, v in b["median_per_camera"].items())
-        typer.echo(f"{lo:4.0f}-{hi:<4.0f} m  frames {b['frames']:4d}  best p10 "
-                   f"{b['best_p10']:5.1f}  median {b['best_median']:5.1f}  | medians: {cams}")  # fmt: skip
+        typer.echo(
+            f"{lo:4.0f}-{hi:<4.0f} m  frames {b['frames']:4d}  best p10 {b['best_p10']:5.1f}  "
+            f"median {b['best_median']:5.1f}  | medians: {cams}"
+        )
     ok = all(b["best_p10"] >= MIN_LAMP_PIXELS for b in bins)
-    typer.echo(
-        f"criterion (p10 >= {MIN_LAMP_PIXELS} px in every bin): {'met' if ok else 'NOT met'}"
-    )
+    verdict = "met" if ok else "NOT met"
+    typer.echo(f"criterion (p10 >= {MIN_LAMP_PIXELS} px in every bin): {verdict}")
     _write_json(json_path, {"rows": rows, "bins": bins, "town_seeds": seeds})
 
 
