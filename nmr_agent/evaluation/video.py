@@ -3,7 +3,8 @@
 A map of the ego region on the same scale and orientation as the environment's top-down truth
 (:func:`nmr_env.render.top_down`): the predicted semantic occupancy at t = 0 on a 1 m grid, shaded
 by the height of the predicted manifold (NMR), the predicted waypoints, and a text block with the
-speed, the controls, the target speed, the flagged hazard and the predicted grade.
+speed, the controls, the target speed, the flagged hazard (with its distance) and the predicted
+grade, and, for a model with decision heads, the light state and the brake decision.
 """
 
 from __future__ import annotations
@@ -48,13 +49,25 @@ def prediction_panel(agent, action: np.ndarray, speed: float) -> np.ndarray:
     ego = _to_map(np.array([[0.0, 0.0]]))[0]
     cv2.circle(img, tuple(int(v) for v in ego), 4 * 4, (255, 255, 255), -1, cv2.LINE_AA, shift=2)
     d = last["decision"]
+    dist = last.get("hazard_distance")
+    hazard = (d.hazard or "-") + (f" at {dist:.1f} m" if d.hazard and dist is not None else "")
     lines = [
         f"{agent.kind.upper()} prediction (t = 0)",
         f"v {speed:4.1f} m/s  target {d.target_speed:4.1f} m/s",
         f"steer {action[0]:+.2f} thr {action[1]:.2f} brk {action[2]:.2f}",
-        f"hazard {d.hazard or '-'}  grade {math.degrees(last['grade']):+.1f} deg"
+        f"hazard {hazard}  grade {math.degrees(last['grade']):+.1f} deg"
         + ("  creep" if d.creeping else ""),
     ]
+    heads = last["enc"].get("decision")
+    if heads is not None:
+        from nmr_env.labels import BRAKE_CAUSES, LIGHT_CLASSES
+
+        pl = torch.softmax(heads["light_logits"][0], -1)
+        pb = torch.softmax(heads["brake_logits"][0], -1)
+        light = LIGHT_CLASSES[int(pl.argmax())]
+        cause = BRAKE_CAUSES[int(pb.argmax())]
+        lines.append(f"light {light} {float(heads['light_distance'][0]):4.1f} m  "
+                     f"brake p {1 - float(pb[0]):.2f} ({cause})")  # fmt: skip
     text = np.zeros((18 * len(lines) + 8, size, 3), np.uint8)
     for k, line in enumerate(lines):
         cv2.putText(text, line, (6, 18 * (k + 1)), cv2.FONT_HERSHEY_SIMPLEX, 0.45,

@@ -276,3 +276,15 @@ def test_token_sampler_pixels_are_the_rigs_projection():
     np.testing.assert_array_equal(shown_t[0].numpy(), shown)
     np.testing.assert_allclose(pixels[shown], uv[shown], atol=1e-3)
     assert shown.any(0).all()  # every camera sees some of the points
+
+
+def test_views_select_the_surround_images_of_the_full_rig_and_refuse_others():
+    surround, full = ModelConfig(), ModelConfig(cameras=5, narrow_camera=True)
+    images = torch.arange(5).view(1, 5, 1, 1, 1).expand(1, 5, 2, 2, 3)
+    assert surround.views(images)[0, :, 0, 0, 0].tolist() == [0, 1, 2, 3]
+    assert full.views(images) is images
+    with pytest.raises(ValueError, match="reads 5 images"):
+        full.views(images[:, :4])
+    assert model_rig(full).names == ("front", "left", "right", "rear", "narrow")
+    old = {k: v for k, v in surround.to_dict().items() if k != "narrow_camera"}
+    assert ModelConfig.from_dict(old) == surround  # files stored before the field: no narrow
