@@ -18,19 +18,12 @@ import torch
 
 from nmr_agent.driving.controller import WaypointController
 from nmr_agent.driving.planner import plan
-from nmr_agent.driving.queries import LIGHT_STEP
+from nmr_agent.driving.queries import FRONT, LIGHT_STEP, RED_MARGIN, stopping_reach
 from nmr_agent.model.checkpoint import default_checkpoint, model_from_checkpoint
 from nmr_env import bezier
-from nmr_env.dynamics import VehicleParams
 from nmr_env.labels import BRAKE_CAUSES, GREEN_LIGHT, OBSTACLE, RED_LIGHT
 from nmr_env.snapshot import WorldSnapshot
 
-#: [m] from the contact point to the front bumper (the ego's half length).
-FRONT = VehicleParams().size[0] / 2
-STOP_DECEL = 2.5  # [m/s²] deceleration assumed for the red-light window
-#: [m] beyond the front bumper's stopping distance that a red stop zone is heeded (a zone under
-#: the car, stopped in it, still holds it: light rows start at the contact point).
-RED_MARGIN = 3.0
 MIN_HAZARD_POINTS = 2  # check points of a class needed to flag it (per 1 m of path for obstacles)
 OBSTACLE_WINDOW = 1.0  # [m] of path the obstacle points are counted over
 GRADE_NEAR, GRADE_FAR = 4.0, 12.0  # [m] ahead where the predicted grade is measured
@@ -145,13 +138,14 @@ class LearnedAgent:
         ``kind`` is ``"red_light"`` or ``"obstacle"``; ``distance`` [m] runs from the front
         bumper along the path: to the end of the first red stop zone (its stop line) for a red
         light, to the first obstacle point for an obstacle. A red counts within stopping range
-        (:data:`STOP_DECEL`, :data:`RED_MARGIN`) when its check points outnumber the green ones
-        there (one light governs one stop zone; the model's red/green confusion is the dominant
-        error); an obstacle counts where :data:`MIN_HAZARD_POINTS` of the plan's points at their
-        arrival times fall within :data:`OBSTACLE_WINDOW` of path ahead of the bumper.
+        (:func:`~nmr_agent.driving.queries.stopping_reach`) when its check points outnumber the
+        green ones there (one light governs one stop zone; the model's red/green confusion is
+        the dominant error); an obstacle counts where :data:`MIN_HAZARD_POINTS` of the plan's
+        points at their arrival times fall within :data:`OBSTACLE_WINDOW` of path ahead of the
+        bumper.
         """
         found: list[tuple[float, str]] = []
-        near = light & (arc <= FRONT + speed * speed / (2 * STOP_DECEL) + RED_MARGIN)
+        near = light & (arc <= stopping_reach(speed, RED_MARGIN))
         red, green = near & (classes == RED_LIGHT), near & (classes == GREEN_LIGHT)
         if red.sum() >= MIN_HAZARD_POINTS and red.sum() > green.sum():
             samples = np.unique(arc[red])

@@ -23,11 +23,23 @@ from nmr_env.labels import LABEL_DT
 PRIOR_SPACING = 2.0  # [m]
 MIN_PRIOR_SPEED = 2.0  # priors assume at least this speed [m/s]
 #: [m] of arc length between samples, and offsets across the body at each (it is 1.9 m wide):
-#: stop zones are large and static; obstacles (a pedestrian is 0.5 × 0.6 m) need a finer net.
+#: stop zones are large and static; obstacles (a pedestrian is 0.5 × 0.6 m) need a finer step.
 LIGHT_STEP, LIGHT_ACROSS = 1.0, (-0.9, 0.0, 0.9)
-OBSTACLE_STEP, OBSTACLE_ACROSS = 0.5, (-0.9, -0.45, 0.0, 0.45, 0.9)
-CHECK_MIN_REACH = 20.0  # [m] the checked path reaches at least this far from the contact point
-CHECK_TIME_REACH = 3.0  # [s] of travel at the current speed it reaches at least
+OBSTACLE_STEP, OBSTACLE_ACROSS = 0.5, (-0.8, 0.0, 0.8)
+#: [m] from the contact point to the front bumper (the ego's half length).
+FRONT = 2.3
+STOP_DECEL = 2.5  # [m/s²] deceleration the checked reach allows for
+RED_MARGIN = 3.0  # [m] beyond the bumper's stopping distance that a red stop zone is heeded
+OBSTACLE_MARGIN = 5.0  # [m] beyond it that obstacles are checked (the IDM's 3 m gap + 2 m)
+CHECK_MIN_REACH = 12.0  # [m] the obstacle rows reach at least this far from the contact point
+
+
+def stopping_reach(speed: float, margin: float) -> float:
+    """Arc length [m] from the contact point within which a hazard must be seen at ``speed``.
+
+    The front bumper's distance to stop at :data:`STOP_DECEL`, plus ``margin`` [m].
+    """
+    return FRONT + speed * speed / (2 * STOP_DECEL) + margin
 
 
 def waypoint_queries(speed: float, horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -50,10 +62,11 @@ def path_checks(waypoints: np.ndarray, speed: float, horizon: int) -> dict[str, 
     """Path-check points along the planned trajectory ``waypoints`` ``(H, 2+)`` [m].
 
     The path is the polyline from the contact point through the waypoints, extended straight
-    along its last direction (ahead, for a plan that stands still) to
-    ``max(CHECK_MIN_REACH, speed · CHECK_TIME_REACH)``. ``light`` rows sample it every
-    :data:`LIGHT_STEP` metres at t = 0 (stop zones); obstacle rows every :data:`OBSTACLE_STEP`
-    metres at the label time the plan reaches each sample.
+    along its last direction (ahead, for a plan that stands still) as far as needed. ``light``
+    rows sample it every :data:`LIGHT_STEP` metres at t = 0 (stop zones) within the stopping
+    reach plus :data:`RED_MARGIN`; obstacle rows every :data:`OBSTACLE_STEP` metres, at the label
+    time the plan reaches each sample, within the stopping reach plus :data:`OBSTACLE_MARGIN`
+    (at least :data:`CHECK_MIN_REACH`).
 
     Returns ``points`` ``(Q, 3)`` (``z`` = 0), ``t`` ``(Q,)``, ``arc`` ``(Q,)`` [m along the path]
     and ``light`` ``(Q,)`` bool.
@@ -66,15 +79,20 @@ def path_checks(waypoints: np.ndarray, speed: float, horizon: int) -> dict[str, 
     direction = poly[-1] - poly[-2] if len(poly) > 1 else np.array([1.0, 0.0])
     direction = direction / max(np.linalg.norm(direction), 1e-9)
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
-    reach = max(CHECK_MIN_REACH, speed * CHECK_TIME_REACH)
+    light_reach = stopping_reach(speed, RED_MARGIN)
+    obstacle_reach = max(CHECK_MIN_REACH, stopping_reach(speed, OBSTACLE_MARGIN))
+    reach = max(light_reach, obstacle_reach)
     if arc[-1] < reach:
         poly = np.vstack([poly, poly[-1] + direction * (reach - arc[-1])])
         arc = np.append(arc, reach)
         times = np.append(times, times[-1])  # past the plan: its last label time
     rows = []
-    for light, step, across in ((True, LIGHT_STEP, LIGHT_ACROSS),
-                                (False, OBSTACLE_STEP, OBSTACLE_ACROSS)):  # fmt: skip
-        s = np.arange(step, reach + 1e-6, step)
+    sets = (
+        (True, LIGHT_STEP, LIGHT_ACROSS, light_reach),
+        (False, OBSTACLE_STEP, OBSTACLE_ACROSS, obstacle_reach),
+    )
+    for light, step, across, upto in sets:
+        s = np.arange(step, upto + 1e-6, step)
         xy = np.stack([np.interp(s, arc, poly[:, k]) for k in (0, 1)], -1)
         i = np.clip(np.searchsorted(arc, s) - 1, 0, len(poly) - 2)
         d = poly[i + 1] - poly[i]

@@ -22,7 +22,7 @@ from nmr_env.render import HEIGHT_RANGE, MAP_SCALE, _to_map
 CLASS_BGR = np.array(
     [(40, 40, 40), (120, 120, 120), (230, 120, 30), (40, 40, 240), (60, 220, 60)], np.uint8
 )  # none, road, obstacle, red light, green light
-STRIDE = 2  # cells of the 0.5 m grid per panel cell
+STRIDE = 3  # cells of the 0.5 m grid per panel cell (1.5 m: the panel costs less than a step)
 
 
 @torch.inference_mode()

@@ -122,17 +122,24 @@ def test_obstacles_count_at_the_plans_arrival_times_ahead_of_the_bumper():
 
 
 def test_path_checks_follow_a_curving_plan_across_the_body():
-    from nmr_agent.driving.queries import OBSTACLE_ACROSS, path_checks
+    from nmr_agent.driving.queries import (
+        OBSTACLE_ACROSS,
+        OBSTACLE_MARGIN,
+        path_checks,
+        stopping_reach,
+    )
 
     t = np.arange(1, 5) * 0.5
     turn = np.stack([6 * np.sin(t / 2) * 4, 24 * (1 - np.cos(t / 2)), np.zeros(4)], -1)
-    c = path_checks(turn, 6.0, 4)
+    c = path_checks(turn, 9.0, 4)
     obstacle = ~c["light"]
     pts, arc = c["points"][obstacle], c["arc"][obstacle]
     centre = pts[len(OBSTACLE_ACROSS) // 2 :: len(OBSTACLE_ACROSS)]
     assert centre[-1, 1] > 5.0  # the checked path turns left with the plan
-    assert np.all(np.diff(arc[:: len(OBSTACLE_ACROSS)]) > 0) and arc.max() == pytest.approx(20.0)
-    assert set(c["t"][obstacle].tolist()) == {0, 1, 2, 3}  # 20 m of a plan of 24 m in 2 s
+    assert np.all(np.diff(arc[:: len(OBSTACLE_ACROSS)]) > 0)
+    assert arc.max() == pytest.approx(stopping_reach(9.0, OBSTACLE_MARGIN), abs=0.5)
+    assert set(c["t"][obstacle].tolist()) == {0, 1, 2, 3, 4}
+    assert c["arc"][c["light"]].max() < arc.max()  # stop zones only within the stopping reach
 
 
 def test_a_flagged_hazard_is_followed_not_slammed():
