@@ -68,16 +68,23 @@ def top_down(snap: WorldSnapshot) -> np.ndarray:
 
 
 def mosaic(snap: WorldSnapshot, images: np.ndarray | None, score: RouteScore) -> np.ndarray:
-    """RGB mosaic: up to four camera views (2×2, doubled) beside the top-down map, with text."""
+    """RGB mosaic: the camera views (doubled) beside the top-down map, with text.
+
+    Four surround views sit 2 × 2 (front, left / right, rear); with the narrow camera (a fifth
+    image) the grid is 2 × 3: left, front, right / narrow, rear.
+    """
     board = top_down(snap)
     h = board.shape[0]
     if images is not None and len(images):
-        views = [
-            cv2.resize(im, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST) for im in images[:4]
-        ]
-        while len(views) < 4:
-            views.append(np.zeros_like(views[0]))
-        grid = np.concatenate([np.concatenate(views[:2], 1), np.concatenate(views[2:], 1)], 0)
+        views = [cv2.resize(im, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST) for im in images]
+        blank = np.zeros_like(views[0])
+        if len(views) >= 5:
+            front, left, right, rear, narrow = views[:5]
+            rows = [[left, front, right], [narrow, rear, blank]]
+        else:
+            views += [blank] * (4 - len(views))
+            rows = [views[:2], views[2:4]]
+        grid = np.concatenate([np.concatenate(r, 1) for r in rows], 0)
         grid = cv2.resize(grid, (int(grid.shape[1] * h / grid.shape[0]), h))[..., ::-1]  # to BGR
         board = np.concatenate([grid, board], 1)
     text = (
