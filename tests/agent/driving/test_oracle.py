@@ -57,3 +57,16 @@ def test_oracle_surface_is_the_labels_patch(scene):
     np.testing.assert_allclose(enc["ctrl"][0].numpy(), expected, atol=1e-6)
     with pytest.raises(ValueError, match="snapshot"):
         agent._adjust_encoding({"ctrl": torch.zeros(1, 5, 7, 3)}, None)
+
+
+def test_oracle_future_occupancy_moves_the_actors_at_their_velocity(scene):
+    moving = [a for a in scene.actors if a.kind == "vehicle" and np.linalg.norm(a.velocity) > 2]
+    assert moving
+    a = moving[0]
+    ahead = a.position + 1.0 * a.velocity  # where it will be in 1 s
+    o, rot = scene.ego.position, scene.ego.rotation
+    pts = np.stack([rot.T @ (p - o) for p in (a.position, ahead)])
+    now = present_classes(scene, pts)
+    later = present_classes(scene, pts, ahead=1.0)
+    assert now[0] == OBSTACLE and later[1] == OBSTACLE
+    assert later[0] != OBSTACLE or np.linalg.norm(a.velocity) * 1.0 < a.size[0]
