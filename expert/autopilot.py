@@ -35,7 +35,11 @@ IDM_HEADWAY = 1.2  # IDM time headway T [s]
 STANDSTILL_GAP = {"vehicle": 3.0, "pedestrian": 4.0, "red_light": 1.5}  # IDM s0 per hazard [m]
 MAX_DECEL = 7.5  # hardest braking the expert commands [m/s²]
 BRAKE_ACCEL = -0.5  # [m/s²] a hazard-limited command below this is a decision to brake
-HOLD_SPEED = 0.5  # [m/s] below this, a hazard-limited command ≤ 0 is a decision to stay stopped
+HOLD_SPEED = 0.5  # [m/s] below this, a hazard holding the car back is a decision to stay stopped
+#: [m/s²] by which a hazard must lower the command below the free road's to hold the car: at its
+#: standstill gap the IDM leaves a small positive command (it creeps to the gap), so a sign
+#: test would miss every car standing at its line or in a queue.
+HOLD_MARGIN = 1.0
 
 
 def idm_accel(speed: float, desired: float, hazard: Hazard | None) -> float:
@@ -94,8 +98,9 @@ class Autopilot:
         """``(steer, throttle, brake)`` for the state ``snap``.
 
         Sets :attr:`last_hazard` (the hazard that limits the acceleration, if any) and
-        :attr:`brake_cause` (its kind when the expert decides to brake or stay stopped for it,
-        else ``""``).
+        :attr:`brake_cause` (its kind when the expert decides to brake, a command below
+        :data:`BRAKE_ACCEL`, or to stay stopped for it, below :data:`HOLD_SPEED` with the hazard
+        holding the command :data:`HOLD_MARGIN` under the free road's; else ``""``).
         """
         ego = snap.ego
         steer = self._steer(snap)
@@ -106,6 +111,7 @@ class Autopilot:
         if light is not None:
             hazards.append(light)
         accel = self.speed.track(ego.speed, target)
+        free = accel
         self.last_hazard = None
         for h in hazards:
             a = idm_accel(ego.speed, target, h)
@@ -113,8 +119,8 @@ class Autopilot:
                 accel, self.last_hazard = a, h
         accel = max(accel, -MAX_DECEL)
         h = self.last_hazard
-        braking = accel < BRAKE_ACCEL or (ego.speed < HOLD_SPEED and accel <= 0.0)
-        self.brake_cause = h.kind if h is not None and braking else ""
+        held = ego.speed < HOLD_SPEED and accel < free - HOLD_MARGIN
+        self.brake_cause = h.kind if h is not None and (accel < BRAKE_ACCEL or held) else ""
         throttle, brake = self.speed.command(ego.speed, accel, self._preview_pitch(snap))
         return np.array([steer, throttle, brake], np.float32)
 

@@ -21,7 +21,7 @@ from nmr_agent.driving.planner import plan
 from nmr_agent.driving.queries import FRONT, LIGHT_STEP, RED_MARGIN, stopping_reach
 from nmr_agent.model.checkpoint import default_checkpoint, model_from_checkpoint
 from nmr_env import bezier
-from nmr_env.labels import BRAKE_CAUSES, GREEN_LIGHT, OBSTACLE, RED_LIGHT
+from nmr_env.labels import BRAKE_CAUSES, GREEN_LIGHT, LIGHT_CLASSES, OBSTACLE, RED_LIGHT
 from nmr_env.snapshot import WorldSnapshot
 
 MIN_HAZARD_POINTS = 2  # check points of a class needed to flag it (per 1 m of path for obstacles)
@@ -32,8 +32,8 @@ GRADE_NEAR, GRADE_FAR = 4.0, 12.0  # [m] ahead where the predicted grade is meas
 #: light shows (the copycat/inertia shortcut of behaviour cloning; Codevilla et al. 2019). Given
 #: a rolling speed they still see a real red (the hazard check stops the car) but also a green.
 SPEED_INPUT_FLOOR = 3.0
-#: Hysteresis on the brake head's p(the expert brakes for a red light) (models with decision
-#: heads): a light stop starts above ``LIGHT_ON`` and holds until it falls below ``LIGHT_OFF``.
+#: Hysteresis on the light head's p(yellow or red) (models with decision heads): a light stop
+#: starts above ``LIGHT_ON`` and holds until it falls below ``LIGHT_OFF``.
 LIGHT_ON, LIGHT_OFF = 0.5, 0.3
 ACTOR_ON = 0.5  # p(the expert brakes for a pedestrian or a vehicle) that brakes the car
 
@@ -107,16 +107,17 @@ class LearnedAgent:
     ) -> tuple[str, float | None]:
         """The hazard to follow, from the decision heads and the path checks' obstacle.
 
-        The brake head decides the light stop (with hysteresis, :data:`LIGHT_ON` /
-        :data:`LIGHT_OFF`; the path checks' red zones are not used) at the light head's stop-line
-        distance; the path checks' obstacle is kept; where the brake head says the expert would
-        brake for an actor (:data:`ACTOR_ON`) and the path checks found none, the car brakes in
-        full.
+        The light head decides the light stop: p(yellow) + p(red) of the light governing the
+        lane, with hysteresis (:data:`LIGHT_ON` / :data:`LIGHT_OFF`), at its predicted stop-line
+        distance (the path checks' red zones are not used). The path checks' obstacle is kept;
+        where the brake head says the expert would brake for an actor (:data:`ACTOR_ON`) and the
+        path checks found none, the car brakes in full.
         """
-        p = torch.softmax(decision["brake_logits"][0].float(), -1).numpy()
-        light_p = float(p[BRAKE_CAUSES.index("red_light")])
-        actor_p = float(p[BRAKE_CAUSES.index("pedestrian")] + p[BRAKE_CAUSES.index("vehicle")])
-        self.light_stop = light_p > (LIGHT_OFF if self.light_stop else LIGHT_ON)
+        pl = torch.softmax(decision["light_logits"][0].float(), -1).numpy()
+        pb = torch.softmax(decision["brake_logits"][0].float(), -1).numpy()
+        stop_p = float(pl[LIGHT_CLASSES.index("yellow")] + pl[LIGHT_CLASSES.index("red")])
+        actor_p = float(pb[BRAKE_CAUSES.index("pedestrian")] + pb[BRAKE_CAUSES.index("vehicle")])
+        self.light_stop = stop_p > (LIGHT_OFF if self.light_stop else LIGHT_ON)
         found: list[tuple[float, str]] = []
         if self.light_stop:
             found.append((max(float(decision["light_distance"][0]), 0.0), "red_light"))

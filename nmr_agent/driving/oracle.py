@@ -101,9 +101,8 @@ class OracleAgent(LearnedAgent):
     def _adjust_decision(self, decision: dict | None, snapshot: WorldSnapshot | None):
         """With ``lights``, the decision heads' light outputs set to the truth.
 
-        The light head becomes the true state and stop-line distance; the brake head's red-light
-        cause becomes certain where the light is yellow or red (its other causes keep the
-        model's proportions).
+        The light head becomes the true state and stop-line distance, and the brake head's
+        red-light cause is certain where the light is yellow or red (impossible elsewhere).
         """
         if decision is None or "lights" not in self.parts:
             return decision

@@ -66,19 +66,25 @@ def test_expert_stops_for_red_and_goes_on_green():
         u = env.unwrapped
         u.signals = _RedUntil(len(u.town.approaches), 30.0)
         expert = Autopilot()
-        kinds, gap_at_green = [], None
+        kinds, gap_at_green, causes = [], None, set()
         for _ in range(1200):
             snap = u.snapshot()
+            action = expert.control(snap)
             if gap_at_green is None and snap.time >= 29.0:
                 hazard = light_hazard(snap, snap.ego.speed)
                 assert hazard is not None and hazard.kind == "red_light"
                 gap_at_green = hazard.distance
                 assert snap.ego.speed < 0.1  # waiting at the line
-            *_, terminated, truncated, info = env.step(expert.control(snap))
+            if 20.0 <= snap.time < 29.0:  # standing at the red: a decision to stay stopped
+                causes.add(expert.brake_cause)
+            if snap.time >= 35.0:  # green, moving off: no brake decision
+                causes.add("after:" + expert.brake_cause)
+            *_, terminated, truncated, info = env.step(action)
             kinds += [i["kind"] for i in info["infractions"]]
             if terminated or truncated:
                 break
         assert 0.0 <= gap_at_green < 4.0  # stopped close before the stop line, not past it
+        assert causes & {"red_light", ""} == {"red_light"} and "after:red_light" not in causes
         assert "red_light" not in kinds
         assert info["end_reason"] == "completed"
     finally:

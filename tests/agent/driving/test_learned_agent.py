@@ -179,9 +179,11 @@ def test_decision_heads_stop_for_the_light_with_hysteresis_and_brake_for_actors(
     agent = LearnedAgent.__new__(LearnedAgent)  # the decision rule alone, no checkpoint
     agent.light_stop = False
 
-    def heads(p_light, p_actor=0.0, dist=12.0):
-        p = torch.tensor([[1 - p_light - p_actor, p_light, p_actor, 0.0]]).clamp_min(1e-6)
-        return {"brake_logits": p.log(), "light_distance": torch.tensor([dist])}
+    def heads(p_light, p_actor=0.0, dist=12.0):  # p(red) of the light head, p(ped) of the brake
+        light = torch.tensor([[1 - p_light, 0.0, 0.0, p_light]]).clamp_min(1e-6)
+        brake = torch.tensor([[1 - p_actor, 0.0, p_actor, 0.0]]).clamp_min(1e-6)
+        return {"light_logits": light.log(), "brake_logits": brake.log(),
+                "light_distance": torch.tensor([dist])}  # fmt: skip
 
     assert agent._decide(heads(0.4), "", None) == ("", None)  # below LIGHT_ON: no stop
     assert agent._decide(heads(0.6), "", None) == ("red_light", 12.0)
