@@ -43,7 +43,8 @@ def lamp_pixels_along_routes(
             taken += 1
             if taken % every:
                 return
-            ahead = governing_light(step.snapshot, max_distance)
+            # the state after the step: the pose and the lamps the render below shows
+            ahead = governing_light(u.snapshot(), max_distance)
             if ahead is None or ahead.distance < 0:
                 return
             px = u.lamp_pixels(ahead.light.approach_id)
