@@ -234,8 +234,11 @@ class NMRDrivingEnv(gym.Env):
         if self._ego_lane is not None:
             lane, s_ego, _ = self._ego_lane
             occupant = LaneOccupant(s_ego, cfg.vehicle.size[0], self.ego.speed, -1)
-        self.traffic.step(dt, self.time, self._light_state, self.crowd.positions(), occupant, lane)
-        self.crowd.step(dt, self.time, EgoBody(ego_xy, self.ego.yaw, *cfg.vehicle.size[:2]))
+        body = EgoBody(ego_xy, self.ego.yaw, *cfg.vehicle.size[:2])
+        self.traffic.step(
+            dt, self.time, self._light_state, self.crowd.positions(), occupant, lane, body
+        )
+        self.crowd.step(dt, self.time, body)
         self._sync_scene()
 
         infractions = self._collisions(before)

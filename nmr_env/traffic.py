@@ -3,7 +3,9 @@
 Each vehicle lives on a highway-env lane as ``(lane, s, r)``: ``s`` [m] along the lane, ``r`` [m]
 a lateral offset that decays to zero after a lane change. Every step a vehicle looks ahead along
 its lane and its planned next lanes for the nearest obstacle: another vehicle, the ego, the stop
-line of a red or yellow light, or a pedestrian in its path. The IDM (Treiber et al., 2000) turns
+line of a red or yellow light, or a pedestrian in its path. The ego counts both as an occupant
+of the lane it is located on and by its body wherever it lies across a vehicle's path (off its
+lane, inside a junction, drifting over a lane line), as a driver brakes for a car in the way. The IDM (Treiber et al., 2000) turns
 the gap to it into an acceleration. MOBIL (Kesting et al., 2007) decides lane changes between
 parallel lanes of a road. Vehicles are drawn on the terrain by the caller (``surface_frames``);
 their motion along the lane is the IDM's, independent of the grade.
@@ -15,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nmr_env.pedestrians import EgoBody
 from nmr_env.town import LANE_WIDTH, LaneKey, Town
 
 # IDM parameters (bumper-to-bumper gaps).
@@ -34,6 +37,10 @@ MOBIL_PERIOD = 1.0  # seconds between lane-change decisions of a vehicle
 # Pedestrians count as in a vehicle's path inside this corridor ahead of it [m].
 PED_CORRIDOR_HALF_WIDTH = 2.2
 STOP_LINE_MARGIN = 1.0  # vehicles stop with their bumper this far before the line [m]
+# The ego's body blocks a vehicle's path where it comes this close to its lane's centreline,
+# beyond the two half widths [m], within this reach of its centre [m].
+EGO_CLEARANCE = 0.3
+EGO_REACH = 30.0
 FREEZE_AFTER_CRASH = 5.0  # a vehicle hit by the ego stands still this long [s]
 
 
@@ -216,6 +223,29 @@ class Traffic:
                 break
         return best_gap, best_speed
 
+    def _body_gap(self, v: TrafficVehicle, body: EgoBody) -> float:
+        """Bumper gap [m] from ``v`` to the ego's ``body`` along ``v``'s path (inf: not on it).
+
+        The body is its rear, centre and front points on its axis; one blocks the path where it
+        lies within both half widths plus :data:`EGO_CLEARANCE` of the centreline of ``v``'s
+        lane or planned lanes, ahead of ``v``'s centre. The gap is taken to that point less the
+        body's half width (a body across the path reaches that far towards ``v``).
+        """
+        axis = np.array([np.cos(body.yaw), np.sin(body.yaw)])
+        pts = body.centre + np.array([-0.5, 0.0, 0.5])[:, None] * body.length * axis
+        half = (v.size[1] + body.width) / 2 + EGO_CLEARANCE
+        base, best = -v.s, np.inf
+        for key in [v.lane, *v.plan]:
+            lane = self.town.lane(key)
+            s, r = lane.project(pts)
+            on = (np.abs(r) < half) & (s >= 0.0) & (s <= lane.length) & (base + s > 0.0)
+            if on.any():
+                best = min(best, float((base + s[on]).min()) - v.length / 2 - body.width / 2)
+            base += lane.length
+            if base > EGO_REACH or best < base:
+                break
+        return best
+
     def _pedestrian_gap(self, xy: np.ndarray, yaw: float, length: float, peds: np.ndarray) -> float:
         if len(peds) == 0:
             return np.inf
@@ -235,8 +265,13 @@ class Traffic:
         pedestrians_xy: np.ndarray,
         ego: LaneOccupant | None = None,
         ego_lane: LaneKey | None = None,
+        ego_body: EgoBody | None = None,
     ) -> None:
-        """Advance every vehicle by ``dt`` [s] at simulation ``time`` [s]."""
+        """Advance every vehicle by ``dt`` [s] at simulation ``time`` [s].
+
+        ``ego`` on ``ego_lane`` is the ego as a lane occupant; ``ego_body`` its footprint, which
+        blocks any vehicle whose path it lies across (:meth:`_body_gap`).
+        """
         occ = self._occupancy(ego, ego_lane)
         accels = []
         for v in self.vehicles:
@@ -248,6 +283,10 @@ class Traffic:
             ped_gap = self._pedestrian_gap(xy, yaw, v.length, pedestrians_xy)
             if ped_gap < gap:
                 gap, lead_speed = ped_gap, 0.0
+            if ego_body is not None and np.hypot(*(ego_body.centre - xy)) < EGO_REACH:
+                body_gap = self._body_gap(v, ego_body)
+                if body_gap < gap:
+                    gap, lead_speed = body_gap, 0.0
             accels.append(idm_acceleration(v.speed, v.desired_speed, gap, lead_speed))
             if time >= v.next_decision:
                 v.next_decision = time + MOBIL_PERIOD

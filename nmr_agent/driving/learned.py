@@ -35,6 +35,14 @@ SPEED_INPUT_FLOOR = 3.0
 #: Hysteresis on the light head's p(yellow or red) (models with decision heads): a light stop
 #: starts above ``LIGHT_ON`` and holds until it falls below ``LIGHT_OFF``.
 LIGHT_ON, LIGHT_OFF = 0.5, 0.3
+#: Dilemma zone (models with decision heads): a light stop that starts on yellow where stopping
+#: before the line would need more than ``COMMIT_DECEL`` [m/s²] after ``COMMIT_REACTION`` [s]
+#: is not attempted; the car goes on through the junction (yellow lasts 2.5 s and 1.5 s of all
+#: red follow, so from the zone's edge at 9 m/s, 14 m, the car is across in 1.6 s), as the
+#: towns' traffic does. Braking there stops the car on or past the line, across the junction's
+#: cross traffic. The commitment ends when the light head no longer flags a stop, or when its
+#: stop-line distance grows by ``COMMIT_RESET`` [m] (the next light).
+COMMIT_DECEL, COMMIT_REACTION, COMMIT_RESET = 3.5, 0.3, 10.0
 ACTOR_ON = 0.5  # p(the expert brakes for a pedestrian or a vehicle) that brakes the car
 
 
@@ -56,12 +64,14 @@ class LearnedAgent:
         self.controller = WaypointController(dt)
         self.last: dict = {}
         self.light_stop = False
+        self.light_commit: float | None = None  # stop-line distance of a committed light [m]
 
     def reset(self) -> None:
         """Start a new route."""
         self.controller.reset()
         self.last = {}
         self.light_stop = False
+        self.light_commit = None
 
     @torch.inference_mode()
     def act(self, obs: dict, snapshot: WorldSnapshot | None = None) -> np.ndarray:
@@ -80,7 +90,7 @@ class LearnedAgent:
         )
         decision = self._adjust_decision(enc.get("decision"), snapshot)
         if decision is not None:
-            hazard, distance = self._decide(decision, hazard, distance)
+            hazard, distance = self._decide(decision, hazard, distance, speed)
         grade = self._grade(out["ctrl"]) if "ctrl" in out else 0.0
         action = self.controller.control(
             waypoints, speed, hazard, grade, distance, np.asarray(obs["target_point"])
@@ -103,13 +113,14 @@ class LearnedAgent:
         return decision
 
     def _decide(
-        self, decision: dict, hazard: str, distance: float | None
+        self, decision: dict, hazard: str, distance: float | None, speed: float
     ) -> tuple[str, float | None]:
         """The hazard to follow, from the decision heads and the path checks' obstacle.
 
         The light head decides the light stop: p(yellow) + p(red) of the light governing the
         lane, with hysteresis (:data:`LIGHT_ON` / :data:`LIGHT_OFF`), at its predicted stop-line
-        distance (the path checks' red zones are not used). The path checks' obstacle is kept;
+        distance (the path checks' red zones are not used), unless it starts on yellow inside
+        the dilemma zone (:data:`COMMIT_DECEL`). The path checks' obstacle is kept;
         where the brake head says the expert would brake for an actor (:data:`ACTOR_ON`) and the
         path checks found none, the car brakes in full.
         """
@@ -117,10 +128,22 @@ class LearnedAgent:
         pb = torch.softmax(decision["brake_logits"][0].float(), -1).numpy()
         stop_p = float(pl[LIGHT_CLASSES.index("yellow")] + pl[LIGHT_CLASSES.index("red")])
         actor_p = float(pb[BRAKE_CAUSES.index("pedestrian")] + pb[BRAKE_CAUSES.index("vehicle")])
+        started = not self.light_stop
         self.light_stop = stop_p > (LIGHT_OFF if self.light_stop else LIGHT_ON)
+        line = max(float(decision["light_distance"][0]), 0.0)
+        if not self.light_stop or (
+            self.light_commit is not None and line > self.light_commit + COMMIT_RESET
+        ):
+            self.light_commit = None
+        elif self.light_commit is not None:
+            self.light_commit = line
+        elif started and pl[LIGHT_CLASSES.index("yellow")] > pl[LIGHT_CLASSES.index("red")]:
+            v = max(speed, 0.0)
+            if line < v * COMMIT_REACTION + v * v / (2 * COMMIT_DECEL):
+                self.light_commit = line
         found: list[tuple[float, str]] = []
-        if self.light_stop:
-            found.append((max(float(decision["light_distance"][0]), 0.0), "red_light"))
+        if self.light_stop and self.light_commit is None:
+            found.append((line, "red_light"))
         if hazard == "obstacle" and distance is not None:
             found.append((distance, "obstacle"))
         elif actor_p > ACTOR_ON:

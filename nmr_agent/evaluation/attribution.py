@@ -150,7 +150,9 @@ def _infraction_cause(kind: str, before: list[StepRecord]) -> str:
         if any(r.belief == "red_light" for r in before):
             return "red_seen_late"
         return "red_not_seen"
-    at = before[-1]
+    # the ego's speed going into the contact: the step before it (the contact's own step ends
+    # after the collision's impulse, which can stop a car that was driving)
+    at = before[-2] if len(before) > 1 else before[-1]
     if kind == "collision_static":
         return "off_lane" if max(abs(r.lateral) for r in before) > LANE_OFF else "unforeseen"
     if abs(at.speed) <= STRUCK_SPEED:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from nmr_env.labels import CLASSES, H_Z
+from nmr_env.labels import CLASSES, H_Z, LIGHT_CLASSES
 
 MODELS = ("nmr", "planar")
 #: Options that were tried, did not ship and were removed, with the one value the code computes
@@ -32,6 +32,7 @@ ADDED: dict[str, object] = {
     "eta_light": 1.0,
     "eta_light_distance": 0.05,
     "eta_brake": 1.0,
+    "light_weights": (1.0, 1.0, 1.0, 1.0),  # unweighted before
 }
 
 
@@ -78,6 +79,9 @@ class ModelConfig:
         eta_light: weight of the light-state cross-entropy.
         eta_light_distance: weight of the stop-line distance L1, where a light governs [1/m].
         eta_brake: weight of the brake-cause cross-entropy.
+        light_weights: class weights of the light-state cross-entropy, in the order of
+            :data:`~nmr_env.labels.LIGHT_CLASSES` (none, green, yellow, red): yellow lasts 2.5 s
+            of a cycle and is about 1 % of the frames, and unweighted it was never predicted.
         projected_stages: ResNet stages (0-based) whose feature maps :attr:`projected_tokens`
             samples too, beside the tokens (stage 2 of the cpu preset: 64 channels at stride 8,
             a 12 × 16 map of a 96 × 128 image); each adds its width to the field's inputs.
@@ -116,6 +120,7 @@ class ModelConfig:
     eta_light: float = 1.0
     eta_light_distance: float = 0.05
     eta_brake: float = 1.0
+    light_weights: tuple[float, ...] = (1.0, 1.0, 8.0, 1.0)
 
     def __post_init__(self) -> None:
         if self.surround_cameras < 1:
@@ -134,6 +139,11 @@ class ModelConfig:
             )
         if self.projected_stages and not self.projected_tokens:
             raise ValueError("projected_stages needs projected_tokens=true")
+        if len(self.light_weights) != len(LIGHT_CLASSES) or min(self.light_weights) <= 0:
+            raise ValueError(
+                f"light_weights must be {len(LIGHT_CLASSES)} positive weights "
+                f"({', '.join(LIGHT_CLASSES)}), got {self.light_weights}"
+            )
         for name in ("iterations", "newton_iterations", "surface_token_channels"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from nmr_env.pedestrians import YIELD_LOOKAHEAD, YIELD_MARGIN, YIELD_PATIENCE, Crowd, EgoBody
-from nmr_env.town import generate_town
+from nmr_env.town import LANE_WIDTH, generate_town
 from nmr_env.traffic import IDM_GAP, STOP_LINE_MARGIN, Traffic, idm_acceleration
 
 
@@ -44,6 +44,26 @@ def test_vehicle_stops_for_pedestrian_in_path(town):
         traffic.step(0.1, 0.1 * k, green, ped)
     assert v.speed < 0.05
     assert 40.0 - v.s > v.length / 2  # stopped short of the pedestrian
+
+
+def test_vehicle_stops_for_ego_body_across_its_lane(town):
+    """An ego standing off every lane, across a vehicle's path, stops it short; one parked
+    alongside in the neighbouring lane's place (a lane width to the side) does not."""
+    key = town.roads[0].forward[0]
+    lane = town.lane(key)
+    green = np.zeros(len(town.approaches), int)
+    for lateral, turn, stops in ((0.8, 1.2, True), (LANE_WIDTH, 0.0, False)):
+        traffic, v = _single_vehicle(town, key, 5.0)
+        v.speed = 6.0
+        xy, yaw = lane.pose(np.array(35.0))
+        body = EgoBody(xy + lateral * np.array([-np.sin(yaw), np.cos(yaw)]), float(yaw) + turn,
+                       4.6, 1.9)  # fmt: skip
+        for k in range(120):
+            traffic.step(0.1, 0.1 * k, green, np.zeros((0, 2)), None, None, body)
+        assert (v.speed < 0.05) == stops, lateral
+        if stops:
+            # stopped short: its front bumper before the body's nearest corner
+            assert v.s + v.length / 2 < 35.0 - 0.5
 
 
 def test_idm_free_road_and_standstill():

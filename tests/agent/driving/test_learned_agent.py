@@ -177,19 +177,52 @@ def test_decision_heads_stop_for_the_light_with_hysteresis_and_brake_for_actors(
     from nmr_agent.driving.learned import LearnedAgent
 
     agent = LearnedAgent.__new__(LearnedAgent)  # the decision rule alone, no checkpoint
-    agent.light_stop = False
+    agent.light_stop, agent.light_commit = False, None
 
-    def heads(p_light, p_actor=0.0, dist=12.0):  # p(red) of the light head, p(ped) of the brake
-        light = torch.tensor([[1 - p_light, 0.0, 0.0, p_light]]).clamp_min(1e-6)
-        brake = torch.tensor([[1 - p_actor, 0.0, p_actor, 0.0]]).clamp_min(1e-6)
-        return {"light_logits": light.log(), "brake_logits": brake.log(),
+    def heads(p_light, p_actor=0.0, dist=12.0, state=3):  # p(state) of the light head, p(ped)
+        light = torch.zeros(1, 4)
+        light[0, 0], light[0, state] = 1 - p_light, p_light
+        brake = torch.tensor([[1 - p_actor, 0.0, p_actor, 0.0]])
+        return {"light_logits": light.clamp_min(1e-6).log(),
+                "brake_logits": brake.clamp_min(1e-6).log(),
                 "light_distance": torch.tensor([dist])}  # fmt: skip
 
-    assert agent._decide(heads(0.4), "", None) == ("", None)  # below LIGHT_ON: no stop
-    assert agent._decide(heads(0.6), "", None) == ("red_light", 12.0)
-    assert agent._decide(heads(0.4), "", None) == ("red_light", 12.0)  # held above LIGHT_OFF
-    assert agent._decide(heads(0.2), "", None) == ("", None)  # released: go
+    v = 6.0  # [m/s]: stopping from 12 m needs 1.5 m/s², well inside COMMIT_DECEL
+    assert agent._decide(heads(0.4), "", None, v) == ("", None)  # below LIGHT_ON: no stop
+    assert agent._decide(heads(0.6), "", None, v) == ("red_light", 12.0)
+    assert agent._decide(heads(0.4), "", None, v) == ("red_light", 12.0)  # held above LIGHT_OFF
+    assert agent._decide(heads(0.2), "", None, v) == ("", None)  # released: go
     # a path-check red zone is not a stop any more; a path-check obstacle is kept, nearest first
-    assert agent._decide(heads(0.0), "red_light", 3.0) == ("", None)
-    assert agent._decide(heads(0.6), "obstacle", 5.0) == ("obstacle", 5.0)
-    assert agent._decide(heads(0.0, 0.7), "", None) == ("obstacle", None)  # actor: full brake
+    assert agent._decide(heads(0.0), "red_light", 3.0, v) == ("", None)
+    assert agent._decide(heads(0.6), "obstacle", 5.0, v) == ("obstacle", 5.0)
+    assert agent._decide(heads(0.0, 0.7), "", None, v) == ("obstacle", None)  # actor: full brake
+
+
+def test_light_stop_commits_to_go_on_a_yellow_inside_the_dilemma_zone():
+    import torch
+
+    from nmr_agent.driving.learned import COMMIT_DECEL, COMMIT_REACTION, COMMIT_RESET, LearnedAgent
+
+    agent = LearnedAgent.__new__(LearnedAgent)
+    agent.light_stop, agent.light_commit = False, None
+
+    def heads(state, dist):
+        light = torch.full((1, 4), 1e-6)
+        light[0, state] = 1.0
+        return {"light_logits": light.log(), "brake_logits": torch.tensor([[0.0, -20, -20, -20]]),
+                "light_distance": torch.tensor([dist])}  # fmt: skip
+
+    v = 9.0
+    zone = round(v * COMMIT_REACTION + v * v / (2 * COMMIT_DECEL))  # 14.3 m, rounded: 14
+    yellow, red = 2, 3
+    # a yellow that turns on at 20 m is a stop; the same at 10 m is a go, held as it turns red
+    assert agent._decide(heads(yellow, zone + 6), "", None, v) == ("red_light", zone + 6)
+    agent.light_stop, agent.light_commit = False, None
+    assert agent._decide(heads(yellow, zone - 4), "", None, v) == ("", None)
+    assert agent._decide(heads(red, zone - 8), "", None, v) == ("", None)
+    # past the line the next light, red far ahead, is a stop again
+    far = zone - 8 + COMMIT_RESET + 20
+    assert agent._decide(heads(red, far), "", None, v) == ("red_light", far)
+    # a red that turns on inside the zone is still a stop (braking beats running it)
+    agent.light_stop, agent.light_commit = False, None
+    assert agent._decide(heads(red, zone - 4), "", None, v) == ("red_light", zone - 4)

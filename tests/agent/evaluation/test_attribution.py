@@ -32,6 +32,9 @@ def test_collision_causes():
     }
     for cause, records in cases.items():
         assert attribute(records, [ped], "completed")[0]["cause"] == cause, cause
+    # a car stopped by the impact itself was driving into it, not standing
+    stopped_by_it = _drive(49, expert="pedestrian") + [_rec(4.9, speed=0.0)]
+    assert attribute(stopped_by_it, [ped], "completed")[0]["cause"] == "obstacle_missed"
     static = {"kind": "collision_static", "time": 4.9}
     assert attribute(_drive(50, lateral=-2.0), [static], "completed")[0]["cause"] == "off_lane"
 
