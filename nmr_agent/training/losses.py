@@ -2,8 +2,8 @@
 
 The offset and class terms are averaged over all attention-field iterations; NMR adds the
 arc-length supervision ``η_arc·L1(MLP(u, v | P*), quadrature on P*)`` on the true surface ``P*``.
-With ``decision_heads``: ``η_light·CE(light state; class-weighted) + η_light_distance·L1(stop-line distance)``
-(frames a light governs) ``+ η_brake·CE(brake cause)``.
+With ``decision_heads``: ``η_light·CE(light state, class-weighted)``
+``+ η_light_distance·L1(stop-line distance)`` (frames a light governs) ``+ η_brake·CE(brake cause)``.
 Offsets count only for queries whose label time has a waypoint (t ≥ 1, inside the episode, and
 no perturbation acting on it).
 """
@@ -32,7 +32,9 @@ def compute_losses(model, out: dict, batch: dict, cfg: ModelConfig) -> dict[str,
         terms["arc"] = cfg.eta_arc * (s_pred - batch["arc_s"]).abs().mean()
     if cfg.decision_heads:
         weights = torch.tensor(cfg.light_weights, device=out["light_logits"].device)
-        light_ce = F.cross_entropy(out["light_logits"].float(), batch["light_state"], weight=weights)
+        light_ce = F.cross_entropy(
+            out["light_logits"].float(), batch["light_state"], weight=weights
+        )
         terms["light"] = cfg.eta_light * light_ce
         governed = (batch["light_state"] > 0).float()
         dist = ((out["light_distance"] - batch["light_distance"]).abs() * governed).sum()
