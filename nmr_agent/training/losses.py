@@ -3,7 +3,8 @@
 The offset and class terms are averaged over all attention-field iterations; NMR adds the
 arc-length supervision ``η_arc·L1(MLP(u, v | P*), quadrature on P*)`` on the true surface ``P*``.
 With ``decision_heads``: ``η_light·CE(light state, class-weighted)``
-``+ η_light_distance·L1(stop-line distance)`` (frames a light governs) ``+ η_brake·CE(brake cause)``.
+``+ η_light_distance·L1(stop-line distance)`` (frames a light governs)
+``+ η_brake·CE(brake cause)``.
 Offsets count only for queries whose label time has a waypoint (t ≥ 1, inside the episode, and
 no perturbation acting on it).
 """
