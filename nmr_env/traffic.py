@@ -7,8 +7,9 @@ line of a red or yellow light, or a pedestrian in its path. The ego counts both 
 of the lane it is located on and by its body wherever it lies across a vehicle's path (off its
 lane, inside a junction, drifting over a lane line), as a driver brakes for a car in the way.
 The IDM (Treiber et al., 2000) turns the gap to it into an acceleration. MOBIL (Kesting et al.,
-2007) decides lane changes between parallel lanes of a road. Vehicles are drawn on the terrain by the caller (``surface_frames``);
-their motion along the lane is the IDM's, independent of the grade.
+2007) decides lane changes between parallel lanes of a road. Vehicles are drawn on the terrain
+by the caller (``surface_frames``); their motion along the lane is the IDM's, independent of the
+grade.
 """
 
 from __future__ import annotations
