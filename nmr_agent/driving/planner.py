@@ -39,7 +39,8 @@ def plan(model, enc: dict, target: torch.Tensor, speed: float) -> dict:
 
     Two queries: the waypoint priors give the waypoints; the path checks
     (:func:`nmr_agent.driving.queries.path_checks`) then follow the planned trajectory of the
-    first sample. Returns ``waypoints``, ``check_points`` ``(B, Qc, 3)``, ``check_t``,
+    first sample (obstacle rows only for a model with decision heads: its light head, not the
+    stop zones, decides the light). Returns ``waypoints``, ``check_points`` ``(B, Qc, 3)``, ``check_t``,
     ``check_arc`` [m], ``check_light`` ``(Qc,)``, ``check_classes`` ``(B, Qc)`` (the last
     iteration's argmax) and, for NMR, the surface ``ctrl``.
     """
@@ -63,7 +64,7 @@ def plan(model, enc: dict, target: torch.Tensor, speed: float) -> dict:
     else:
         xy = (way_pts[..., :2] + offsets).mean(2)
         waypoints = torch.cat([xy, torch.zeros_like(xy[..., :1])], -1)
-    checks = path_checks(waypoints[0].numpy(), speed, cfg.horizon)
+    checks = path_checks(waypoints[0].numpy(), speed, cfg.horizon, not cfg.decision_heads)
     c_pts = torch.from_numpy(checks["points"]).to(points.dtype)[None].expand(b, -1, -1)
     c_t = torch.from_numpy(checks["t"])[None].expand(b, -1)
     if model.kind == "nmr":

@@ -23,9 +23,12 @@ from nmr_env.labels import LABEL_DT
 PRIOR_SPACING = 2.0  # [m]
 MIN_PRIOR_SPEED = 2.0  # priors assume at least this speed [m/s]
 #: [m] of arc length between samples, and offsets across the body at each (it is 1.9 m wide):
-#: stop zones are large and static; obstacles (a pedestrian is 0.5 × 0.6 m) need a finer step.
+#: stop zones are large and static; obstacles (a pedestrian is 0.5 × 0.6 m) need a finer step,
+#: and a margin beyond the body (0.25 m past its sides, as a walker's half width) for a walker
+#: crossing towards the path while the plan gets there (label times are 0.5 s apart: 0.75 m of
+#: walking at 1.5 m/s).
 LIGHT_STEP, LIGHT_ACROSS = 1.0, (-0.9, 0.0, 0.9)
-OBSTACLE_STEP, OBSTACLE_ACROSS = 0.5, (-0.8, 0.0, 0.8)
+OBSTACLE_STEP, OBSTACLE_ACROSS = 0.5, (-1.2, -0.6, 0.0, 0.6, 1.2)
 #: [m] from the contact point to the front bumper (the ego's half length).
 FRONT = 2.3
 STOP_DECEL = 2.5  # [m/s²] deceleration the checked reach allows for
@@ -58,12 +61,15 @@ def waypoint_queries(speed: float, horizon: int) -> tuple[torch.Tensor, torch.Te
     return torch.cat(pts), torch.cat(ts).long()
 
 
-def path_checks(waypoints: np.ndarray, speed: float, horizon: int) -> dict[str, np.ndarray]:
+def path_checks(
+    waypoints: np.ndarray, speed: float, horizon: int, lights: bool = True
+) -> dict[str, np.ndarray]:
     """Path-check points along the planned trajectory ``waypoints`` ``(H, 2+)`` [m].
 
     The path is the polyline from the contact point through the waypoints, extended straight
     along its last direction (ahead, for a plan that stands still) as far as needed. ``light``
-    rows sample it every :data:`LIGHT_STEP` metres at t = 0 (stop zones) within the stopping
+    rows (with ``lights``; a model with decision heads reads its light from the light head)
+    sample it every :data:`LIGHT_STEP` metres at t = 0 (stop zones) within the stopping
     reach plus :data:`RED_MARGIN`; obstacle rows every :data:`OBSTACLE_STEP` metres, at the label
     time the plan reaches each sample, within the stopping reach plus :data:`OBSTACLE_MARGIN`
     (at least :data:`CHECK_MIN_REACH`).
@@ -91,7 +97,7 @@ def path_checks(waypoints: np.ndarray, speed: float, horizon: int) -> dict[str, 
         (True, LIGHT_STEP, LIGHT_ACROSS, light_reach),
         (False, OBSTACLE_STEP, OBSTACLE_ACROSS, obstacle_reach),
     )
-    for light, step, across, upto in sets:
+    for light, step, across, upto in sets[0 if lights else 1 :]:
         s = np.arange(step, upto + 1e-6, step)
         xy = np.stack([np.interp(s, arc, poly[:, k]) for k in (0, 1)], -1)
         i = np.clip(np.searchsorted(arc, s) - 1, 0, len(poly) - 2)

@@ -138,6 +138,9 @@ def test_path_checks_follow_a_curving_plan_across_the_body():
     assert centre[-1, 1] > 5.0  # the checked path turns left with the plan
     assert np.all(np.diff(arc[:: len(OBSTACLE_ACROSS)]) > 0)
     assert arc.max() == pytest.approx(stopping_reach(9.0, OBSTACLE_MARGIN), abs=0.5)
+    # without the stop-zone rows (a model with decision heads): the same obstacle rows alone
+    bare = path_checks(turn, 9.0, 4, lights=False)
+    assert not bare["light"].any() and np.array_equal(bare["points"], c["points"][obstacle])
     assert set(c["t"][obstacle].tolist()) == {0, 1, 2, 3, 4}
     assert c["arc"][c["light"]].max() < arc.max()  # stop zones only within the stopping reach
 
