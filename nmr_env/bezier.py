@@ -67,10 +67,29 @@ def _contract(bu: Any, bv: Any, ctrl: Any) -> Any:
 
 def bernstein(n: int, t: Any) -> Any:
     """Bernstein basis of degree ``n`` at ``t``: shape ``(..., n + 1)``."""
-    k = _like(t, np.arange(n + 1, dtype=float))
-    c = _like(t, np.array([comb(n, i) for i in range(n + 1)], dtype=float))
+    if _is_torch(t):
+        k, c = _torch_constants(n, t.dtype, t.device)
+    else:
+        k, c = (_like(t, a) for a in _constants(n))
     t = t[..., None]
     return c * t**k * (1 - t) ** (n - k)
+
+
+@lru_cache(maxsize=16)
+def _constants(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Exponents ``0..n`` and binomial coefficients of the degree-``n`` basis."""
+    return np.arange(n + 1, dtype=float), np.array([comb(n, i) for i in range(n + 1)], float)
+
+
+@lru_cache(maxsize=64)
+def _torch_constants(n: int, dtype: Any, device: Any) -> tuple[Any, Any]:
+    """:func:`_constants` as tensors (cached per dtype and device; callers must not modify)."""
+    import torch
+
+    k, c = _constants(n)
+    return torch.as_tensor(k, dtype=dtype, device=device), torch.as_tensor(
+        c, dtype=dtype, device=device
+    )
 
 
 def bernstein_derivative(n: int, t: Any) -> Any:
@@ -170,8 +189,10 @@ def arc_lengths(
     ``s_v`` integrates ``|∂S/∂v|`` from ``v0`` to ``v`` along the iso-u line through the point,
     ``s_u`` integrates ``|∂S/∂u|`` from ``u0`` to ``u`` along the iso-v line (Gauss-Legendre).
     """
-    xi, w = _gauss_legendre(nodes)
-    xi, w = _like(u, xi), _like(u, w)
+    if _is_torch(u):
+        xi, w = _torch_gauss_legendre(nodes, u.dtype, u.device)
+    else:
+        xi, w = (_like(u, a) for a in _gauss_legendre(nodes))
     half = (xi + 1) / 2  # (Q,)
     e, f = ctrl.shape[-3], ctrl.shape[-2]
     # Along the iso-u line the u-basis is constant: contract it first, (..., N, F, 3), then
@@ -191,6 +212,14 @@ def arc_lengths(
 def _gauss_legendre(nodes: int) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Legendre nodes and weights on [−1, 1] (cached: callers must not modify them)."""
     return np.polynomial.legendre.leggauss(nodes)
+
+
+@lru_cache(maxsize=16)
+def _torch_gauss_legendre(nodes: int, dtype: Any, device: Any) -> tuple[Any, Any]:
+    """:func:`_gauss_legendre` as tensors (cached per dtype and device)."""
+    import torch
+
+    return tuple(torch.as_tensor(a, dtype=dtype, device=device) for a in _gauss_legendre(nodes))
 
 
 def _norm(a: Any) -> Any:

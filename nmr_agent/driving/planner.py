@@ -14,7 +14,7 @@ import torch
 from nmr_agent.driving.queries import lift_to_surface, path_checks, waypoint_queries
 from nmr_env import bezier
 
-ARC_NEWTON = 6  # iterations of the arc-length inversion
+ARC_NEWTON = 3  # iterations of the arc-length inversion (converged to float precision after 2)
 
 
 def arc_to_uv(ctrl: torch.Tensor, s: torch.Tensor, iterations: int = ARC_NEWTON) -> torch.Tensor:
