@@ -41,8 +41,8 @@ def plan(model, enc: dict, target: torch.Tensor, speed: float) -> dict:
     (:func:`nmr_agent.driving.queries.path_checks`) then follow the planned trajectory of the
     first sample (obstacle rows only for a model with decision heads: its light head, not the
     stop zones, decides the light). Returns ``waypoints``, ``check_points`` ``(B, Qc, 3)``,
-    ``check_t``, ``check_arc`` [m], ``check_light`` ``(Qc,)``, ``check_classes`` ``(B, Qc)`` (the last
-    iteration's argmax) and, for NMR, the surface ``ctrl``.
+    ``check_t``, ``check_arc`` [m], ``check_light`` ``(Qc,)``, ``check_classes`` ``(B, Qc)``
+    (the last iteration's argmax) and, for NMR, the surface ``ctrl``.
     """
     cfg = model.cfg
     points, t = waypoint_queries(speed, cfg.horizon)
