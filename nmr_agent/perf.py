@@ -28,7 +28,9 @@ def step_latency(
     """
     cfg = preset(preset_name).with_overrides(overrides)
     torch.manual_seed(0)
-    model = build_model(kind, cfg).eval()
+    model = build_model(kind, cfg)
+    params = model.parameter_count()
+    model.for_inference()  # as the agent runs it
     images = torch.randint(0, 256, (1, cfg.cameras, cfg.image_height, cfg.image_width, 3))
     images = images.to(torch.uint8)
     speed = torch.tensor([[6.0]])
@@ -45,7 +47,7 @@ def step_latency(
     return {
         "latency_ms": float(np.median(ms)),
         "latency_p90_ms": float(np.percentile(ms, 90)),
-        "params": model.parameter_count(),
+        "params": params,
         "queries": int(9 * cfg.horizon + out["check_points"].shape[1]),
         "runs": runs,
     }

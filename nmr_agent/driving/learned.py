@@ -60,6 +60,7 @@ class LearnedAgent:
 
     def __init__(self, kind: str, ckpt: Path | None = None, dt: float = 0.1) -> None:
         self.model, self.meta = model_from_checkpoint(ckpt or default_checkpoint(kind), kind)
+        self.model.for_inference()
         self.kind = kind
         self.controller = WaypointController(dt)
         self.last: dict = {}

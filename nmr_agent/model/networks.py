@@ -112,6 +112,15 @@ class _Base(nn.Module):
             enc["decision"] = self.decision(tokens)
         return enc
 
+    def for_inference(self):
+        """This model in eval mode with its ResNet's batch norms folded into the convolutions
+        (:func:`~nmr_agent.model.resnet.fuse_batch_norm`; the agent's step), in place."""
+        from nmr_agent.model.resnet import fuse_batch_norm
+
+        self.eval()
+        fuse_batch_norm(self.encoder.backbone)
+        return self
+
     def parameter_count(self) -> int:
         """Trainable parameters."""
         return sum(p.numel() for p in self.parameters() if p.requires_grad)

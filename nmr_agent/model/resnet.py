@@ -68,3 +68,28 @@ class ResNet(nn.Module):
             if i in keep:
                 maps.append(x)
         return x, maps
+
+
+def fuse_batch_norm(net: ResNet) -> ResNet:
+    """Fold every eval-mode batch norm of ``net`` into the convolution before it, in place.
+
+    For inference only (the agent's step): the fused network computes the same function up to
+    float rounding, with one op less per convolution. Training must use the unfused network.
+    """
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    if net.training:
+        raise ValueError("fuse_batch_norm needs the network in eval mode")
+
+    def fused(seq: nn.Sequential) -> None:
+        seq[0], seq[1] = fuse_conv_bn_eval(seq[0], seq[1]), nn.Identity()
+
+    fused(net.stem)
+    for stage in net.stages:
+        for block in stage:
+            block.conv1, block.bn1 = fuse_conv_bn_eval(block.conv1, block.bn1), nn.Identity()
+            block.conv2, block.bn2 = fuse_conv_bn_eval(block.conv2, block.bn2), nn.Identity()
+            if block.short is not None:
+                fused(block.short)
+    return net
+

@@ -5,6 +5,7 @@ import torch
 from nmr_agent.model.config import PRESETS, RETIRED, ModelConfig, preset
 from nmr_agent.model.networks import build_model
 from nmr_agent.model.projection import TokenSampler, model_rig
+from nmr_agent.model.resnet import fuse_batch_norm
 from nmr_agent.training.losses import compute_losses
 from nmr_agent.training.sampling import boundary_distance, sample_queries
 
@@ -88,6 +89,31 @@ def test_resnet_has_output_stride_16():
     net = build_model("nmr", preset("cpu"))
     x = torch.zeros(1, 3, 96, 128)
     assert net.encoder.backbone(x).shape[-2:] == (6, 8)
+
+
+def test_batch_norm_folded_for_inference_computes_the_same_encoding():
+    import copy
+
+    cfg = preset("cpu").with_overrides(["cameras=2", "resnet_layers=1,1", "resnet_widths=8,16",
+                                        "projected_stages=1"])  # fmt: skip
+    torch.manual_seed(0)
+    model = build_model("nmr", cfg)
+    for m in model.modules():  # statistics and affine parameters away from the identity
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.3, 0.3), m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5), m.bias.data.uniform_(-0.2, 0.2)
+    model.eval()
+    fused = copy.deepcopy(model).for_inference()
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    images = torch.randint(0, 256, (2, 2, cfg.image_height, cfg.image_width, 3), dtype=torch.uint8)
+    speed = torch.tensor([[3.0], [7.0]])
+    with torch.no_grad():
+        a, b = model.encode(images, speed), fused.encode(images, speed)
+    for key in ("tokens", "ctrl"):
+        torch.testing.assert_close(a[key], b[key], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(a["maps"][0], b["maps"][0], atol=1e-5, rtol=1e-5)
+    with pytest.raises(ValueError, match="eval"):
+        fuse_batch_norm(build_model("nmr", cfg).encoder.backbone.train())
 
 
 def test_projected_tokens_read_the_token_under_a_points_pixel():
