@@ -113,8 +113,11 @@ class _Base(nn.Module):
         return enc
 
     def for_inference(self):
-        """This model in eval mode with its ResNet's batch norms folded into the convolutions
-        (:func:`~nmr_agent.model.resnet.fuse_batch_norm`; the agent's step), in place."""
+        """This model, in place, ready for the agent's step: eval mode, batch norms folded.
+
+        The ResNet's batch norms go into its convolutions
+        (:func:`~nmr_agent.model.resnet.fuse_batch_norm`); not for training.
+        """
         from nmr_agent.model.resnet import fuse_batch_norm
 
         self.eval()

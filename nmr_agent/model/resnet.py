@@ -92,4 +92,3 @@ def fuse_batch_norm(net: ResNet) -> ResNet:
             if block.short is not None:
                 fused(block.short)
     return net
-
