@@ -23,9 +23,9 @@ class BasicBlock(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``(N, c_in, H, W)`` → ``(N, c_out, H/stride, W/stride)``."""
-        y = torch.relu(self.bn1(self.conv1(x)))
+        y = torch.relu_(self.bn1(self.conv1(x)))  # in place: nothing else reads these maps
         y = self.bn2(self.conv2(y))
-        return torch.relu(y + (x if self.short is None else self.short(x)))
+        return torch.relu_(y + (x if self.short is None else self.short(x)))
 
 
 class ResNet(nn.Module):
@@ -42,7 +42,9 @@ class ResNet(nn.Module):
     def __init__(self, layers: tuple[int, ...], widths: tuple[int, ...]) -> None:
         super().__init__()
         self.stem = nn.Sequential(
-            nn.Conv2d(3, widths[0], 7, 2, 3, bias=False), nn.BatchNorm2d(widths[0]), nn.ReLU()
+            nn.Conv2d(3, widths[0], 7, 2, 3, bias=False),
+            nn.BatchNorm2d(widths[0]),
+            nn.ReLU(inplace=True),
         )
         stages, c = [], widths[0]
         for i, (n, w) in enumerate(zip(layers, widths, strict=True)):
