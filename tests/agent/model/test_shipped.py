@@ -23,9 +23,9 @@ RUN_PLACES = {"data", "val", "out", "run_name", "workers", "threads", "log_every
 CHOSEN = {"seed", "precision", "overrides"}
 
 
-def _inputs():
+def _inputs(cameras: int = 4):
     rng = np.random.default_rng(0)
-    images = torch.from_numpy(rng.integers(0, 256, (1, 4, 96, 128, 3), dtype=np.uint8))
+    images = torch.from_numpy(rng.integers(0, 256, (1, cameras, 96, 128, 3), dtype=np.uint8))
     speed = torch.tensor([[5.0]])
     target = torch.tensor([[20.0, 1.0, 0.5]])
     xy = rng.uniform([-8, -24], [40, 24], (24, 2))
@@ -58,7 +58,7 @@ def test_shipped_checkpoints_give_the_same_outputs(kind):
     try:
         model, _ = model_from_checkpoint(default_checkpoint(kind), kind)
         with torch.no_grad():
-            out = model(*_inputs())
+            out = model(*_inputs(model.cfg.cameras))
     finally:
         torch.set_num_threads(threads)
     np.testing.assert_allclose(out["logits"].numpy(), reference[f"{kind}_logits"], atol=1e-5)
