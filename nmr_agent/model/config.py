@@ -33,6 +33,7 @@ ADDED: dict[str, object] = {
     "eta_light_distance": 0.05,
     "eta_brake": 1.0,
     "light_weights": (1.0, 1.0, 1.0, 1.0),  # unweighted before
+    "decision_speed": True,  # the heads read the mixed tokens, speed included
 }
 
 
@@ -79,6 +80,12 @@ class ModelConfig:
         eta_light: weight of the light-state cross-entropy.
         eta_light_distance: weight of the stop-line distance L1, where a light governs [1/m].
         eta_brake: weight of the brake-cause cross-entropy.
+        decision_speed: whether the decision heads read the mixed tokens, which carry the speed,
+            or (``False``) the per-camera tokens before the speed and the mixer, so the light
+            state and the brake decision come from the images alone. Through the speed the
+            heads learn the expert's motion for its cause (the copycat shortcut): v3's light
+            head, reading the speed, called a red green when the car was fast far out or moving
+            near the line, as the expert only ever was on green.
         light_weights: class weights of the light-state cross-entropy, in the order of
             :data:`~nmr_env.labels.LIGHT_CLASSES` (none, green, yellow, red): yellow lasts 2.5 s
             of a cycle and is about 1 % of the frames, and unweighted it was never predicted.
@@ -121,6 +128,7 @@ class ModelConfig:
     eta_light_distance: float = 0.05
     eta_brake: float = 1.0
     light_weights: tuple[float, ...] = (1.0, 1.0, 8.0, 1.0)
+    decision_speed: bool = False
 
     def __post_init__(self) -> None:
         if self.surround_cameras < 1:

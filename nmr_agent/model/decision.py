@@ -1,7 +1,7 @@
 """The frame-level decision heads of both models: the governing light and the expert's brake.
 
-One learned query attends over the frame's mixed tokens (every camera, the narrow one included,
-and the speed token) and an MLP reads it out into
+One learned query attends over the frame's tokens (every camera, the narrow one included) and an
+MLP reads it out into
 
 * ``light_logits`` ``(B, 4)``: the state of the light governing the ego's lane within
   :data:`nmr_env.labels.LIGHT_RANGE` (:data:`~nmr_env.labels.LIGHT_CLASSES`: none, green,
@@ -12,7 +12,9 @@ and the speed token) and an MLP reads it out into
   (:data:`~nmr_env.labels.BRAKE_CAUSES`: none, red light, pedestrian, vehicle);
   ``1 − p(none)`` is the probability of a brake decision.
 
-Supervised directly by the collector's privileged labels (``light_state``, ``light_distance``,
+The tokens are the per-camera ones before the speed and the mixer, unless
+``ModelConfig.decision_speed`` gives the heads the mixed tokens, which carry the speed (files
+trained before the option). Supervised directly by the collector's privileged labels (``light_state``, ``light_distance``,
 ``brake_cause``), so the controller's stop decision no longer rests on counting query points.
 """
 

@@ -64,8 +64,10 @@ class Encoder(nn.Module):
 
     def encode(
         self, images: torch.Tensor, speed: torch.Tensor
-    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """Tokens (as :meth:`forward`) and the ResNet's maps of ``projected_stages``.
+    ) -> tuple[torch.Tensor, list[torch.Tensor], torch.Tensor]:
+        """Tokens (as :meth:`forward`), the ResNet's maps of ``projected_stages`` and the
+        per-camera tokens before the speed and the mixer (``(B, S·P, C)``: projected features
+        plus the position embedding; they depend on the images alone).
 
         The maps are ``(B·S, C_k, H_k, W_k)`` each, float32, camera-minor.
         """
@@ -78,9 +80,9 @@ class Encoder(nn.Module):
         feat, maps = self._backbone(x)
         feat = F.adaptive_avg_pool2d(feat.float(), (self.side, self.side))  # (BS, C', s, s)
         tokens = self.project(feat.flatten(2).transpose(1, 2))  # (BS, P, C)
-        tokens = tokens.reshape(b, n * tokens.shape[1], -1)
-        tokens = tokens + self.position + self.speed(speed / SPEED_SCALE)[:, None, :]
-        return self.mixer(tokens), [m.float() for m in maps]
+        local = tokens.reshape(b, n * tokens.shape[1], -1) + self.position
+        tokens = local + self.speed(speed / SPEED_SCALE)[:, None, :]
+        return self.mixer(tokens), [m.float() for m in maps], local
 
     def _backbone(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """The ResNet's output on normalised images ``x`` and its maps of ``projected_stages``."""

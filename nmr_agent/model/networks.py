@@ -105,11 +105,16 @@ class _Base(nn.Module):
         out = self.query(enc, target, points, t)
         return {**out, **enc.get("decision", {})}
 
-    def _encoded(self, tokens: torch.Tensor, maps: list, **extra) -> dict:
-        """The encoding of a frame: tokens, maps, ``extra`` and the decision outputs."""
+    def _encoded(self, tokens: torch.Tensor, maps: list, local: torch.Tensor, **extra) -> dict:
+        """The encoding of a frame: tokens, maps, ``extra`` and the decision outputs.
+
+        The decision heads read the mixed ``tokens`` (with the speed) when
+        :attr:`~nmr_agent.model.config.ModelConfig.decision_speed`, else the speed-free
+        per-camera ``local`` tokens.
+        """
         enc = {"tokens": tokens, "maps": maps, **extra}
         if self.decision is not None:
-            enc["decision"] = self.decision(tokens)
+            enc["decision"] = self.decision(tokens if self.cfg.decision_speed else local)
         return enc
 
     def for_inference(self):
@@ -157,8 +162,8 @@ class NMRModel(_Base):
 
     def encode(self, images: torch.Tensor, speed: torch.Tensor) -> dict:
         """Tokens, ResNet ``maps`` and the predicted surface ``ctrl`` ``(B, E, F, 3)`` [m]."""
-        tokens, maps = self.encoder.encode(images, speed)
-        return self._encoded(tokens, maps, ctrl=self.surface(tokens))
+        tokens, maps, local = self.encoder.encode(images, speed)
+        return self._encoded(tokens, maps, local, ctrl=self.surface(tokens))
 
     def surface(self, tokens: torch.Tensor) -> torch.Tensor:
         """Control points ``(B, E, F, 3)`` [m, ego frame] from the tokens ``(B, S·P, C)``."""
@@ -214,8 +219,8 @@ class PlanarModel(_Base):
 
     def encode(self, images: torch.Tensor, speed: torch.Tensor) -> dict:
         """Tokens and the ResNet maps of ``projected_stages`` of a frame."""
-        tokens, maps = self.encoder.encode(images, speed)
-        return self._encoded(tokens, maps)
+        tokens, maps, local = self.encoder.encode(images, speed)
+        return self._encoded(tokens, maps, local)
 
     def query(self, enc: dict, target: torch.Tensor, points: torch.Tensor, t: torch.Tensor) -> dict:
         """Query plan ``points`` ``(B, Q, 2+)`` [m] (z ignored) at label times ``t`` ``(B, Q)``.

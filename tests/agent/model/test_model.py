@@ -116,6 +116,25 @@ def test_batch_norm_folded_for_inference_computes_the_same_encoding():
         fuse_batch_norm(build_model("nmr", cfg).encoder.backbone.train())
 
 
+@pytest.mark.parametrize("kind", ["nmr", "planar"])
+def test_decision_heads_see_the_speed_only_when_told(kind):
+    """Speed-free by default: the light state and the brake cause come from the images."""
+    torch.manual_seed(0)
+    images = torch.randint(0, 256, (1, 2, 96, 128, 3), dtype=torch.uint8)
+    small = ["cameras=2", "resnet_layers=1,1", "resnet_widths=8,16", "projected_stages=1",
+             "decision_heads=true"]  # fmt: skip
+    for speed_seen in (False, True):
+        cfg = preset("cpu").with_overrides([*small, f"decision_speed={str(speed_seen).lower()}"])
+        model = build_model(kind, cfg).eval()
+        with torch.no_grad():
+            slow, fast = (model.encode(images, torch.tensor([[v]])) for v in (0.0, 9.0))
+        assert not torch.equal(slow["tokens"], fast["tokens"])  # the field reads the speed
+        same = torch.equal(slow["decision"]["light_logits"], fast["decision"]["light_logits"])
+        assert same != speed_seen, speed_seen
+    assert ModelConfig.from_dict({k: v for k, v in ModelConfig().to_dict().items()
+                                  if k != "decision_speed"}).decision_speed  # fmt: skip
+
+
 def test_projected_tokens_read_the_token_under_a_points_pixel():
     """A point back-projected from a token's centre samples that token; planar ignores z."""
     cfg = preset("cpu").with_overrides(["projected_stages="])  # the tokens alone
