@@ -14,8 +14,9 @@ MLP reads it out into
 
 The tokens are the per-camera ones before the speed and the mixer, unless
 ``ModelConfig.decision_speed`` gives the heads the mixed tokens, which carry the speed (files
-trained before the option). Supervised directly by the collector's privileged labels (``light_state``, ``light_distance``,
-``brake_cause``), so the controller's stop decision no longer rests on counting query points.
+trained before the option). Supervised directly by the collector's privileged labels
+(``light_state``, ``light_distance``, ``brake_cause``), so the controller's stop decision no
+longer rests on counting query points.
 """
 
 from __future__ import annotations

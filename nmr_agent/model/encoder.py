@@ -65,11 +65,11 @@ class Encoder(nn.Module):
     def encode(
         self, images: torch.Tensor, speed: torch.Tensor
     ) -> tuple[torch.Tensor, list[torch.Tensor], torch.Tensor]:
-        """Tokens (as :meth:`forward`), the ResNet's maps of ``projected_stages`` and the
-        per-camera tokens before the speed and the mixer (``(B, S·P, C)``: projected features
-        plus the position embedding; they depend on the images alone).
+        """Tokens (as :meth:`forward`), ResNet maps and speed-free per-camera tokens.
 
-        The maps are ``(B·S, C_k, H_k, W_k)`` each, float32, camera-minor.
+        The third output holds the per-camera tokens before the speed and the mixer
+        (``(B, S·P, C)``: projected features plus the position embedding; they depend on the
+        images alone). The maps, of ``projected_stages``, are ``(B·S, C_k, H_k, W_k)`` each, float32, camera-minor.
         """
         b, n, h, w, _ = images.shape
         if n != self.cfg.cameras:
