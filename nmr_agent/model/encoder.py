@@ -69,7 +69,8 @@ class Encoder(nn.Module):
 
         The third output holds the per-camera tokens before the speed and the mixer
         (``(B, S·P, C)``: projected features plus the position embedding; they depend on the
-        images alone). The maps, of ``projected_stages``, are ``(B·S, C_k, H_k, W_k)`` each, float32, camera-minor.
+        images alone). The maps, of ``projected_stages``, are ``(B·S, C_k, H_k, W_k)`` each,
+        float32, camera-minor.
         """
         b, n, h, w, _ = images.shape
         if n != self.cfg.cameras:
