@@ -41,8 +41,9 @@ def test_the_default_recipe_is_the_shipped_one(kind):
     built = TrainConfig(model=kind).model_config().to_dict()
     if kind == "planar":  # planar has no surface to solve for: its file kept the old value
         stored.pop("newton_iterations"), built.pop("newton_iterations")
-    if not stored["decision_heads"]:  # the heads' loss weights do not apply to a file without
-        for name in ("eta_light", "eta_light_distance", "eta_brake", "light_weights"):
+    if not stored["decision_heads"]:  # the heads' options do not apply to a file without them
+        for name in ("eta_light", "eta_light_distance", "eta_brake", "light_weights",
+                     "decision_speed"):  # fmt: skip
             stored.pop(name), built.pop(name)
     assert stored == built
     defaults = TrainConfig(model=kind).__dict__
