@@ -18,6 +18,7 @@ Every function accepts numpy arrays or torch tensors (and returns the same kind)
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import lru_cache
 from math import comb
 from typing import Any
@@ -67,10 +68,7 @@ def _contract(bu: Any, bv: Any, ctrl: Any) -> Any:
 
 def bernstein(n: int, t: Any) -> Any:
     """Bernstein basis of degree ``n`` at ``t``: shape ``(..., n + 1)``."""
-    if _is_torch(t):
-        k, c = _torch_constants(n, t.dtype, t.device)
-    else:
-        k, c = (_like(t, a) for a in _constants(n))
+    k, c = _constants_like(_constants, n, t)
     t = t[..., None]
     return c * t**k * (1 - t) ** (n - k)
 
@@ -81,15 +79,21 @@ def _constants(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.arange(n + 1, dtype=float), np.array([comb(n, i) for i in range(n + 1)], float)
 
 
+def _constants_like(source: Callable[[int], tuple], n: int, a: Any) -> tuple:
+    """The arrays ``source(n)`` as the same array type, dtype and device as ``a``.
+
+    Tensors are cached per source, ``n``, dtype and device (callers must not modify them).
+    """
+    if _is_torch(a):
+        return _tensors(source, n, a.dtype, a.device)
+    return tuple(_like(a, v) for v in source(n))
+
+
 @lru_cache(maxsize=64)
-def _torch_constants(n: int, dtype: Any, device: Any) -> tuple[Any, Any]:
-    """:func:`_constants` as tensors (cached per dtype and device; callers must not modify)."""
+def _tensors(source: Callable[[int], tuple], n: int, dtype: Any, device: Any) -> tuple:
     import torch
 
-    k, c = _constants(n)
-    return torch.as_tensor(k, dtype=dtype, device=device), torch.as_tensor(
-        c, dtype=dtype, device=device
-    )
+    return tuple(torch.as_tensor(v, dtype=dtype, device=device) for v in source(n))
 
 
 def bernstein_derivative(n: int, t: Any) -> Any:
@@ -189,10 +193,7 @@ def arc_lengths(
     ``s_v`` integrates ``|∂S/∂v|`` from ``v0`` to ``v`` along the iso-u line through the point,
     ``s_u`` integrates ``|∂S/∂u|`` from ``u0`` to ``u`` along the iso-v line (Gauss-Legendre).
     """
-    if _is_torch(u):
-        xi, w = _torch_gauss_legendre(nodes, u.dtype, u.device)
-    else:
-        xi, w = (_like(u, a) for a in _gauss_legendre(nodes))
+    xi, w = _constants_like(_gauss_legendre, nodes, u)
     half = (xi + 1) / 2  # (Q,)
     e, f = ctrl.shape[-3], ctrl.shape[-2]
     # Along the iso-u line the u-basis is constant: contract it first, (..., N, F, 3), then
@@ -212,14 +213,6 @@ def arc_lengths(
 def _gauss_legendre(nodes: int) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Legendre nodes and weights on [−1, 1] (cached: callers must not modify them)."""
     return np.polynomial.legendre.leggauss(nodes)
-
-
-@lru_cache(maxsize=16)
-def _torch_gauss_legendre(nodes: int, dtype: Any, device: Any) -> tuple[Any, Any]:
-    """:func:`_gauss_legendre` as tensors (cached per dtype and device)."""
-    import torch
-
-    return tuple(torch.as_tensor(a, dtype=dtype, device=device) for a in _gauss_legendre(nodes))
 
 
 def _norm(a: Any) -> Any:

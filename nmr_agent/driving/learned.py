@@ -127,7 +127,8 @@ class LearnedAgent:
         """
         pl = torch.softmax(decision["light_logits"][0].float(), -1).numpy()
         pb = torch.softmax(decision["brake_logits"][0].float(), -1).numpy()
-        stop_p = float(pl[LIGHT_CLASSES.index("yellow")] + pl[LIGHT_CLASSES.index("red")])
+        yellow, red = (float(pl[LIGHT_CLASSES.index(k)]) for k in ("yellow", "red"))
+        stop_p = yellow + red
         actor_p = float(pb[BRAKE_CAUSES.index("pedestrian")] + pb[BRAKE_CAUSES.index("vehicle")])
         started = not self.light_stop
         self.light_stop = stop_p > (LIGHT_OFF if self.light_stop else LIGHT_ON)
@@ -138,7 +139,7 @@ class LearnedAgent:
             self.light_commit = None
         elif self.light_commit is not None:
             self.light_commit = line
-        elif started and pl[LIGHT_CLASSES.index("yellow")] > pl[LIGHT_CLASSES.index("red")]:
+        elif started and yellow > red:
             v = max(speed, 0.0)
             if line < v * COMMIT_REACTION + v * v / (2 * COMMIT_DECEL):
                 self.light_commit = line

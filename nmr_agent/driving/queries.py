@@ -97,7 +97,7 @@ def path_checks(
         (True, LIGHT_STEP, LIGHT_ACROSS, light_reach),
         (False, OBSTACLE_STEP, OBSTACLE_ACROSS, obstacle_reach),
     )
-    for light, step, across, upto in sets[0 if lights else 1 :]:
+    for light, step, across, upto in sets if lights else sets[1:]:
         s = np.arange(step, upto + 1e-6, step)
         xy = np.stack([np.interp(s, arc, poly[:, k]) for k in (0, 1)], -1)
         i = np.clip(np.searchsorted(arc, s) - 1, 0, len(poly) - 2)
