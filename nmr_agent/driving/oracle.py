@@ -8,6 +8,8 @@ snapshot where the truth is defined without the future:
   states now);
 * ``obstacles``: the obstacle class of every path-check point at its label time (the true
   actor boxes now, moved on at their velocity for the later times);
+  and the brake head's actor causes (pedestrian, vehicle): the expert's own brake decision
+  on the same state (a shadow :class:`~expert.autopilot.Autopilot` that sees the snapshot);
 * ``surface`` (NMR only): the road surface the points are lifted onto, the waypoints are
   placed on and the grade is read from (the labels' least-squares Bézier patch).
 
@@ -68,6 +70,17 @@ class OracleAgent(LearnedAgent):
         super().__init__(kind, ckpt, dt)
         self.parts = tuple(parts)
         self._labeller = Labeller() if "surface" in parts and kind == "nmr" else None
+        self._teacher = None
+        if "obstacles" in parts:
+            from expert.autopilot import Autopilot
+
+            self._teacher = Autopilot(dt=dt)
+
+    def reset(self) -> None:
+        """Start a new route."""
+        super().reset()
+        if self._teacher is not None:
+            self._teacher.reset()
 
     def _adjust_encoding(self, enc: dict, snapshot: WorldSnapshot | None) -> dict:
         """NMR's predicted surface replaced by the true one (``surface``)."""
@@ -99,21 +112,32 @@ class OracleAgent(LearnedAgent):
         return {**out, "check_classes": torch.from_numpy(classes)[None]}
 
     def _adjust_decision(self, decision: dict | None, snapshot: WorldSnapshot | None):
-        """With ``lights``, the decision heads' light outputs set to the truth.
+        """The decision heads' outputs of the replaced parts set to the truth.
 
-        The light head becomes the true state and stop-line distance, and the brake head's
-        red-light cause is certain where the light is yellow or red (impossible elsewhere).
+        With ``lights``, the light head becomes the true state and stop-line distance, and the
+        brake head's red-light cause is certain where the light is yellow or red (impossible
+        elsewhere). With ``obstacles``, the brake head becomes the expert's own decision:
+        certain for the cause the shadow expert brakes or holds for on this state (``none``
+        where it drives on), impossible for the others.
         """
-        if decision is None or "lights" not in self.parts:
+        if decision is None or not {"lights", "obstacles"} & set(self.parts):
             return decision
-        state, dist = light_label(self._need(snapshot))
-        stop = LIGHT_CLASSES[state] in ("yellow", "red")
-        light = torch.full((1, len(LIGHT_CLASSES)), -1e4)
-        light[0, state] = 1e4
+        snap = self._need(snapshot)
+        out = dict(decision)
         brake = decision["brake_logits"].clone()
-        brake[0, BRAKE_CAUSES.index("red_light")] = 1e4 if stop else -1e4
-        return {**decision, "light_logits": light, "light_distance": torch.tensor([dist]),
-                "brake_logits": brake}  # fmt: skip
+        if "lights" in self.parts:
+            state, dist = light_label(snap)
+            stop = LIGHT_CLASSES[state] in ("yellow", "red")
+            light = torch.full((1, len(LIGHT_CLASSES)), -1e4)
+            light[0, state] = 1e4
+            brake[0, BRAKE_CAUSES.index("red_light")] = 1e4 if stop else -1e4
+            out.update(light_logits=light, light_distance=torch.tensor([dist]))
+        if self._teacher is not None:
+            self._teacher.control(snap)
+            brake = torch.full_like(brake, -1e4)
+            brake[0, BRAKE_CAUSES.index(self._teacher.brake_cause or "none")] = 1e4
+        out["brake_logits"] = brake
+        return out
 
     @staticmethod
     def _need(snapshot: WorldSnapshot | None) -> WorldSnapshot:

@@ -166,6 +166,8 @@ class _Recorder:
         self.env, self.agent, self.path = env, agent, path
         self.writer = None
         self.frame: np.ndarray | None = None
+        self.map: np.ndarray | None = None  # the panel's occupancy map, refreshed at MAP_PERIOD
+        self.frames = 0
 
     def add(self, step: Transition) -> None:
         """Render the state after ``step`` and append it."""
@@ -173,10 +175,19 @@ class _Recorder:
 
         frame = self.env.render()
         if getattr(self.agent, "last", None):
-            from nmr_agent.evaluation.video import prediction_panel, side_by_side
+            from nmr_agent.evaluation.video import (
+                MAP_PERIOD,
+                prediction_map,
+                prediction_panel,
+                side_by_side,
+            )
 
+            if self.map is None or self.frames % MAP_PERIOD == 0:
+                self.map = prediction_map(self.agent)
             speed = float(step.obs["speed"][0])
-            frame = side_by_side(frame, prediction_panel(self.agent, step.action, speed))
+            panel = prediction_panel(self.agent, step.action, speed, self.map)
+            frame = side_by_side(frame, panel)
+        self.frames += 1
         if self.writer is None:
             Path(self.path).parent.mkdir(parents=True, exist_ok=True)
             h, w = frame.shape[:2]

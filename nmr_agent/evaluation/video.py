@@ -4,7 +4,9 @@ A map of the ego region on the same scale and orientation as the environment's t
 (:func:`nmr_env.render.top_down`): the predicted semantic occupancy at t = 0 on a 1 m grid, shaded
 by the height of the predicted manifold (NMR), the predicted waypoints, and a text block with the
 speed, the controls, the target speed, the flagged hazard (with its distance) and the predicted
-grade, and, for a model with decision heads, the light state and the brake decision.
+grade, and, for a model with decision heads, the light state and the brake decision. The map
+costs more than an agent step (a thousand queries); a video refreshes it every
+:data:`MAP_PERIOD` frames and the text every frame.
 """
 
 from __future__ import annotations
@@ -22,12 +24,13 @@ from nmr_env.render import HEIGHT_RANGE, MAP_SCALE, _to_map
 CLASS_BGR = np.array(
     [(40, 40, 40), (120, 120, 120), (230, 120, 30), (40, 40, 240), (60, 220, 60)], np.uint8
 )  # none, road, obstacle, red light, green light
-STRIDE = 3  # cells of the 0.5 m grid per panel cell (1.5 m: the panel costs less than a step)
+STRIDE = 3  # cells of the 0.5 m grid per panel cell (1.5 m)
+MAP_PERIOD = 2  # video frames per refresh of the occupancy map (5 Hz at the env's 10 fps)
 
 
 @torch.inference_mode()
-def prediction_panel(agent, action: np.ndarray, speed: float) -> np.ndarray:
-    """RGB panel ``(384, 384 + text, 3)`` of the agent's last prediction."""
+def prediction_map(agent) -> np.ndarray:
+    """BGR map ``(384, 384, 3)`` of the agent's last prediction: occupancy at t = 0, waypoints."""
     last = agent.last
     shape = (-(-bezier.GRID_X // STRIDE), -(-bezier.GRID_Y // STRIDE))  # the strided grid
     pts = cell_points(STRIDE)
@@ -48,6 +51,20 @@ def prediction_panel(agent, action: np.ndarray, speed: float) -> np.ndarray:
         cv2.circle(img, tuple(int(v) for v in c), 4 * 4, (0, 255, 255), -1, cv2.LINE_AA, shift=2)
     ego = _to_map(np.array([[0.0, 0.0]]))[0]
     cv2.circle(img, tuple(int(v) for v in ego), 4 * 4, (255, 255, 255), -1, cv2.LINE_AA, shift=2)
+    return img
+
+
+@torch.inference_mode()
+def prediction_panel(
+    agent, action: np.ndarray, speed: float, map_image: np.ndarray | None = None
+) -> np.ndarray:
+    """RGB panel ``(384, 384 + text, 3)`` of the agent's last prediction.
+
+    ``map_image`` (BGR, from :func:`prediction_map`) is drawn instead of a fresh map.
+    """
+    last = agent.last
+    img = prediction_map(agent) if map_image is None else map_image
+    size = img.shape[1]
     d = last["decision"]
     dist = last.get("hazard_distance")
     hazard = (d.hazard or "-") + (f" at {dist:.1f} m" if d.hazard and dist is not None else "")

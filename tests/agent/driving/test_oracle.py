@@ -70,3 +70,21 @@ def test_oracle_future_occupancy_moves_the_actors_at_their_velocity(scene):
     later = present_classes(scene, pts, ahead=1.0)
     assert now[0] == OBSTACLE and later[1] == OBSTACLE
     assert later[0] != OBSTACLE or np.linalg.norm(a.velocity) * 1.0 < a.size[0]
+
+
+def test_oracle_obstacles_brake_like_the_expert_on_the_same_state(scene):
+    from expert.autopilot import Autopilot
+    from nmr_env.labels import BRAKE_CAUSES
+
+    heads = {"brake_logits": torch.zeros(1, len(BRAKE_CAUSES)),
+             "light_logits": torch.zeros(1, 4), "light_distance": torch.zeros(1)}  # fmt: skip
+    teacher = Autopilot()
+    teacher.control(scene)
+    got = OracleAgent("planar", parts=("obstacles",))._adjust_decision(heads, scene)
+    p = torch.softmax(got["brake_logits"][0], -1)
+    assert BRAKE_CAUSES[int(p.argmax())] == (teacher.brake_cause or "none")
+    assert float(p.max()) == pytest.approx(1.0)
+    torch.testing.assert_close(got["light_logits"], heads["light_logits"])  # not its part
+    lights = OracleAgent("planar", parts=("lights",))._adjust_decision(heads, scene)
+    for cause in ("none", "pedestrian", "vehicle"):  # the model's own
+        assert float(lights["brake_logits"][0, BRAKE_CAUSES.index(cause)]) == 0.0
