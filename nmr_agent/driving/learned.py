@@ -44,6 +44,13 @@ LIGHT_ON, LIGHT_OFF = 0.5, 0.3
 #: stop-line distance grows by ``COMMIT_RESET`` [m] (the next light).
 COMMIT_DECEL, COMMIT_REACTION, COMMIT_RESET = 3.5, 0.3, 10.0
 ACTOR_ON = 0.5  # p(the expert brakes for a pedestrian or a vehicle) that brakes the car
+#: A car held at standstill by the brake head's actor cause alone (the path checks find nothing
+#: on the plan) for ``ACTOR_PATIENCE`` [s] ignores that cause for ``ACTOR_OVERRIDE`` [s], long
+#: enough for the controller's creep; the path checks still stop it for an obstacle on the
+#: plan. A walker waiting on the kerb for the car to pass otherwise holds both for good (the
+#: head reads it as a crossing walker; the expert, which never stops there, does not).
+ACTOR_PATIENCE, ACTOR_OVERRIDE = 8.0, 6.0
+STANDING = 0.1  # [m/s] below this the car stands
 
 
 class LearnedAgent:
@@ -63,16 +70,20 @@ class LearnedAgent:
         self.model.for_inference()
         self.kind = kind
         self.controller = WaypointController(dt)
-        self.last: dict = {}
-        self.light_stop = False
-        self.light_commit: float | None = None  # stop-line distance of a committed light [m]
+        self.reset()
 
     def reset(self) -> None:
         """Start a new route."""
         self.controller.reset()
-        self.last = {}
+        self.last: dict = {}
+        self.reset_decision()
+
+    def reset_decision(self) -> None:
+        """Clear the decision rule's state (:meth:`_decide`)."""
         self.light_stop = False
-        self.light_commit = None
+        self.light_commit: float | None = None  # stop-line distance of a committed light [m]
+        self.actor_hold = 0.0  # [s] stood for the brake head's actor cause alone
+        self.actor_override = 0.0  # [s] left of ignoring that cause
 
     @torch.inference_mode()
     def act(self, obs: dict, snapshot: WorldSnapshot | None = None) -> np.ndarray:
@@ -123,7 +134,8 @@ class LearnedAgent:
         distance (the path checks' red zones are not used), unless it starts on yellow inside
         the dilemma zone (:data:`COMMIT_DECEL`). The path checks' obstacle is kept;
         where the brake head says the expert would brake for an actor (:data:`ACTOR_ON`) and the
-        path checks found none, the car brakes in full.
+        path checks found none, the car brakes in full, for at most :data:`ACTOR_PATIENCE`
+        seconds at standstill (then :data:`ACTOR_OVERRIDE` seconds without that cause).
         """
         pl = torch.softmax(decision["light_logits"][0].float(), -1).numpy()
         pb = torch.softmax(decision["brake_logits"][0].float(), -1).numpy()
@@ -146,10 +158,18 @@ class LearnedAgent:
         found: list[tuple[float, str]] = []
         if self.light_stop and self.light_commit is None:
             found.append((line, "red_light"))
+        dt = self.controller.dt
+        self.actor_override = max(self.actor_override - dt, 0.0)
         if hazard == "obstacle" and distance is not None:
             found.append((distance, "obstacle"))
-        elif actor_p > ACTOR_ON:
-            return "obstacle", None
+            self.actor_hold = 0.0
+        elif actor_p > ACTOR_ON and self.actor_override <= 0:
+            self.actor_hold = self.actor_hold + dt if abs(speed) < STANDING else 0.0
+            if self.actor_hold <= ACTOR_PATIENCE:
+                return "obstacle", None
+            self.actor_hold, self.actor_override = 0.0, ACTOR_OVERRIDE
+        else:
+            self.actor_hold = 0.0
         if not found:
             return "", None
         d, kind = min(found)

@@ -67,14 +67,14 @@ class OracleAgent(LearnedAgent):
         unknown = sorted(set(parts) - set(ORACLE_PARTS))
         if unknown or not parts:
             raise ValueError(f"oracle parts must be among {ORACLE_PARTS}, got {parts}")
-        super().__init__(kind, ckpt, dt)
-        self.parts = tuple(parts)
-        self._labeller = Labeller() if "surface" in parts and kind == "nmr" else None
         self._teacher = None
         if "obstacles" in parts:
             from expert.autopilot import Autopilot
 
             self._teacher = Autopilot(dt=dt)
+        super().__init__(kind, ckpt, dt)
+        self.parts = tuple(parts)
+        self._labeller = Labeller() if "surface" in parts and kind == "nmr" else None
 
     def reset(self) -> None:
         """Start a new route."""

@@ -95,8 +95,8 @@ class ModelConfig:
     """
 
     name: str = "cpu"
-    cameras: int = 4
-    narrow_camera: bool = False
+    cameras: int = 5
+    narrow_camera: bool = True
     image_height: int = 96
     image_width: int = 128
     resnet_layers: tuple[int, ...] = (1, 1, 1, 1)
@@ -123,7 +123,7 @@ class ModelConfig:
     surface_token_channels: int = 16
     projected_tokens: bool = True
     projected_stages: tuple[int, ...] = (2,)
-    decision_heads: bool = False
+    decision_heads: bool = True
     eta_light: float = 1.0
     eta_light_distance: float = 0.05
     eta_brake: float = 1.0

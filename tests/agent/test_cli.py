@@ -52,8 +52,8 @@ def test_perf_model_applies_set_to_every_measured_preset():
     from nmr_agent.model import build_model, preset
 
     expected = build_model("nmr", preset("cpu").with_overrides(small)).parameter_count()
-    assert figures["models"]["nmr"]["cpu"]["params"] == expected == 844_987
-    assert build_model("nmr", preset("cpu")).parameter_count() == 1_163_787  # the shipped NMR
+    assert figures["models"]["nmr"]["cpu"]["params"] == expected == 959_860
+    assert build_model("nmr", preset("cpu")).parameter_count() == 1_358_360  # the shipped NMR
     bad = runner.invoke(app, ["perf", "model", "--presets", "cpu,huge"])
     assert bad.exit_code != 0 and "--presets" in bad.output and "huge" in bad.output
     bad = runner.invoke(app, ["perf", "model", "--presets", "paper", "--set", "hidden=wide"])

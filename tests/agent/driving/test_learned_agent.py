@@ -177,10 +177,11 @@ def test_route_target_pulls_a_drifting_plan_back_but_leaves_turns_alone():
 def test_decision_heads_stop_for_the_light_with_hysteresis_and_brake_for_actors():
     import torch
 
-    from nmr_agent.driving.learned import LearnedAgent
+    from nmr_agent.driving.learned import ACTOR_OVERRIDE, ACTOR_PATIENCE, LearnedAgent
 
     agent = LearnedAgent.__new__(LearnedAgent)  # the decision rule alone, no checkpoint
-    agent.light_stop, agent.light_commit = False, None
+    agent.controller = WaypointController(0.1)
+    agent.reset_decision()
 
     def heads(p_light, p_actor=0.0, dist=12.0, state=3):  # p(state) of the light head, p(ped)
         light = torch.zeros(1, 4)
@@ -199,6 +200,16 @@ def test_decision_heads_stop_for_the_light_with_hysteresis_and_brake_for_actors(
     assert agent._decide(heads(0.0), "red_light", 3.0, v) == ("", None)
     assert agent._decide(heads(0.6), "obstacle", 5.0, v) == ("obstacle", 5.0)
     assert agent._decide(heads(0.0, 0.7), "", None, v) == ("obstacle", None)  # actor: full brake
+    # held at standstill by the actor cause alone: after ACTOR_PATIENCE it is ignored for a
+    # while (the controller creeps); a path-check obstacle still stops the car meanwhile
+    agent.reset_decision()
+    held = [agent._decide(heads(0.0, 0.7), "", None, 0.0) for _ in range(200)]
+    patience = round(ACTOR_PATIENCE / 0.1)
+    assert all(h == ("obstacle", None) for h in held[:patience])
+    assert held[patience + 1] == ("", None)
+    assert agent._decide(heads(0.0, 0.7), "obstacle", 2.0, 0.0) == ("obstacle", 2.0)
+    free = held[patience + 1 :].index(("obstacle", None))  # then the head brakes again
+    assert free == pytest.approx(ACTOR_OVERRIDE / 0.1 - 1, abs=2)
 
 
 def test_light_stop_commits_to_go_on_a_yellow_inside_the_dilemma_zone():
@@ -207,7 +218,8 @@ def test_light_stop_commits_to_go_on_a_yellow_inside_the_dilemma_zone():
     from nmr_agent.driving.learned import COMMIT_DECEL, COMMIT_REACTION, COMMIT_RESET, LearnedAgent
 
     agent = LearnedAgent.__new__(LearnedAgent)
-    agent.light_stop, agent.light_commit = False, None
+    agent.controller = WaypointController(0.1)
+    agent.reset_decision()
 
     def heads(state, dist):
         light = torch.full((1, 4), 1e-6)

@@ -9,6 +9,9 @@ from nmr_agent.model.resnet import fuse_batch_norm
 from nmr_agent.training.losses import compute_losses
 from nmr_agent.training.sampling import boundary_distance, sample_queries
 
+#: The surround rig alone (the recipe before the narrow camera), for geometry tests.
+SURROUND = ["cameras=4", "narrow_camera=false"]
+
 
 def _inputs(cfg, b=2, q=10):
     torch.manual_seed(0)
@@ -137,7 +140,7 @@ def test_decision_heads_see_the_speed_only_when_told(kind):
 
 def test_projected_tokens_read_the_token_under_a_points_pixel():
     """A point back-projected from a token's centre samples that token; planar ignores z."""
-    cfg = preset("cpu").with_overrides(["projected_stages="])  # the tokens alone
+    cfg = preset("cpu").with_overrides(["projected_stages=", *SURROUND])  # the tokens alone
     sampler = TokenSampler(cfg)
     rig, side, p = model_rig(cfg), cfg.token_side, cfg.tokens_per_image
     width, height = cfg.image_width / side, cfg.image_height / side  # [px] per token
@@ -179,7 +182,7 @@ def test_projected_tokens_read_the_token_under_a_points_pixel():
 
 def test_projected_stages_sample_the_finer_resnet_map_at_the_same_pixel():
     """A stage-2 map (stride 8) is read at a point's pixel, beside the tokens; bad stages fail."""
-    cfg = preset("cpu")  # the shipped recipe: tokens and the stage-2 map
+    cfg = preset("cpu").with_overrides(SURROUND)  # the shipped recipe: tokens and stage-2 map
     assert cfg.projected_tokens and cfg.projected_stages == (2,)
     stride, width, rig = 8, cfg.resnet_widths[2], model_rig(cfg)
     rows, cols = cfg.image_height // stride, cfg.image_width // stride
@@ -269,7 +272,7 @@ def test_edge_aware_samples_concentrate_near_boundaries_and_cover_the_region():
 
 
 def test_losses_have_every_term():
-    cfg = preset("cpu")
+    cfg = preset("cpu").with_overrides(["decision_heads=false"])  # the heads' own test below
     for kind in ("nmr", "planar"):
         model = build_model(kind, cfg)
         images, speed, target, points, t = _inputs(cfg)
@@ -324,7 +327,7 @@ def test_token_sampler_pixels_are_the_rigs_projection():
 
 
 def test_views_select_the_surround_images_of_the_full_rig_and_refuse_others():
-    surround, full = ModelConfig(), ModelConfig(cameras=5, narrow_camera=True)
+    surround, full = ModelConfig(cameras=4, narrow_camera=False), ModelConfig()
     images = torch.arange(5).view(1, 5, 1, 1, 1).expand(1, 5, 2, 2, 3)
     assert surround.views(images)[0, :, 0, 0, 0].tolist() == [0, 1, 2, 3]
     assert full.views(images) is images

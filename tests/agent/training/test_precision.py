@@ -43,7 +43,7 @@ def test_resolve_names_the_option_and_auto_follows_the_cpu():
 
 @pytest.mark.parametrize("kind", ["nmr", "planar"])
 def test_bf16_encoder_keeps_float32_outputs_and_gradients_close_to_float32(kind):
-    cfg = preset("cpu")
+    cfg = preset("cpu").with_overrides(["decision_heads=false"])  # _batch has no decision labels
     torch.manual_seed(0)
     model = build_model(kind, cfg)
     b = _batch(cfg)

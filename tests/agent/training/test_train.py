@@ -68,7 +68,7 @@ def test_cli_train_then_eval_writes_every_key(tiny_dataset, tmp_path, cli_eval):
     ckpt = tmp_path / "planar-cpu-edge-s0" / "model.pt"
     saved = load_checkpoint(ckpt)
     assert saved["config"]["tokens_per_image"] == 4 and saved["config"]["hidden"] == 64
-    assert model_from_checkpoint(ckpt)[0].cfg.tokens == 16
+    assert model_from_checkpoint(ckpt)[0].cfg.tokens == 20  # 4 tokens × 5 cameras
     bad = runner.invoke(app, [*args[:-4], "--set", "tokens_per_image=four"])
     assert bad.exit_code != 0 and "tokens_per_image" in bad.output
     metrics = cli_eval(ckpt, tiny_dataset, 3)
