@@ -57,6 +57,7 @@ ROUTE_MAX_MISS = 2.5  # [m] a larger miss is a turn the plan knows better
 #: Leader kind of the car-following law for each flagged hazard (its standstill gap s0).
 IDM_LEADER = {"red_light": "red_light", "obstacle": "vehicle"}
 BRAKE_DEADBAND = 0.3  # [m/s²] decelerations below this coast instead of braking
+STANDSTILL = 0.1  # [m/s] below this the car stands
 HOLD_SPEED = 0.3  # [m/s] below this, a hazard that still asks to slow holds the full brake
 MAX_BRAKE_DECEL = VehicleParams().max_brake_decel  # [m/s²] at brake = 1
 
@@ -175,7 +176,7 @@ class WaypointController:
         steer = float(np.clip(self.lateral(angle), -1.0, 1.0))
         spacing = np.linalg.norm(np.diff(np.vstack([np.zeros(2), wp[:, :2]]), axis=0), axis=1)
         target = float(min(np.mean(spacing[-SPEED_SEGMENTS:]) / LABEL_DT, MAX_SPEED))
-        stopped = abs(speed) < 0.1
+        stopped = abs(speed) < STANDSTILL
         self.stuck = self.stuck + self.dt if stopped and not hazard else 0.0
         # time stopped at a predicted red; a flicker of the prediction does not restart it
         self.red_wait = (self.red_wait + self.dt * (hazard == "red_light")) if stopped else 0.0

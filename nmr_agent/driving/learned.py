@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nmr_agent.driving.controller import WaypointController
+from nmr_agent.driving.controller import STANDSTILL, WaypointController
 from nmr_agent.driving.planner import plan
 from nmr_agent.driving.queries import FRONT, LIGHT_STEP, RED_MARGIN, stopping_reach
 from nmr_agent.model.checkpoint import default_checkpoint, model_from_checkpoint
@@ -50,7 +50,6 @@ ACTOR_ON = 0.5  # p(the expert brakes for a pedestrian or a vehicle) that brakes
 #: plan. A walker waiting on the kerb for the car to pass otherwise holds both for good (the
 #: head reads it as a crossing walker; the expert, which never stops there, does not).
 ACTOR_PATIENCE, ACTOR_OVERRIDE = 8.0, 6.0
-STANDING = 0.1  # [m/s] below this the car stands
 
 
 class LearnedAgent:
@@ -164,7 +163,7 @@ class LearnedAgent:
             found.append((distance, "obstacle"))
             self.actor_hold = 0.0
         elif actor_p > ACTOR_ON and self.actor_override <= 0:
-            self.actor_hold = self.actor_hold + dt if abs(speed) < STANDING else 0.0
+            self.actor_hold = self.actor_hold + dt if abs(speed) < STANDSTILL else 0.0
             if self.actor_hold <= ACTOR_PATIENCE:
                 return "obstacle", None
             self.actor_hold, self.actor_override = 0.0, ACTOR_OVERRIDE

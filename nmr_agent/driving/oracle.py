@@ -130,12 +130,13 @@ class OracleAgent(LearnedAgent):
             stop = LIGHT_CLASSES[state] in ("yellow", "red")
             light = torch.full((1, len(LIGHT_CLASSES)), -1e4)
             light[0, state] = 1e4
-            brake[0, BRAKE_CAUSES.index("red_light")] = 1e4 if stop else -1e4
             out.update(light_logits=light, light_distance=torch.tensor([dist]))
-        if self._teacher is not None:
+        if self._teacher is not None:  # the expert's decision, its red-light cause included
             self._teacher.control(snap)
             brake = torch.full_like(brake, -1e4)
             brake[0, BRAKE_CAUSES.index(self._teacher.brake_cause or "none")] = 1e4
+        elif "lights" in self.parts:
+            brake[0, BRAKE_CAUSES.index("red_light")] = 1e4 if stop else -1e4
         out["brake_logits"] = brake
         return out
 

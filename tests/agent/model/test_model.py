@@ -272,7 +272,7 @@ def test_edge_aware_samples_concentrate_near_boundaries_and_cover_the_region():
 
 
 def test_losses_have_every_term():
-    cfg = preset("cpu").with_overrides(["decision_heads=false"])  # the heads' own test below
+    cfg = preset("cpu").with_overrides(["decision_heads=false"])  # heads: test_train.py
     for kind in ("nmr", "planar"):
         model = build_model(kind, cfg)
         images, speed, target, points, t = _inputs(cfg)
