@@ -22,6 +22,8 @@ from nmr_env.snapshot import WorldSnapshot
 CAUSES: dict[str, str] = {
     "red_not_seen": "ran a red light it never flagged in the seconds before",
     "red_seen_late": "flagged the red, but too late to stop before the line",
+    "red_released": "flagged the stop, then dropped it before the line while it was yellow or red",
+    "red_committed": "judged a yellow too close to stop for and went on (the dilemma zone)",
     "red_overridden": "stood at the red past the controller's patience and crept through it",
     "obstacle_missed": "the expert would have braked for it; the agent flagged nothing",
     "braked_too_late": "flagged an obstacle, but still hit it",
@@ -40,6 +42,9 @@ WINDOW = 3.0  # [s] of records before an event that explain it
 LANE_OFF = 1.2  # [m] of lateral offset from the route that counts as off the lane
 STANDING = 0.1  # [m/s]
 STRUCK_SPEED = 0.3  # [m/s] at most this fast when hit: struck while standing
+RELEASE_STEPS = 3  # records without the red belief before a crossing that make it a release
+CROSSING_NEAR = 5.0  # [m] a record this close to a stop line is about the line being crossed
+STOP_LIGHTS = ("yellow", "red")  # light states whose stop line is an infraction to cross
 
 
 @dataclass(frozen=True)
@@ -58,6 +63,8 @@ class StepRecord:
         light_distance: front bumper to that light's stop line [m] (inf: none).
         expert_brake: what the expert would brake for here (``"red_light"``, ``"pedestrian"``,
             ``"vehicle"`` or ``""``).
+        committed: the agent had committed to pass a yellow it judged too close to stop for
+            (:attr:`nmr_agent.driving.learned.LearnedAgent.light_commit`).
     """
 
     time: float
@@ -70,6 +77,7 @@ class StepRecord:
     light: str
     light_distance: float
     expert_brake: str
+    committed: bool = False
 
 
 class Tracer:
@@ -98,6 +106,7 @@ class Tracer:
                 light=light.light.state if light else "",
                 light_distance=float(light.distance) if light else float("inf"),
                 expert_brake=self.shadow.brake_cause,
+                committed=getattr(agent, "light_commit", None) is not None,
             )
         )
 
@@ -126,19 +135,32 @@ def route_offset(snap: WorldSnapshot) -> float:
 
 
 def attribute(records: list[StepRecord], infractions: list[dict], end_reason: str) -> list[dict]:
-    """One ``{"event", "time", "cause"}`` per infraction and per unfinished route end."""
+    """One ``{"event", "time", "cause"}`` per infraction and per unfinished route end.
+
+    A red-light event also has ``light``: the state (``yellow`` or ``red``) the line was
+    crossed on, as the records last saw it within :data:`CROSSING_NEAR` of the line.
+    """
     times = np.array([r.time for r in records])
     out = []
     for inf in infractions:
         near = (times <= inf["time"] + 1e-6) & (times >= inf["time"] - WINDOW)
         before = [records[k] for k in np.flatnonzero(near)]
-        cause = _infraction_cause(inf["kind"], before)
-        out.append({"event": inf["kind"], "time": float(inf["time"]), "cause": cause})
+        event = {"event": inf["kind"], "time": float(inf["time"]),
+                 "cause": _infraction_cause(inf["kind"], before)}  # fmt: skip
+        if inf["kind"] == "red_light":
+            event["light"] = _crossed_on(before)
+        out.append(event)
     if end_reason in ("blocked", "timeout", "route_deviation"):
         last = records[-1].time if records else 0.0
         cause = _end_cause(records, infractions, end_reason)
         out.append({"event": end_reason, "time": float(last), "cause": cause})
     return out
+
+
+def _crossed_on(before: list[StepRecord]) -> str:
+    """The state of the light whose line was crossed: the last record near a stop line."""
+    near = [r.light for r in before if r.light_distance <= CROSSING_NEAR]
+    return near[-1] if near else ""
 
 
 def _infraction_cause(kind: str, before: list[StepRecord]) -> str:
@@ -147,9 +169,15 @@ def _infraction_cause(kind: str, before: list[StepRecord]) -> str:
     if kind == "red_light":
         if any(r.red_override for r in before):
             return "red_overridden"
-        if any(r.belief == "red_light" for r in before):
-            return "red_seen_late"
-        return "red_not_seen"
+        if any(r.committed for r in before):
+            return "red_committed"
+        flagged = [k for k, r in enumerate(before) if r.belief == "red_light"]
+        if not flagged:
+            return "red_not_seen"
+        after = before[flagged[-1] + 1 :]
+        if len(after) >= RELEASE_STEPS and after[0].light in STOP_LIGHTS:
+            return "red_released"
+        return "red_seen_late"
     # the ego's speed going into the contact: the step before it (the contact's own step ends
     # after the collision's impulse, which can stop a car that was driving)
     at = before[-2] if len(before) > 1 else before[-1]

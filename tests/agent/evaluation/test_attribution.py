@@ -5,7 +5,7 @@ from nmr_agent.evaluation.attribution import CAUSES, StepRecord, attribute, caus
 
 def _rec(t, speed=5.0, lateral=0.0, belief="", light="", expert="", override=False, **kw):
     return StepRecord(t, speed, lateral, belief, override, override, kw.get("target", 5.0), light,
-                      kw.get("dist", float("inf")), expert)  # fmt: skip
+                      kw.get("dist", float("inf")), expert, kw.get("committed", False))  # fmt: skip
 
 
 def _drive(n, t0=0.0, **kw):
@@ -17,6 +17,17 @@ def test_red_light_causes():
     assert attribute(_drive(50, light="red"), [red], "completed")[0]["cause"] == "red_not_seen"
     late = _drive(45, light="red") + [_rec(4.5 + 0.1 * k, belief="red_light") for k in range(5)]
     assert attribute(late, [red], "completed")[0]["cause"] == "red_seen_late"
+    # stopped for it, then let it go 1 s before the line
+    flagged = _drive(10, 3.0, light="red", belief="red_light", dist=4.0)
+    released = _drive(30, light="red", dist=8.0) + flagged + _drive(10, 4.0, light="red", dist=1.0)
+    event = attribute(released, [red], "completed")[0]
+    assert (event["cause"], event["light"]) == ("red_released", "red")
+    flagged = _drive(5, 4.5, light="yellow", belief="red_light", dist=1.0)  # until the line
+    on_yellow = _drive(45, light="yellow", dist=3.0) + flagged
+    event = attribute(on_yellow, [red], "completed")[0]
+    assert (event["cause"], event["light"]) == ("red_seen_late", "yellow")
+    went = _drive(45, light="yellow", dist=3.0) + _drive(5, 4.5, light="yellow", committed=True)
+    assert attribute(went, [red], "completed")[0]["cause"] == "red_committed"
     crept = _drive(48, speed=0.0, belief="red_light") + [_rec(4.8, override=True), _rec(4.9)]
     assert attribute(crept, [red], "completed")[0]["cause"] == "red_overridden"
 
