@@ -397,6 +397,33 @@ def drive(
     _write_json(json_path, {"agent": agent, **r})
 
 
+def _agent_settings(agent: str, pairs: list[str]) -> dict[str, float]:
+    """``--agent-set NAME=VALUE`` pairs as a checked settings dict (``BadParameter`` if bad)."""
+    from nmr_agent.driving.learned import decision_settings
+    from nmr_agent.driving.registry import learned_kind
+
+    if pairs and learned_kind(agent) is None:
+        raise typer.BadParameter(
+            f"applies to learned agents, not to {agent!r}", param_hint="--agent-set"
+        )
+    out: dict[str, float] = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise typer.BadParameter(
+                f"expected NAME=NUMBER, got {pair!r}", param_hint="--agent-set"
+            )
+    try:
+        decision_settings(out)
+    except ValueError as err:
+        raise typer.BadParameter(str(err), param_hint="--agent-set") from None
+    return out
+
+
 def _check_agent(agent: str, ckpt: Path | None) -> None:
     from nmr_agent.driving.registry import AGENTS
 
@@ -421,6 +448,9 @@ def bench(
     video: Path = typer.Option(None, help="write videos of chosen routes into this folder"),
     video_routes: str = typer.Option("0", help="comma-separated route indices for --video"),
     json_path: Path = typer.Option(None, "--json", help="write the results to this JSON file"),
+    agent_set: list[str] = typer.Option(
+        [], "--agent-set", help="NAME=VALUE change to a learned agent's decision rule (repeatable)"
+    ),
 ) -> None:
     """Closed-loop benchmark of an agent on a route suite, scored like the CARLA Leaderboard."""
     from nmr_agent.evaluation.bench import Suite, format_table, run_suite
@@ -442,7 +472,10 @@ def bench(
         s.specs()
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
-    result = run_suite(s, agent, str(ckpt) if ckpt else None, workers or None, video, chosen)
+    settings = _agent_settings(agent, agent_set)
+    result = run_suite(
+        s, agent, str(ckpt) if ckpt else None, workers or None, video, chosen, settings=settings
+    )
     typer.echo(format_table(result))
     _write_json(json_path, result)
 

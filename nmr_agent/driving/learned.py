@@ -50,6 +50,33 @@ ACTOR_ON = 0.5  # p(the expert brakes for a pedestrian or a vehicle) that brakes
 #: plan. A walker waiting on the kerb for the car to pass otherwise holds both for good (the
 #: head reads it as a crossing walker; the expert, which never stops there, does not).
 ACTOR_PATIENCE, ACTOR_OVERRIDE = 8.0, 6.0
+#: The decision rule's settings an experiment may change per agent (``nmr bench --agent-set``),
+#: with their defaults: the constants above.
+SETTINGS: dict[str, float] = {
+    "speed_floor": SPEED_INPUT_FLOOR,
+    "light_on": LIGHT_ON,
+    "light_off": LIGHT_OFF,
+    "commit_decel": COMMIT_DECEL,
+    "actor_on": ACTOR_ON,
+    "actor_patience": ACTOR_PATIENCE,
+    "actor_override": ACTOR_OVERRIDE,
+}
+
+
+def decision_settings(changes: dict[str, float] | None = None) -> dict[str, float]:
+    """:data:`SETTINGS` with ``changes``; ``ValueError`` naming an unknown or bad setting."""
+    out = dict(SETTINGS)
+    for name, value in (changes or {}).items():
+        if name not in SETTINGS:
+            raise ValueError(f"unknown agent setting {name!r}; known: {', '.join(SETTINGS)}")
+        if not math.isfinite(value) or value < 0:
+            raise ValueError(f"agent setting {name!r} must be a finite number >= 0, got {value}")
+        out[name] = float(value)
+    if out["light_off"] > out["light_on"]:
+        raise ValueError("agent setting 'light_off' must not exceed 'light_on'")
+    if out["commit_decel"] <= 0:
+        raise ValueError("agent setting 'commit_decel' must be > 0")
+    return out
 
 
 class LearnedAgent:
@@ -59,12 +86,20 @@ class LearnedAgent:
         kind: ``nmr`` or ``planar``.
         ckpt: checkpoint (default: the shipped one).
         dt: control period [s].
+        settings: changes to the decision rule's :data:`SETTINGS` (an experiment's).
     """
 
     privileged = False
     needs_images = True
 
-    def __init__(self, kind: str, ckpt: Path | None = None, dt: float = 0.1) -> None:
+    def __init__(
+        self,
+        kind: str,
+        ckpt: Path | None = None,
+        dt: float = 0.1,
+        settings: dict[str, float] | None = None,
+    ) -> None:
+        self.settings = decision_settings(settings)
         self.model, self.meta = model_from_checkpoint(ckpt or default_checkpoint(kind), kind)
         self.model.for_inference()
         self.kind = kind
@@ -91,7 +126,7 @@ class LearnedAgent:
             raise ValueError("the learned agents need camera images in the observation")
         speed = float(obs["speed"][0])
         images = self.model.cfg.views(torch.from_numpy(np.asarray(obs["images"]))[None])
-        enc = self.model.encode(images, torch.tensor([[max(speed, SPEED_INPUT_FLOOR)]]))
+        enc = self.model.encode(images, torch.tensor([[max(speed, self.settings["speed_floor"])]]))
         enc = self._adjust_encoding(enc, snapshot)
         target = torch.from_numpy(np.asarray(obs["target_point"], np.float32))[None]
         out = self._adjust_plan(plan(self.model, enc, target, speed), snapshot)
@@ -135,14 +170,16 @@ class LearnedAgent:
         where the brake head says the expert would brake for an actor (:data:`ACTOR_ON`) and the
         path checks found none, the car brakes in full, for at most :data:`ACTOR_PATIENCE`
         seconds at standstill (then :data:`ACTOR_OVERRIDE` seconds without that cause).
+        The thresholds are the agent's :attr:`settings`.
         """
+        cfg = self.settings
         pl = torch.softmax(decision["light_logits"][0].float(), -1).numpy()
         pb = torch.softmax(decision["brake_logits"][0].float(), -1).numpy()
         yellow, red = (float(pl[LIGHT_CLASSES.index(k)]) for k in ("yellow", "red"))
         stop_p = yellow + red
         actor_p = float(pb[BRAKE_CAUSES.index("pedestrian")] + pb[BRAKE_CAUSES.index("vehicle")])
         started = not self.light_stop
-        self.light_stop = stop_p > (LIGHT_OFF if self.light_stop else LIGHT_ON)
+        self.light_stop = stop_p > cfg["light_off" if self.light_stop else "light_on"]
         line = max(float(decision["light_distance"][0]), 0.0)
         if not self.light_stop or (
             self.light_commit is not None and line > self.light_commit + COMMIT_RESET
@@ -152,7 +189,7 @@ class LearnedAgent:
             self.light_commit = line
         elif started and yellow > red:
             v = max(speed, 0.0)
-            if line < v * COMMIT_REACTION + v * v / (2 * COMMIT_DECEL):
+            if line < v * COMMIT_REACTION + v * v / (2 * cfg["commit_decel"]):
                 self.light_commit = line
         found: list[tuple[float, str]] = []
         if self.light_stop and self.light_commit is None:
@@ -162,11 +199,11 @@ class LearnedAgent:
         if hazard == "obstacle" and distance is not None:
             found.append((distance, "obstacle"))
             self.actor_hold = 0.0
-        elif actor_p > ACTOR_ON and self.actor_override <= 0:
+        elif actor_p > cfg["actor_on"] and self.actor_override <= 0:
             self.actor_hold = self.actor_hold + dt if abs(speed) < STANDSTILL else 0.0
-            if self.actor_hold <= ACTOR_PATIENCE:
+            if self.actor_hold <= cfg["actor_patience"]:
                 return "obstacle", None
-            self.actor_hold, self.actor_override = 0.0, ACTOR_OVERRIDE
+            self.actor_hold, self.actor_override = 0.0, cfg["actor_override"]
         else:
             self.actor_hold = 0.0
         if not found:

@@ -53,6 +53,8 @@ class OracleAgent(LearnedAgent):
         ckpt: checkpoint (default: the shipped one).
         dt: control period [s].
         parts: which outputs are replaced by the truth (a subset of :data:`ORACLE_PARTS`).
+        settings: changes to the decision rule
+            (:data:`~nmr_agent.driving.learned.SETTINGS`).
     """
 
     privileged = True
@@ -63,6 +65,7 @@ class OracleAgent(LearnedAgent):
         ckpt: Path | None = None,
         dt: float = 0.1,
         parts: tuple[str, ...] = ORACLE_PARTS,
+        settings: dict[str, float] | None = None,
     ) -> None:
         unknown = sorted(set(parts) - set(ORACLE_PARTS))
         if unknown or not parts:
@@ -72,7 +75,7 @@ class OracleAgent(LearnedAgent):
             from expert.autopilot import Autopilot
 
             self._teacher = Autopilot(dt=dt)
-        super().__init__(kind, ckpt, dt)
+        super().__init__(kind, ckpt, dt, settings)
         self.parts = tuple(parts)
         self._labeller = Labeller() if "surface" in parts and kind == "nmr" else None
 

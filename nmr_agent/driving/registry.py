@@ -36,22 +36,32 @@ def learned_kind(name: str) -> str | None:
 
 
 def make_agent(
-    name: str, ckpt: Path | None = None, dt: float = 0.1, params: VehicleParams | None = None
+    name: str,
+    ckpt: Path | None = None,
+    dt: float = 0.1,
+    params: VehicleParams | None = None,
+    settings: dict[str, float] | None = None,
 ) -> Agent:
-    """Build the agent called ``name`` (one of :data:`AGENTS`) for control period ``dt`` [s]."""
+    """Build the agent called ``name`` (one of :data:`AGENTS`) for control period ``dt`` [s].
+
+    ``settings`` change a learned agent's decision rule
+    (:data:`nmr_agent.driving.learned.SETTINGS`).
+    """
     if name == "expert":
         from expert.autopilot import Autopilot
 
         if ckpt is not None:
             raise ValueError("--ckpt applies to learned agents, not to 'expert'")
+        if settings:
+            raise ValueError("agent settings apply to learned agents, not to 'expert'")
         return Autopilot(params, dt)
     if name in LEARNED:
         from nmr_agent.driving.learned import LearnedAgent
 
-        return LearnedAgent(name, ckpt, dt)
+        return LearnedAgent(name, ckpt, dt, settings)
     if name in AGENTS:
         from nmr_agent.driving.oracle import OracleAgent
 
         kind, _, variant = name.partition("-oracle")
-        return OracleAgent(kind, ckpt, dt, ORACLE_VARIANTS[variant])
+        return OracleAgent(kind, ckpt, dt, ORACLE_VARIANTS[variant], settings)
     raise ValueError(f"unknown agent {name!r}; available: {', '.join(AGENTS)}")

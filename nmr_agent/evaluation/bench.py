@@ -90,8 +90,11 @@ def run_route(
     max_steps: int = 0,
     progress: bool = False,
     still: str | None = None,
+    settings: dict[str, float] | None = None,
 ) -> dict:
     """Drive one route closed-loop; returns its scored entry for the benchmark JSON.
+
+    ``settings`` change a learned agent's decision rule (:func:`make_agent`).
 
     ``video`` writes an MP4 of the ``rgb_array`` render, ``still`` (with ``video``) its last
     frame as a PNG; ``max_steps`` > 0 stops early.
@@ -103,7 +106,9 @@ def run_route(
     from nmr_agent.evaluation.attribution import Tracer, attribute
     from nmr_env.config import EnvConfig
 
-    agent = make_agent(agent_name, Path(ckpt) if ckpt else None, EnvConfig().policy_dt)
+    agent = make_agent(
+        agent_name, Path(ckpt) if ckpt else None, EnvConfig().policy_dt, settings=settings
+    )
     env = gym.make(
         "NMR-Graded-v0",
         render_mode="rgb_array" if video else None,
@@ -216,8 +221,12 @@ def run_suite(
     video_routes: tuple[int, ...] = (0,),
     progress: bool = True,
     max_steps: int = 0,
+    settings: dict[str, float] | None = None,
 ) -> dict:
-    """Run every route of ``suite`` with ``workers`` processes; the benchmark's JSON payload."""
+    """Run every route of ``suite`` with ``workers`` processes; the benchmark's JSON payload.
+
+    ``settings`` change a learned agent's decision rule; the payload names them.
+    """
     from tqdm import tqdm
 
     specs = suite.specs()
@@ -233,13 +242,18 @@ def run_suite(
     if workers == 1:
         results = []
         for s in specs:
-            results.append(run_route(s, agent_name, ckpt, video_of(s), max_steps))
+            results.append(
+                run_route(s, agent_name, ckpt, video_of(s), max_steps, settings=settings)
+            )
             bar.update()
     else:
         ctx = get_context("spawn")
         with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_one_thread) as pool:
             futures = [
-                pool.submit(run_route, s, agent_name, ckpt, video_of(s), max_steps) for s in specs
+                pool.submit(
+                    run_route, s, agent_name, ckpt, video_of(s), max_steps, settings=settings
+                )
+                for s in specs
             ]
             results = []
             for f in futures:
@@ -249,6 +263,7 @@ def run_suite(
     return {
         "agent": agent_name,
         "ckpt": ckpt,
+        "agent_settings": dict(settings or {}),
         "suite": {**asdict(suite), **suite.terrain()},
         "routes": results,
         "summary": summarise(results),

@@ -174,23 +174,46 @@ def test_route_target_pulls_a_drifting_plan_back_but_leaves_turns_alone():
     assert route_correction(plan, None) == 0.0
 
 
-def test_decision_heads_stop_for_the_light_with_hysteresis_and_brake_for_actors():
-    import torch
+def _rule(**settings):
+    """A learned agent's decision rule alone (no checkpoint) with ``settings`` changed."""
+    from nmr_agent.driving.learned import LearnedAgent, decision_settings
 
-    from nmr_agent.driving.learned import ACTOR_OVERRIDE, ACTOR_PATIENCE, LearnedAgent
-
-    agent = LearnedAgent.__new__(LearnedAgent)  # the decision rule alone, no checkpoint
+    agent = LearnedAgent.__new__(LearnedAgent)
+    agent.settings = decision_settings(settings)
     agent.controller = WaypointController(0.1)
     agent.reset_decision()
+    return agent
 
-    def heads(p_light, p_actor=0.0, dist=12.0, state=3):  # p(state) of the light head, p(ped)
-        light = torch.zeros(1, 4)
-        light[0, 0], light[0, state] = 1 - p_light, p_light
-        brake = torch.tensor([[1 - p_actor, 0.0, p_actor, 0.0]])
-        return {"light_logits": light.clamp_min(1e-6).log(),
-                "brake_logits": brake.clamp_min(1e-6).log(),
-                "light_distance": torch.tensor([dist])}  # fmt: skip
 
+def _heads(p_light, p_actor=0.0, dist=12.0, state=3):
+    """Decision-head outputs with p(``state``) of the light head and p(pedestrian)."""
+    import torch
+
+    light = torch.zeros(1, 4)
+    light[0, 0], light[0, state] = 1 - p_light, p_light
+    brake = torch.tensor([[1 - p_actor, 0.0, p_actor, 0.0]])
+    return {"light_logits": light.clamp_min(1e-6).log(),
+            "brake_logits": brake.clamp_min(1e-6).log(),
+            "light_distance": torch.tensor([dist])}  # fmt: skip
+
+
+def test_decision_settings_change_the_rule_and_bad_ones_are_named():
+    from nmr_agent.driving.learned import decision_settings
+
+    assert _rule()._decide(_heads(0.6), "", None, 6.0) == ("red_light", 12.0)
+    assert _rule(light_on=0.7)._decide(_heads(0.6), "", None, 6.0) == ("", None)
+    with pytest.raises(ValueError, match="light_of"):
+        decision_settings({"light_of": 0.2})
+    with pytest.raises(ValueError, match="light_off"):
+        decision_settings({"light_off": 0.6})  # above light_on
+    with pytest.raises(ValueError, match="speed_floor"):
+        decision_settings({"speed_floor": float("nan")})
+
+
+def test_decision_heads_stop_for_the_light_with_hysteresis_and_brake_for_actors():
+    from nmr_agent.driving.learned import ACTOR_OVERRIDE, ACTOR_PATIENCE
+
+    agent, heads = _rule(), _heads
     v = 6.0  # [m/s]: stopping from 12 m needs 1.5 m/s², well inside COMMIT_DECEL
     assert agent._decide(heads(0.4), "", None, v) == ("", None)  # below LIGHT_ON: no stop
     assert agent._decide(heads(0.6), "", None, v) == ("red_light", 12.0)
@@ -215,11 +238,9 @@ def test_decision_heads_stop_for_the_light_with_hysteresis_and_brake_for_actors(
 def test_light_stop_commits_to_go_on_a_yellow_inside_the_dilemma_zone():
     import torch
 
-    from nmr_agent.driving.learned import COMMIT_DECEL, COMMIT_REACTION, COMMIT_RESET, LearnedAgent
+    from nmr_agent.driving.learned import COMMIT_DECEL, COMMIT_REACTION, COMMIT_RESET
 
-    agent = LearnedAgent.__new__(LearnedAgent)
-    agent.controller = WaypointController(0.1)
-    agent.reset_decision()
+    agent = _rule()
 
     def heads(state, dist):
         light = torch.full((1, 4), 1e-6)

@@ -52,3 +52,14 @@ def test_bench_rejects_bad_arguments():
     assert runner.invoke(app, ["bench", "--suite", "moon"]).exit_code != 0
     result = runner.invoke(app, ["bench", "--agent", "pilot"])
     assert result.exit_code != 0 and "agent" in result.output
+
+
+def test_bench_agent_settings_are_checked():
+    for args, named in (
+        (["--agent-set", "light_on=0.6"], "learned agents"),  # the expert has no such rule
+        (["--agent", "nmr", "--agent-set", "light_of=0.6"], "light_of"),
+        (["--agent", "nmr", "--agent-set", "light_on"], "NAME=NUMBER"),
+        (["--agent", "nmr", "--agent-set", "light_on=high"], "NAME=NUMBER"),
+    ):
+        result = runner.invoke(app, ["bench", "--routes", "1", *args])
+        assert result.exit_code != 0 and named in result.output, result.output
