@@ -1,9 +1,8 @@
 """The shipped checkpoints: the default recipe builds them, and they compute what they did.
 
 ``data/shipped_outputs.npz`` holds the shipped files' logits, offsets and surface on the fixed
-inputs below, computed with one torch thread by the code that shipped them: planar's by commit
-0ecbc1c (before the model's options were pruned), NMR's (v4, the five-camera rig with decision
-heads) by the commit that shipped it.
+inputs below, computed with one torch thread by the code that shipped them (both files: the
+five-camera rig with decision heads; NMR v4 and planar v4).
 """
 
 from pathlib import Path
@@ -22,9 +21,6 @@ RUN_PLACES = {"data", "val", "out", "run_name", "workers", "threads", "log_every
 #: The training options of the shipped files that differ from the defaults on purpose: the
 #: seed of the draw and the precision ``auto`` picks on this machine's CPUs.
 CHOSEN = {"seed", "precision", "overrides"}
-#: The shipped planar file predates the five-camera rig and the decision heads (it is not yet
-#: retrained on the recipe): the options it was trained with instead.
-PLANAR_LEGACY = {"cameras": 4, "narrow_camera": False, "decision_heads": False}
 
 
 def _inputs(cameras: int = 4):
@@ -43,14 +39,6 @@ def test_the_default_recipe_is_the_shipped_one(kind):
     ckpt = load_checkpoint(default_checkpoint(kind), kind)
     stored = ModelConfig.from_dict(ckpt["config"]).to_dict()
     built = TrainConfig(model=kind).model_config().to_dict()
-    if kind == "planar":  # planar has no surface to solve for: its file kept the old value
-        stored.pop("newton_iterations"), built.pop("newton_iterations")
-        assert {k: stored[k] for k in PLANAR_LEGACY} == PLANAR_LEGACY
-        built.update(PLANAR_LEGACY)
-    if not stored["decision_heads"]:  # the heads' options do not apply to a file without them
-        for name in ("eta_light", "eta_light_distance", "eta_brake", "light_weights",
-                     "decision_speed"):  # fmt: skip
-            stored.pop(name), built.pop(name)
     assert stored == built
     defaults = TrainConfig(model=kind).__dict__
     trained = {k: v for k, v in ckpt["train"].items() if k not in RUN_PLACES | CHOSEN}
