@@ -62,12 +62,14 @@ HOLD_SPEED = 0.3  # [m/s] below this, a hazard that still asks to slow holds the
 MAX_BRAKE_DECEL = VehicleParams().max_brake_decel  # [m/s²] at brake = 1
 
 
-def route_correction(waypoints: np.ndarray, target_point: np.ndarray | None) -> float:
+def route_correction(
+    waypoints: np.ndarray, target_point: np.ndarray | None, max_miss: float = ROUTE_MAX_MISS
+) -> float:
     """Heading correction [rad] that steers the plan back onto the route's next target.
 
     The route's sparse targets lie on the lane centres. Where the next target is ahead and
     nearly in line with the plan (between :data:`ROUTE_MIN_X` and :data:`ROUTE_MAX_X` ahead,
-    within :data:`ROUTE_MAX_MISS` of the plan, extended straight past its end), the plan's
+    within ``max_miss`` [m] of the plan, extended straight past its end), the plan's
     lateral miss ``e`` at the target's distance ``x`` turns the aim by
     ``ROUTE_GAIN · atan(e / x)``: a plan that only holds the car's heading (the clone's copy of
     its own motion) no longer lets it drift out of its lane. Turns, where the target lies off
@@ -87,7 +89,7 @@ def route_correction(waypoints: np.ndarray, target_point: np.ndarray | None) -> 
     else:  # beyond the plan: extended straight
         y = end[1] + (end[1] - prev[1]) / (end[0] - prev[0]) * (tx - end[0])
     miss = ty - y
-    if abs(miss) > ROUTE_MAX_MISS:
+    if abs(miss) > max_miss:
         return 0.0
     return ROUTE_GAIN * math.atan2(miss, tx)
 
@@ -139,6 +141,7 @@ class WaypointController:
 
     def __init__(self, dt: float) -> None:
         self.dt = dt
+        self.route_max_miss = ROUTE_MAX_MISS  # [m] (:func:`route_correction`)
         self.lateral = PID(STEER_KP, STEER_KI, STEER_KD, dt)
         self.longitudinal = PID(SPEED_KP, SPEED_KI, SPEED_KD, dt)
         self.reset()
@@ -172,7 +175,9 @@ class WaypointController:
         """
         wp = np.asarray(waypoints, np.float64)
         aim = wp[:2, :2].mean(0)
-        angle = math.atan2(aim[1], max(aim[0], 1e-3)) + route_correction(wp, target_point)
+        angle = math.atan2(aim[1], max(aim[0], 1e-3)) + route_correction(
+            wp, target_point, self.route_max_miss
+        )
         steer = float(np.clip(self.lateral(angle), -1.0, 1.0))
         spacing = np.linalg.norm(np.diff(np.vstack([np.zeros(2), wp[:, :2]]), axis=0), axis=1)
         target = float(min(np.mean(spacing[-SPEED_SEGMENTS:]) / LABEL_DT, MAX_SPEED))

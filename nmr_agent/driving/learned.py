@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nmr_agent.driving.controller import STANDSTILL, WaypointController
+from nmr_agent.driving.controller import ROUTE_MAX_MISS, STANDSTILL, WaypointController
 from nmr_agent.driving.planner import plan
 from nmr_agent.driving.queries import FRONT, LIGHT_STEP, RED_MARGIN, stopping_reach
 from nmr_agent.model.checkpoint import default_checkpoint, model_from_checkpoint
@@ -60,6 +60,7 @@ SETTINGS: dict[str, float] = {
     "actor_on": ACTOR_ON,
     "actor_patience": ACTOR_PATIENCE,
     "actor_override": ACTOR_OVERRIDE,
+    "route_max_miss": ROUTE_MAX_MISS,
 }
 
 
@@ -104,6 +105,7 @@ class LearnedAgent:
         self.model.for_inference()
         self.kind = kind
         self.controller = WaypointController(dt)
+        self.controller.route_max_miss = self.settings["route_max_miss"]
         self.reset()
 
     def reset(self) -> None:

@@ -169,6 +169,7 @@ def test_route_target_pulls_a_drifting_plan_back_but_leaves_turns_alone():
     assert route_correction(plan, np.array([25.0, 2.0, 0.0])) == pytest.approx(np.arctan2(2, 25))
     assert route_correction(plan, np.array([25.0, -1.0, 0.0])) < 0
     assert route_correction(plan, np.array([16.0, -16.0, 0.0])) == 0.0  # a turn: the plan's call
+    assert route_correction(plan, np.array([16.0, -16.0, 0.0]), max_miss=20.0) < -0.5  # unless
     assert route_correction(plan, np.array([5.0, 1.0, 0.0])) == 0.0  # too close to steer by
     assert route_correction(_straight(0.0), np.array([25.0, 2.0, 0.0])) == 0.0  # standing plan
     assert route_correction(plan, None) == 0.0
