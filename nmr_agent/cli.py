@@ -410,13 +410,13 @@ def _agent_settings(agent: str, pairs: list[str]) -> dict[str, float]:
     for pair in pairs:
         name, sep, value = pair.partition("=")
         try:
+            if not sep:
+                raise ValueError(pair)
             out[name.strip()] = float(value)
         except ValueError:
-            sep = ""
-        if not sep:
             raise typer.BadParameter(
                 f"expected NAME=NUMBER, got {pair!r}", param_hint="--agent-set"
-            )
+            ) from None
     try:
         decision_settings(out)
     except ValueError as err:

@@ -137,11 +137,12 @@ class WaypointController:
 
     Args:
         dt: control period [s].
+        route_max_miss: the largest plan-to-target miss [m] the route correction steers back.
     """
 
-    def __init__(self, dt: float) -> None:
+    def __init__(self, dt: float, route_max_miss: float = ROUTE_MAX_MISS) -> None:
         self.dt = dt
-        self.route_max_miss = ROUTE_MAX_MISS  # [m] (:func:`route_correction`)
+        self.route_max_miss = route_max_miss  # [m] (:func:`route_correction`)
         self.lateral = PID(STEER_KP, STEER_KI, STEER_KD, dt)
         self.longitudinal = PID(SPEED_KP, SPEED_KI, SPEED_KD, dt)
         self.reset()

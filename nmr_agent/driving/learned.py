@@ -104,8 +104,7 @@ class LearnedAgent:
         self.model, self.meta = model_from_checkpoint(ckpt or default_checkpoint(kind), kind)
         self.model.for_inference()
         self.kind = kind
-        self.controller = WaypointController(dt)
-        self.controller.route_max_miss = self.settings["route_max_miss"]
+        self.controller = WaypointController(dt, self.settings["route_max_miss"])
         self.reset()
 
     def reset(self) -> None:

@@ -4,8 +4,7 @@ A light module (no torch, no pybullet) so that the CLI's option defaults and
 :class:`nmr_agent.training.train.TrainConfig` share one value.
 """
 
-#: The training split the shipped NMR file was trained on (``nmr collect --episodes 144``;
-#: the shipped planar file predates it: ``data/nmr-train-v1``).
+#: The training split both shipped files were trained on (``nmr collect --episodes 144``).
 TRAIN_DATA = "data/nmr-train-v3"
 #: The validation split (other town seeds), read by ``nmr train`` and ``nmr eval``.
 VAL_DATA = "data/nmr-val-v2"
