@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import copy
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
@@ -52,6 +56,41 @@ REPEAT_TIME = 5.0  # [s] a collision with the same actor within this time is the
 REPEAT_DISTANCE = 3.0  # [m] a collision this close to an earlier one is the same one
 OBS_LIMIT = 1000.0  # [m] bound of target_point coordinates in the observation space
 SPEED_LIMIT_OBS = 60.0  # [m/s] bound of the speed in the observation space
+
+
+#: The attributes of :class:`NMRDrivingEnv` that change during an episode: what
+#: :meth:`NMRDrivingEnv.save_state` copies (the town, route, signal plan and static actors are
+#: fixed per episode and shared, not copied).
+EPISODE_STATE = (
+    "ego",
+    "time",
+    "traffic",
+    "crowd",
+    "tracker",
+    "score",
+    "_last_hit",
+    "_collision_sites",
+    "_blocked_time",
+    "_ego_lane",
+    "_light_state",
+    "_light_ttc",
+    "_np_random",
+)
+
+
+@dataclass(frozen=True)
+class WorldState:
+    """A saved episode state of an :class:`NMRDrivingEnv` (:meth:`NMRDrivingEnv.save_state`).
+
+    Attributes:
+        town_seed: the town it belongs to.
+        episode: the route it belongs to (its identity; a state restores only into its episode).
+        values: deep copies of the :data:`EPISODE_STATE` attributes, the RNG included.
+    """
+
+    town_seed: int
+    episode: int
+    values: dict
 
 
 @lru_cache(maxsize=8)
@@ -144,6 +183,8 @@ class NMRDrivingEnv(gym.Env):
         self.scene = Scene(self.rig)
         self.town: Town | None = None
         self._images: np.ndarray | None = None
+        self._render_obs = True  # False inside state_only(): observations carry no images
+        self._episode = 0  # counts resets; a saved state restores only into its own episode
 
     # -- episode --------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -187,7 +228,66 @@ class NMRDrivingEnv(gym.Env):
         self._light_state, self._light_ttc = self.signals.states(self.time)
         self._sync_scene()
         self._images = None
+        self._episode += 1
         return self._observation(), self._info([], {}, None)
+
+    # -- save and restore ---------------------------------------------------------------------
+    def save_state(self) -> WorldState:
+        """The complete state of the episode now.
+
+        Ego dynamics, traffic, pedestrians, lights, route progress, score and every RNG (the
+        env's generator, which traffic and walkers share). :meth:`restore_state` puts it
+        back; stepping on from a restored state gives the same observations, infos and snapshots as
+        stepping on from the state when it was saved.
+        """
+        self._check_open()
+        if self.town is None:
+            raise RuntimeError("call reset() before save_state()")
+        memo = self._shared_memo()
+        values = copy.deepcopy({k: getattr(self, k) for k in EPISODE_STATE}, memo)
+        return WorldState(int(self.town.seed), self._episode, values)
+
+    def restore_state(self, state: WorldState) -> None:
+        """Return the episode to ``state`` (from :meth:`save_state` of this episode).
+
+        The state can be restored any number of times; ``ValueError`` if it belongs to another
+        episode (an earlier route, or another environment's).
+        """
+        self._check_open()
+        if not isinstance(state, WorldState):
+            raise ValueError(f"state must be a WorldState from save_state(), got {type(state)}")
+        if self.town is None or state.episode != self._episode or state.town_seed != self.town.seed:
+            raise ValueError(
+                "state belongs to another episode than the current one "
+                f"(saved in episode {state.episode} of town {state.town_seed})"
+            )
+        values = copy.deepcopy(state.values, self._shared_memo())
+        for k, v in values.items():
+            setattr(self, k, v)
+        self._sync_scene()
+        self._images = None
+
+    def _shared_memo(self) -> dict:
+        """``deepcopy`` memo that keeps the episode's immutable parts shared, not copied."""
+        shared = (self.town, self.route, self.signals, self.config, self.scene, self._statics)
+        memo = {id(o): o for o in shared}
+        memo.update({id(a): a for a in self._statics})
+        memo.update({id(v): v for v in (self.town.terrain, self.town.raster)})
+        return memo
+
+    @contextmanager
+    def state_only(self) -> Iterator[None]:
+        """Within the block, :meth:`step` renders nothing: observations have no ``images``.
+
+        For look-ahead rollouts from a saved state (counterfactual labels) that need the world,
+        not the pixels.
+        """
+        old = self._render_obs
+        self._render_obs = False
+        try:
+            yield
+        finally:
+            self._render_obs = old
 
     def _static_actors(self, town: Town) -> list[ActorSnapshot]:
         """Buildings and signal poles (near, far of each approach) as static actors, ids 0..n-1."""
@@ -397,7 +497,7 @@ class NMRDrivingEnv(gym.Env):
             ),
             "target_point": np.clip(rel, -OBS_LIMIT, OBS_LIMIT).astype(np.float32),
         }
-        if self.rig is not None:
+        if self.rig is not None and self._render_obs:
             obs["images"] = self.camera_images()
         return obs
 
