@@ -49,6 +49,10 @@ _PARENT: int | None = None  # the collector's pid, in a worker process
 _WORKER_LOCKS: list = []  # a worker's open lock files (held until it exits)
 
 
+#: Fields of :class:`CollectConfig` added after the first datasets were collected.
+NEW_PLAN_FIELDS = ("driver", "beta", "checkpoint_sha256")
+
+
 @dataclass(frozen=True)
 class EpisodePlan:
     """One planned episode."""
@@ -68,6 +72,8 @@ def make_plan(cfg: CollectConfig) -> list[EpisodePlan]:
     seeds = rng.integers(0, 2**31 - 1, cfg.episodes)
     flat = rng.random(cfg.episodes) < cfg.flat_fraction
     perturbed = rng.random(cfg.episodes) < cfg.perturb_fraction
+    if cfg.on_policy:  # the learner's own errors are the perturbation
+        perturbed[:] = False
     return [
         EpisodePlan(k, int(picks[k]), int(seeds[k]), bool(flat[k]), bool(perturbed[k]))
         for k in range(cfg.episodes)
@@ -159,23 +165,45 @@ class PerturbedExpert:
 
 ROW_FIELDS = ("actions", "executed", "perturbed", "brake_cause", "rewards", "term", "trunc")
 
+#: A learned driver's factory: ``factory(dt=…)`` → an :class:`~nmr_env.rollout.Agent`
+#: (picklable, so worker processes build their own; ``nmr_agent`` passes one in).
+_LEARNERS: dict[tuple, Any] = {}
+
+
+def _learner(cfg: CollectConfig, factory, dt: float):
+    """This process's learned driver of ``cfg`` (built once by ``factory``, then reused)."""
+    if factory is None:
+        raise ValueError(f"driver {cfg.driver!r} needs a learner factory (nmr collect --driver)")
+    key = (cfg.driver, cfg.checkpoint_sha256, dt)
+    if key not in _LEARNERS:
+        _LEARNERS[key] = factory(dt=dt)
+    return _LEARNERS[key]
+
 
 def drive_episode(
-    cfg: CollectConfig, plan: EpisodePlan, record: bool = True
+    cfg: CollectConfig, plan: EpisodePlan, record: bool = True, learner_factory=None
 ) -> tuple[dict, dict | None]:
-    """Drive ``plan`` with the expert; with ``record``, keep everything a dataset row needs.
+    """Drive ``plan`` with the expert or the learner; with ``record``, keep each row's data.
 
     Returns ``(summary, recording)``; the recording holds the observations, actions and the
-    snapshots (for the labeller), ``None`` without ``record``.
+    snapshots (for the labeller), and with a learned driver each row's counterfactual future;
+    ``None`` without ``record``.
     """
     from expert.autopilot import Autopilot
+    from expert.onpolicy import MixedDriver
 
     env = _env(cfg, plan.flat)
     dt = env.unwrapped.config.policy_dt
-    perturber = Perturber(np.random.default_rng([plan.seed, 1]), dt) if plan.perturbed else None
-    driver = PerturbedExpert(Autopilot(env.unwrapped.config.vehicle, dt), perturber)
+    expert = Autopilot(env.unwrapped.config.vehicle, dt)
+    if cfg.on_policy:
+        learner = _learner(cfg, learner_factory, dt)
+        rng = np.random.default_rng([plan.seed, 2])
+        driver = MixedDriver(learner, expert, env, cfg.beta, rng, dt)
+    else:
+        perturber = Perturber(np.random.default_rng([plan.seed, 1]), dt) if plan.perturbed else None
+        driver = PerturbedExpert(expert, perturber)
     rec: dict[str, list] = {k: [] for k in ("images", "speed", "target_point", "snaps")}
-    rec.update({k: [] for k in ROW_FIELDS})
+    rec.update({k: [] for k in (*ROW_FIELDS, "futures", "future_valid", "learner_drove")})
 
     def keep_state(obs: dict, snap) -> None:
         rec["snaps"].append(snap)
@@ -186,8 +214,13 @@ def drive_episode(
 
     def keep_row(step: Transition) -> None:
         keep_state(step.obs, step.snapshot)
-        cause = BRAKE_CAUSES.index(driver.expert.brake_cause or "none")
-        row = (driver.expert_action, step.action, driver.in_spell, cause, step.reward)
+        cause = BRAKE_CAUSES.index(expert.brake_cause or "none")
+        spell = driver.learner_drove if cfg.on_policy else driver.in_spell
+        row = (driver.expert_action, step.action, spell, cause, step.reward)
+        if cfg.on_policy:
+            rec["futures"].append(driver.future)
+            rec["future_valid"].append(driver.future_valid)
+            rec["learner_drove"].append(driver.learner_drove)
         for key, value in zip(ROW_FIELDS, (*row, step.terminated, step.truncated), strict=True):
             rec[key].append(value)
 
@@ -210,6 +243,7 @@ def drive_episode(
         "seed": plan.seed,
         "flat": plan.flat,
         "perturbed": plan.perturbed,
+        "driver": cfg.driver,
         "max_grade": grade_bound(cfg.max_grade, plan.flat),
         "route": {
             "lanes": ["|".join(map(str, k)) for k in route.lanes],
@@ -224,23 +258,37 @@ def drive_episode(
 
 
 def label_recording(rec: dict, dt: float, labeller: Labeller) -> dict[str, np.ndarray]:
-    """Labels of every row of a recording (future labels of the last 2 s marked invalid)."""
+    """Labels of every row of a recording.
+
+    Expert rows take their future (t = 1..4) from the recording itself (the last 2 s marked
+    invalid); on-policy rows (``rec["futures"]``) from the expert's counterfactual future of
+    each row, which is the expert's own driving (``clean_future``); the final observation,
+    which has no action, has no future.
+    """
     snaps = rec["snaps"]
     rows = len(snaps)
     stride = int(round(LABEL_DT / dt))
     perturbed = np.array(rec["perturbed"] + [False], bool)
+    counterfactual = bool(rec.get("futures"))
     out = {
         name: np.zeros((rows, *shape), dtype) for name, (dtype, shape) in ds.LABEL_FIELDS.items()
     }
     for i, snap in enumerate(snaps):
-        idx = [i + stride * k for k in range(1, H_Z + 1)]
-        valid = [j < rows for j in idx]
-        future = [snaps[min(j, rows - 1)] for j in idx]
+        if counterfactual:
+            last = i == rows - 1
+            future = [snap] * H_Z if last else rec["futures"][i]
+            valid = [False] * H_Z if last else rec["future_valid"][i]
+            clean = not last
+        else:
+            idx = [i + stride * k for k in range(1, H_Z + 1)]
+            valid = [j < rows for j in idx]
+            future = [snaps[min(j, rows - 1)] for j in idx]
+            clean = not perturbed[i : i + stride * H_Z + 1].any()
         lab = labeller.label(snap, future)
         for name in ("surface_ctrl", "height", "semantics", "waypoints"):
             out[name][i] = lab[name]
         out["label_valid"][i] = [1, *valid]
-        out["clean_future"][i] = not perturbed[i : i + stride * H_Z + 1].any()
+        out["clean_future"][i] = clean
         out["time"][i] = snap.time
         out["pitch"][i] = snap.ego.pitch
         out["roll"][i] = snap.ego.roll
@@ -248,19 +296,23 @@ def label_recording(rec: dict, dt: float, labeller: Labeller) -> dict[str, np.nd
     out["executed_action"][:-1] = np.array(rec["executed"], np.float32)
     out["perturbed"][:-1] = perturbed[:-1]
     out["brake_cause"][:-1] = np.array(rec["brake_cause"], np.uint8)
+    if counterfactual:
+        out["learner_drove"][:-1] = np.array(rec["learner_drove"], np.uint8)
     return out
 
 
 _LABELLER: Labeller | None = None
 
 
-def record_episode(cfg: CollectConfig, plan: EpisodePlan, data_dir: str) -> dict:
+def record_episode(
+    cfg: CollectConfig, plan: EpisodePlan, data_dir: str, learner_factory=None
+) -> dict:
     """Record, label and write one episode of the plan (runs in a worker); its summary."""
     global _LABELLER
     if _LABELLER is None:
         _LABELLER = Labeller()
     t0 = time.perf_counter()
-    summary, rec = drive_episode(cfg, plan)
+    summary, rec = drive_episode(cfg, plan, learner_factory=learner_factory)
     dt = _env(cfg, plan.flat).unwrapped.config.policy_dt
     labels = label_recording(rec, dt, _LABELLER)
     if _PARENT is not None and os.getppid() != _PARENT:  # orphaned: the collector is gone
@@ -287,7 +339,9 @@ def record_episode(cfg: CollectConfig, plan: EpisodePlan, data_dir: str) -> dict
     return summary
 
 
-def _ray_episodes(cfg: CollectConfig, todo: list[EpisodePlan], data_dir: str, workers: int):
+def _ray_episodes(
+    cfg: CollectConfig, todo: list[EpisodePlan], data_dir: str, workers: int, factory=None
+):
     """Yield the summaries of ``todo`` recorded as Ray tasks, as they finish."""
     try:
         import ray
@@ -299,7 +353,7 @@ def _ray_episodes(cfg: CollectConfig, todo: list[EpisodePlan], data_dir: str, wo
         kwargs = {} if address else {"num_cpus": workers}
         ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
     task = ray.remote(num_cpus=1)(_ray_record)
-    pending = [task.remote(cfg, p, data_dir) for p in todo]
+    pending = [task.remote(cfg, p, data_dir, factory) for p in todo]
     try:
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
@@ -313,9 +367,9 @@ def _ray_episodes(cfg: CollectConfig, todo: list[EpisodePlan], data_dir: str, wo
             ray.shutdown()
 
 
-def _ray_record(cfg: CollectConfig, plan: EpisodePlan, data_dir: str) -> dict:
+def _ray_record(cfg: CollectConfig, plan: EpisodePlan, data_dir: str, factory=None) -> dict:
     _worker_init()
-    return record_episode(cfg, plan, data_dir)
+    return record_episode(cfg, plan, data_dir, factory)
 
 
 def _worker_init(data_dir: str | None = None, parent: int | None = None) -> None:
@@ -402,6 +456,9 @@ def prepare(out: Path, cfg: CollectConfig) -> tuple[Path, list[EpisodePlan], dic
     wanted = asdict(cfg)
     if (data_dir / ds.METADATA).is_file():
         stored = ds.read_metadata(data_dir).get("nmr", {}).get("plan")
+        if isinstance(stored, dict):  # plans stored before a field existed hold its default
+            stored = {**{k: v for k, v in asdict(CollectConfig()).items() if k in NEW_PLAN_FIELDS},
+                      **stored}  # fmt: skip
         if stored != wanted:
             diff = sorted(k for k in wanted if stored is None or stored.get(k) != wanted[k])
             raise ValueError(
@@ -437,6 +494,7 @@ def _recorded(
     workers: int,
     backend: str,
     pool: bool | None,
+    factory=None,
 ) -> Iterator[dict]:
     """Record the episodes ``todo``; yield each one's summary as it finishes.
 
@@ -444,18 +502,18 @@ def _recorded(
     spawned processes bound to this one (:func:`_worker_init`).
     """
     if backend == "ray":
-        yield from _ray_episodes(cfg, todo, str(data_dir), workers)
+        yield from _ray_episodes(cfg, todo, str(data_dir), workers, factory)
         return
     if workers == 1 and not pool:
         for p in todo:
-            yield record_episode(cfg, p, str(data_dir))
+            yield record_episode(cfg, p, str(data_dir), factory)
         return
     init = (str(data_dir), os.getpid())
     ctx = get_context("spawn")
     with ProcessPoolExecutor(
         workers, mp_context=ctx, initializer=_worker_init, initargs=init
     ) as executor:
-        pending = {executor.submit(record_episode, cfg, p, str(data_dir)) for p in todo}
+        pending = {executor.submit(record_episode, cfg, p, str(data_dir), factory) for p in todo}
         try:
             while pending:
                 complete, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -474,8 +532,12 @@ def collect(
     progress: bool = True,
     backend: str = "processes",
     pool: bool | None = None,
+    learner_factory=None,
 ) -> dict:
     """Run (or resume) the collection ``cfg`` into ``out``; returns a summary of this run.
+
+    With a learned driver (``cfg.driver``), ``learner_factory(dt=…)`` builds it in each worker
+    (a picklable callable, e.g. a ``functools.partial`` of ``nmr_agent``'s ``make_agent``).
 
     ``backend="processes"`` runs ``workers`` local processes; ``"ray"`` runs the same episode
     tasks on a Ray cluster (``ray.init()``: the cluster of ``RAY_ADDRESS``, else a local one with
@@ -508,7 +570,7 @@ def collect(
         bar.set_postfix(frames=frames, fps=f"{frames / (time.perf_counter() - t0):.1f}")
 
     try:
-        for summary in _recorded(cfg, todo, data_dir, workers, backend, pool):
+        for summary in _recorded(cfg, todo, data_dir, workers, backend, pool, learner_factory):
             finished(summary)
     finally:
         bar.close()
@@ -524,7 +586,8 @@ def collect(
         "frames_per_s": frames / wall if wall > 0 else 0.0,
         "wall_s": wall,
         "workers": workers,
-        "expert_driving_score": float(
+        "driver": cfg.driver,
+        "driving_score": float(
             np.mean([s["score"]["driving_score"] for s in summaries]) if summaries else np.nan
         ),
     }

@@ -11,6 +11,9 @@ from nmr_env.config import ROUTE_LENGTHS
 from nmr_env.splits import split_seeds
 from nmr_env.suites import GRADED_MAX_GRADE, MAX_GRADE_LIMIT
 
+#: Who can drive a collection: the expert, or a learned agent labelled by the expert.
+DRIVERS = ("expert", "nmr", "planar")
+
 
 @dataclass(frozen=True)
 class CollectConfig:
@@ -27,6 +30,12 @@ class CollectConfig:
         max_grade: terrain gradient bound of the graded towns [m/m].
         cameras: surround cameras (0: a state-only dataset).
         max_steps: cap on an episode's steps (0: until the route ends).
+        driver: who drives: ``expert``, or a learned agent (``nmr``, ``planar``) whose states
+            the expert labels with its counterfactual future (on-policy rows, DAgger; no
+            perturbation spells).
+        beta: with a learned driver, the probability that a spell of 1-3 s executes the
+            expert's action instead (1: the expert drives throughout).
+        checkpoint_sha256: SHA-256 of the learned driver's checkpoint (set from ``--ckpt``).
     """
 
     episodes: int = 20
@@ -38,6 +47,9 @@ class CollectConfig:
     max_grade: float = GRADED_MAX_GRADE
     cameras: int = 4
     max_steps: int = 0
+    driver: str = "expert"
+    beta: float = 0.0
+    checkpoint_sha256: str = ""
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -57,7 +69,18 @@ class CollectConfig:
             )
         if not 0.0 <= self.max_grade <= MAX_GRADE_LIMIT:
             raise ValueError(f"max_grade must be in [0, {MAX_GRADE_LIMIT:g}], got {self.max_grade}")
+        if self.driver not in DRIVERS:
+            raise ValueError(f"driver must be one of {DRIVERS}, got {self.driver!r}")
+        if not 0.0 <= self.beta <= 1.0:
+            raise ValueError(f"beta must be in [0, 1], got {self.beta}")
+        if self.driver != "expert" and not self.cameras:
+            raise ValueError("a learned driver needs images: cameras must be >= 1")
         self.town_seed_list()  # validates
+
+    @property
+    def on_policy(self) -> bool:
+        """Whether a learned agent drives (the rows are labelled counterfactually)."""
+        return self.driver != "expert"
 
     def town_seed_list(self) -> list[int]:
         """The town seeds episodes are drawn from."""

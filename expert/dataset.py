@@ -24,6 +24,7 @@ labels of ``docs/design.md`` are per-row ``infos``:
                                       the expert's own driving)
 ``executed_action`` float32 (3,)      what was applied (differs from ``actions`` in spells)
 ``perturbed``       uint8             1 while a perturbation spell acts on the executed action
+                                      (in on-policy rows: while the learner's action is executed)
 ``time``            float32           simulation time [s]
 ``pitch``, ``roll`` float32           the ego's attitude [rad]
 ``light_state``     uint8             light governing the ego's lane within 40 m (0 none,
@@ -31,7 +32,13 @@ labels of ``docs/design.md`` are per-row ``infos``:
 ``light_distance``  float32           front bumper to that light's stop line along the route [m]
 ``brake_cause``     uint8             what the expert brakes or holds for at this state (0 none,
                                       1 red light, 2 pedestrian, 3 vehicle)
+``learner_drove``   uint8             1 if the learned driver's action was executed (on-policy
+                                      rows of ``nmr collect --driver``; 0 in datasets before it)
 ==================  ================  ========================================================
+
+In on-policy rows the future labels (t = 1..4) are the expert's counterfactual future from the
+row's state (:func:`expert.onpolicy.expert_future`), not the recorded one, and ``actions`` is
+the expert's action at that state.
 
 An episode becomes visible only by the atomic rename of its finished temporary directory, so a
 killed writer never leaves a half episode where a reader looks; ``metadata.json`` counts only the
@@ -81,7 +88,10 @@ LABEL_FIELDS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
     "light_state": (np.dtype(np.uint8), ()),
     "light_distance": (np.dtype(np.float32), ()),
     "brake_cause": (np.dtype(np.uint8), ()),
+    "learner_drove": (np.dtype(np.uint8), ()),
 }
+#: Label fields added after the first datasets: read as zeros from an episode without them.
+OPTIONAL_LABELS = ("learner_drove",)
 
 
 class DatasetError(ValueError):
@@ -378,6 +388,8 @@ def episode_views(batch: pa.RecordBatch, path: Path) -> _Episode:
 
         labels = {
             name: fixed(infos.field(name), dtype, shape)
+            if infos.type.get_field_index(name) >= 0 or name not in OPTIONAL_LABELS
+            else np.zeros((len(batch), *shape), dtype)
             for name, (dtype, shape) in LABEL_FIELDS.items()
         }
         return _Episode(

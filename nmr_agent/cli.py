@@ -215,11 +215,14 @@ def perf_collect(
 
 
 @app.command()
-@config_options(TrainConfig, skip=("overrides",))
+@config_options(TrainConfig, skip=("overrides", "data"))
 def train(
     fields: dict,
     resume: bool = typer.Option(False, "--resume", help="continue the run where it stopped"),
     overrides: list[str] = _set_option("preset's"),
+    data: list[str] = typer.Option(
+        [TRAIN_DATA], "--data", help="training dataset; repeat it to train on an aggregate"
+    ),
 ) -> None:
     """Behaviour cloning of NMR or the planar baseline (torchrun-ready); defaults: what ships."""
     from nmr_agent.model.checkpoint import CheckpointError
@@ -228,7 +231,7 @@ def train(
     if fields["val"] in ("", "."):
         fields["val"] = None
     try:
-        cfg = TrainConfig(**fields, overrides=tuple(overrides))
+        cfg = TrainConfig(**fields, data=tuple(data), overrides=tuple(overrides))
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
     try:
@@ -481,24 +484,46 @@ def bench(
 
 
 @app.command()
-@config_options(CollectConfig)
+@config_options(CollectConfig, skip=("checkpoint_sha256",))
 def collect(
     fields: dict,
     out: Path = typer.Option(..., help="dataset directory (a Minari dataset; its name is the id)"),
     workers: int = typer.Option(0, min=0, help="worker processes (0: all cores)"),
     backend: str = typer.Option("processes", help="processes | ray (a Ray cluster)"),
+    ckpt: Path = typer.Option(
+        None, help="the learned driver's checkpoint (--driver nmr|planar; default: shipped)"
+    ),
     json_path: Path = typer.Option(None, "--json", help="write this run's summary here"),
 ) -> None:
-    """Record expert episodes into a Minari dataset; rerun the same command to resume."""
+    """Record episodes into a Minari dataset; rerun the same command to resume.
+
+    The expert drives by default; with ``--driver nmr|planar`` the learned agent drives and
+    the expert labels every state it reaches (on-policy rows for DAgger).
+    """
+    import functools
+
     from expert.collect import collect as run
+    from expert.dataset import sha256
     from expert.verify import verify_dataset
 
+    factory = None
+    if fields["driver"] != "expert":
+        from nmr_agent.driving.registry import make_agent
+        from nmr_agent.model.checkpoint import default_checkpoint
+
+        ckpt = ckpt or default_checkpoint(fields["driver"])
+        if not ckpt.is_file():
+            raise typer.BadParameter(f"{ckpt}: checkpoint not found", param_hint="--ckpt")
+        fields["checkpoint_sha256"] = sha256(ckpt)
+        factory = functools.partial(make_agent, fields["driver"], ckpt.resolve())
+    elif ckpt is not None:
+        raise typer.BadParameter("applies to --driver nmr|planar only", param_hint="--ckpt")
     try:
         cfg = CollectConfig(**fields)
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
     try:
-        summary = run(out, cfg, workers or None, backend=backend)
+        summary = run(out, cfg, workers or None, backend=backend, learner_factory=factory)
     except KeyboardInterrupt:
         typer.echo("interrupted: finished episodes are kept; rerun the same command to resume")
         raise typer.Exit(130) from None

@@ -23,7 +23,8 @@ class TrainConfig:
     Attributes:
         model: ``nmr`` or ``planar``.
         preset: model preset (``cpu`` or ``paper``).
-        data: training dataset directory.
+        data: training dataset directories (several: trained on as one aggregate, e.g. the
+            expert's data and DAgger's on-policy rounds).
         val: validation dataset directory (other towns); ``None`` (``--val ''``): none.
         out: directory that holds the run directories.
         run_name: the run's directory name; empty: ``{model}-{preset}-{sampler}-s{seed}``.
@@ -38,6 +39,8 @@ class TrainConfig:
         threads: torch intra-op threads per process.
         max_steps: stop after this many optimizer steps (0: run all epochs). The defaults
             (2 epochs, 7000 steps) are the shipped files' budget.
+        init: start from this checkpoint's weights (fine-tuning; same model and config),
+            empty: from scratch.
         val_frames: validation frames evaluated per epoch (0: all).
         log_every: steps between logged training losses.
         checkpoint_every: steps between resumable checkpoints (0: once per epoch).
@@ -50,7 +53,7 @@ class TrainConfig:
 
     model: str = "nmr"
     preset: str = "cpu"
-    data: str = TRAIN_DATA
+    data: tuple[str, ...] = (TRAIN_DATA,)
     val: str | None = VAL_DATA
     out: str = TRAIN_RUNS
     run_name: str = ""
@@ -69,8 +72,14 @@ class TrainConfig:
     checkpoint_every: int = 200
     overrides: tuple[str, ...] = ()
     precision: str = "auto"
+    init: str = ""
 
     def __post_init__(self) -> None:
+        if isinstance(self.data, str):
+            object.__setattr__(self, "data", (self.data,))
+        object.__setattr__(self, "data", tuple(self.data))
+        if not self.data:
+            raise ValueError("data must name at least one dataset")
         if self.model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
         self.model_config()

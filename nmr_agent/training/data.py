@@ -8,12 +8,15 @@ and random ``(u, v)`` with their true arc lengths for the arc-length supervision
 
 from __future__ import annotations
 
+import hashlib
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from expert.dataset import FrameReader
+from nmr_agent.model.checkpoint import dataset_fingerprint
 from nmr_agent.model.config import ModelConfig
 from nmr_agent.training.sampling import sample_queries
 from nmr_env import bezier
@@ -22,25 +25,33 @@ ARC_POINTS = 64  # random (u, v) per frame for the arc-length supervision
 
 
 class TrainingFrames(torch.utils.data.Dataset):
-    """Frames of a dataset with sampled queries.
+    """Frames of one dataset, or of several one after the other (an aggregate), with queries.
 
     Args:
-        root: dataset directory.
+        root: dataset directory, or a sequence of them (DAgger's aggregate: expert data and
+            the on-policy rounds); frame indices run through them in order.
         cfg: the model configuration (K, M, coverage, edge scale).
         sampler: ``"edge"`` or ``"uniform"``.
         seed: base seed of the query sampling (with :meth:`set_epoch`, samples are reproducible).
-        episodes: restrict to these episode ids.
+        episodes: restrict to these episode ids (one dataset only).
     """
 
     def __init__(
         self,
-        root: Path | str,
+        root: Path | str | Sequence[Path | str],
         cfg: ModelConfig,
         sampler: str = "edge",
         seed: int = 0,
         episodes: list[int] | None = None,
     ) -> None:
-        self.reader = FrameReader(root, episodes)
+        roots = [root] if isinstance(root, (str, Path)) else list(root)
+        if not roots:
+            raise ValueError("TrainingFrames needs at least one dataset")
+        if episodes is not None and len(roots) > 1:
+            raise ValueError("episodes selects episodes of one dataset, not of an aggregate")
+        self.readers = [FrameReader(r, episodes) for r in roots]
+        self.reader = self.readers[0]
+        self._starts = np.cumsum([0] + [len(r) for r in self.readers])
         self.cfg = cfg
         self.sampler = sampler
         self.seed = seed
@@ -53,10 +64,24 @@ class TrainingFrames(torch.utils.data.Dataset):
         self.epoch = epoch
 
     def __len__(self) -> int:
-        return len(self.reader)
+        return int(self._starts[-1])
+
+    def fingerprint(self) -> str:
+        """SHA-256 of the datasets' contents (:func:`dataset_fingerprint`; of each, in order)."""
+        prints = [dataset_fingerprint(r.metadata, r.episode_metadata) for r in self.readers]
+        if len(prints) == 1:
+            return prints[0]
+        return hashlib.sha256(",".join(prints).encode()).hexdigest()
+
+    def frame(self, index: int) -> dict[str, np.ndarray]:
+        """Frame ``index`` of the aggregate, as :meth:`expert.dataset.FrameReader.__getitem__`."""
+        if not 0 <= index < len(self):
+            raise IndexError(f"frame {index} of {len(self)}")
+        k = int(np.searchsorted(self._starts, index, side="right")) - 1
+        return self.readers[k][index - int(self._starts[k])]
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        f = self.reader[index]
+        f = self.frame(index)
         rng = np.random.default_rng([self.seed, self.epoch, index])
         cfg = self.cfg
         ix, iy, t = sample_queries(

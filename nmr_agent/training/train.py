@@ -22,11 +22,7 @@ from pathlib import Path
 import torch
 import torch.distributed as dist
 
-from nmr_agent.model.checkpoint import (
-    dataset_fingerprint,
-    load_checkpoint,
-    save_checkpoint,
-)
+from nmr_agent.model.checkpoint import load_checkpoint, save_checkpoint
 from nmr_agent.model.networks import build_model
 from nmr_agent.training.config import TrainConfig
 from nmr_agent.training.data import TrainingFrames, model_inputs
@@ -37,6 +33,12 @@ from nmr_agent.training.precision import apply as apply_precision
 def _plain(value):
     """Tuples and lists compare alike (a checkpoint may hold either)."""
     return list(value) if isinstance(value, (list, tuple)) else value
+
+
+def _saved_option(saved: dict, key: str):
+    """A checkpoint's training option ``key``, in today's form (one ``data`` string: a list)."""
+    value = saved[key]
+    return [value] if key == "data" and isinstance(value, str) else _plain(value)
 
 
 def _lr_factor(step: int, total: int, warmup: int) -> float:
@@ -89,18 +91,21 @@ class _Run:
         self.val = (
             TrainingFrames(cfg.val, self.mcfg, cfg.sampler, cfg.seed + 1) if cfg.val else None
         )
-        reader = self.frames.reader
-        self.fingerprint = dataset_fingerprint(reader.metadata, reader.episode_metadata)
+        self.fingerprint = self.frames.fingerprint()
         if cfg.batch_size % world:
             raise ValueError(f"batch_size {cfg.batch_size} must be divisible by {world} ranks")
         self.per_rank = cfg.batch_size // world
         self.steps_per_epoch = len(self.frames) // cfg.batch_size
         if self.steps_per_epoch < 1:
-            raise ValueError(f"{cfg.data}: {len(self.frames)} frames, fewer than one batch")
+            raise ValueError(
+                f"{', '.join(cfg.data)}: {len(self.frames)} frames, fewer than one batch"
+            )
         total = self.steps_per_epoch * cfg.epochs
         self.total = min(total, cfg.max_steps) if cfg.max_steps else total
         torch.manual_seed(cfg.seed)
         self.model = build_model(cfg.model, self.mcfg)
+        if cfg.init:
+            self._initialise(Path(cfg.init))
         self.precision = apply_precision(self.model, cfg.precision)
         self.opt = torch.optim.AdamW(self.model.parameters(), cfg.lr, weight_decay=cfg.weight_decay)
         self.sched = torch.optim.lr_scheduler.LambdaLR(
@@ -109,6 +114,15 @@ class _Run:
         self.step = 0
         self.writer = self.log = None
 
+    def _initialise(self, path: Path) -> None:
+        """Start from the weights of checkpoint ``path`` (fine-tuning): same model and config."""
+        ckpt = load_checkpoint(path, self.cfg.model)
+        if ckpt.get("config") != self.mcfg.to_dict():
+            theirs = ckpt.get("config") or {}
+            diff = sorted(k for k, v in self.mcfg.to_dict().items() if theirs.get(k) != v)
+            raise ValueError(f"{path}: --init checkpoint has another model config ({diff})")
+        self.model.load_state_dict(ckpt["state_dict"])
+
     def restore(self) -> None:
         """Continue from ``last.pt``: the same options and dataset, or ``ValueError``."""
         ckpt = load_checkpoint(self.last, self.cfg.model)
@@ -116,12 +130,14 @@ class _Run:
         diff = sorted(
             k
             for k, v in dataclasses.asdict(self.cfg).items()
-            if k not in RUN_FIELDS and (k not in saved or _plain(saved[k]) != _plain(v))
+            if k not in RUN_FIELDS and (k not in saved or _saved_option(saved, k) != _plain(v))
         )
         if diff:
             raise ValueError(f"{self.last}: saved with other options ({', '.join(diff)})")
         if ckpt["dataset_fingerprint"] != self.fingerprint:
-            raise ValueError(f"{self.last}: trained on another dataset than {self.cfg.data}")
+            raise ValueError(
+                f"{self.last}: trained on other datasets than {', '.join(self.cfg.data)}"
+            )
         self.model.load_state_dict(ckpt["state_dict"])
         self.opt.load_state_dict(ckpt["optimizer"])
         self.sched.load_state_dict(ckpt["scheduler"])

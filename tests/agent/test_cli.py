@@ -70,7 +70,10 @@ def test_train_and_collect_options_are_their_configs_fields():
     from nmr_agent.cli_options import field_help
     from nmr_agent.training.config import TrainConfig
 
-    for name, cls, skip in (("train", TrainConfig, {"overrides"}), ("collect", CollectConfig, ())):
+    for name, cls, skip in (
+        ("train", TrainConfig, {"overrides", "data"}),
+        ("collect", CollectConfig, {"checkpoint_sha256"}),
+    ):
         command = typer.main.get_command(app).commands[name]
         params = {p.name: p for p in command.params}
         helps = field_help(cls)
@@ -79,6 +82,8 @@ def test_train_and_collect_options_are_their_configs_fields():
                 continue
             assert params[f.name].default == f.default, (name, f.name)
             assert helps[f.name] and helps[f.name] in params[f.name].help, (name, f.name)
+    data = {p.name: p for p in typer.main.get_command(app).commands["train"].params}["data"]
+    assert tuple(data.default) == TrainConfig().data and data.multiple
     assert field_help(TrainConfig)["max_steps"].startswith("stop after this many optimizer steps")
     bad = runner.invoke(app, ["collect", "--out", "x", "--max-grade", "0.9"])
     assert bad.exit_code != 0 and "max_grade" in bad.output

@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import os
 import subprocess
@@ -18,6 +19,7 @@ from nmr_agent.model.checkpoint import (
     save_checkpoint,
 )
 from nmr_agent.training.config import TrainConfig
+from nmr_agent.training.data import TrainingFrames
 from nmr_agent.training.train import train
 
 runner = CliRunner()
@@ -46,6 +48,36 @@ def test_resume_gives_the_same_parameters_as_an_uninterrupted_run(tiny_dataset, 
     rows = (tmp_path / "cut" / "metrics.csv").read_text().splitlines()
     assert sum(r.startswith("3,train/total") for r in rows) == 1  # no duplicate after resume
     assert (tmp_path / "cut" / "tb").is_dir()
+
+
+def test_an_aggregate_runs_through_its_datasets_in_order(tiny_dataset):
+    cfg = TrainConfig().model_config()
+    one = TrainingFrames(tiny_dataset, cfg)
+    two = TrainingFrames([tiny_dataset, str(tiny_dataset)], cfg)
+    assert len(two) == 2 * len(one)
+    for i in (0, len(one) - 1):
+        a, b = one.frame(i), two.frame(len(one) + i)
+        assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    assert two.fingerprint() != one.fingerprint()
+    with pytest.raises(IndexError):
+        two.frame(len(two))
+
+
+def test_fine_tuning_starts_from_the_init_checkpoint(tiny_dataset, tmp_path):
+    train(_cfg(tiny_dataset, tmp_path, run_name="base", max_steps=2), progress=False)
+    base = tmp_path / "base" / "model.pt"
+    data = (str(tiny_dataset), str(tiny_dataset))
+    # One step at a vanishing learning rate: the weights stay the init's, not a fresh draw.
+    cfg = _cfg(tiny_dataset, tmp_path, run_name="ft", max_steps=1, lr=1e-12, seed=7, init=str(base))
+    train(dataclasses.replace(cfg, data=data), progress=False)
+    a = load_checkpoint(base)["state_dict"]
+    b = load_checkpoint(tmp_path / "ft" / "model.pt")["state_dict"]
+    differ = [k for k in a if not torch.allclose(a[k].float(), b[k].float(), atol=1e-6)]
+    assert all("running_" in k or "num_batches" in k for k in differ), differ  # BN statistics
+    assert list(load_checkpoint(tmp_path / "ft" / "model.pt")["train"]["data"]) == list(data)
+    with pytest.raises(CheckpointError, match="expected 'planar'"):
+        train(_cfg(tiny_dataset, tmp_path, run_name="bad", model="planar", init=str(base)),
+              progress=False)  # fmt: skip
 
 
 def test_a_run_saved_without_an_option_refuses_to_resume_naming_it(tiny_dataset, tmp_path):
