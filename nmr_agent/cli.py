@@ -276,7 +276,9 @@ def eval_(
 def calibrate(
     ckpt: Path = typer.Option(..., help="checkpoint to calibrate (model.pt of a run)"),
     out: Path = typer.Option(..., help="the calibrated checkpoint to write"),
-    data: Path = typer.Option(Path(TRAIN_DATA), help="the checkpoint's training dataset"),
+    data: list[Path] = typer.Option(
+        [Path(TRAIN_DATA)], help="the checkpoint's training dataset (repeat: its aggregate)"
+    ),
     frames: int = typer.Option(200, min=0, help="frames, spread over the dataset (0: all)"),
     json_path: Path = typer.Option(None, "--json", help="write the fit to this JSON file"),
 ) -> None:

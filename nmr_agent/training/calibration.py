@@ -17,6 +17,7 @@ says what it was fitted on, so eval, ``nmr drive`` and the benchmark all use the
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,8 @@ from nmr_agent.evaluation.offline import (
     iou_from_counts,
     query_cells,
 )
-from nmr_agent.model.checkpoint import dataset_fingerprint, model_from_checkpoint, save_checkpoint
+from nmr_agent.model.checkpoint import model_from_checkpoint, save_checkpoint
+from nmr_agent.training.data import FrameAggregate
 from nmr_env.labels import CLASSES
 
 #: Offsets tried for each class [logit units]: −3 … 3 in steps of 0.125.
@@ -39,7 +41,9 @@ MAX_SWEEPS = 6
 
 
 @torch.no_grad()
-def collect_logits(model, reader: FrameReader, picks: np.ndarray, progress: bool = True) -> tuple:
+def collect_logits(
+    model, reader: FrameReader | FrameAggregate, picks: np.ndarray, progress: bool = True
+) -> tuple:
     """The model's raw logits (its ``class_bias`` left out) at every cell and valid label time.
 
     Returns ``logits`` ``(R, 96·96, M)`` float32 and ``labels`` ``(R, 96·96)`` uint8, one row
@@ -140,18 +144,22 @@ def _trial_mious(
     return np.mean(iou[:, present], axis=1)
 
 
-def calibrate(ckpt: Path, data: Path, frames: int, out: Path, progress: bool = True) -> dict:
+def calibrate(
+    ckpt: Path, data: Path | Sequence[Path], frames: int, out: Path, progress: bool = True
+) -> dict:
     """Fit the offsets of ``ckpt`` on ``frames`` frames of ``data`` and write them to ``out``.
 
-    ``data`` must be the dataset the checkpoint was trained on (its fingerprint is checked):
-    offsets fitted on the frames a checkpoint is evaluated on would flatter it.
+    ``data`` must be the dataset (or the aggregate, in order) the checkpoint was trained on
+    (its fingerprint is checked): offsets fitted on the frames a checkpoint is evaluated on
+    would flatter it.
     """
     model, meta = model_from_checkpoint(ckpt)
-    reader = FrameReader(data)
-    fingerprint = dataset_fingerprint(reader.metadata, reader.episode_metadata)
+    reader = FrameAggregate(data)
+    fingerprint = reader.fingerprint()
+    names = ", ".join(map(str, [data] if isinstance(data, (str, Path)) else data))
     if meta.get("dataset_fingerprint") != fingerprint:
         raise ValueError(
-            f"{data}: not the dataset {ckpt} was trained on; calibrate on its training data"
+            f"{names}: not the data {ckpt} was trained on; calibrate on its training data"
         )
     picks = frame_picks(len(reader), frames)
     logits, labels = collect_logits(model, reader, picks, progress)
@@ -162,7 +170,7 @@ def calibrate(ckpt: Path, data: Path, frames: int, out: Path, progress: bool = T
     payload["state_dict"] = state
     fit.update(
         {
-            "data": str(data),
+            "data": names,
             "dataset_fingerprint": fingerprint,
             "frames": int(len(picks)),
             "label_times": int(len(labels)),

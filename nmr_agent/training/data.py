@@ -24,12 +24,48 @@ from nmr_env import bezier
 ARC_POINTS = 64  # random (u, v) per frame for the arc-length supervision
 
 
-class TrainingFrames(torch.utils.data.Dataset):
-    """Frames of one dataset, or of several one after the other (an aggregate), with queries.
+class FrameAggregate:
+    """The frames of several datasets one after the other (DAgger's aggregate), read by index.
 
     Args:
-        root: dataset directory, or a sequence of them (DAgger's aggregate: expert data and
-            the on-policy rounds); frame indices run through them in order.
+        roots: dataset directories (the expert's data, then the on-policy rounds).
+        episodes: restrict to these episode ids (one dataset only).
+    """
+
+    def __init__(
+        self, roots: Path | str | Sequence[Path | str], episodes: list[int] | None = None
+    ) -> None:
+        roots = [roots] if isinstance(roots, (str, Path)) else list(roots)
+        if not roots:
+            raise ValueError("an aggregate needs at least one dataset")
+        if episodes is not None and len(roots) > 1:
+            raise ValueError("episodes selects episodes of one dataset, not of an aggregate")
+        self.readers = [FrameReader(r, episodes) for r in roots]
+        self._starts = np.cumsum([0] + [len(r) for r in self.readers])
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
+        """Frame ``index``, as :meth:`expert.dataset.FrameReader.__getitem__`."""
+        if not 0 <= index < len(self):
+            raise IndexError(f"frame {index} of {len(self)}")
+        k = int(np.searchsorted(self._starts, index, side="right")) - 1
+        return self.readers[k][index - int(self._starts[k])]
+
+    def fingerprint(self) -> str:
+        """SHA-256 of the contents (:func:`dataset_fingerprint`; over each dataset, in order)."""
+        prints = [dataset_fingerprint(r.metadata, r.episode_metadata) for r in self.readers]
+        if len(prints) == 1:
+            return prints[0]
+        return hashlib.sha256(",".join(prints).encode()).hexdigest()
+
+
+class TrainingFrames(torch.utils.data.Dataset):
+    """Frames of a dataset, or of an aggregate of several (:class:`FrameAggregate`), with queries.
+
+    Args:
+        root: dataset directory, or a sequence of them (frame indices run through them in order).
         cfg: the model configuration (K, M, coverage, edge scale).
         sampler: ``"edge"`` or ``"uniform"``.
         seed: base seed of the query sampling (with :meth:`set_epoch`, samples are reproducible).
@@ -44,14 +80,8 @@ class TrainingFrames(torch.utils.data.Dataset):
         seed: int = 0,
         episodes: list[int] | None = None,
     ) -> None:
-        roots = [root] if isinstance(root, (str, Path)) else list(root)
-        if not roots:
-            raise ValueError("TrainingFrames needs at least one dataset")
-        if episodes is not None and len(roots) > 1:
-            raise ValueError("episodes selects episodes of one dataset, not of an aggregate")
-        self.readers = [FrameReader(r, episodes) for r in roots]
-        self.reader = self.readers[0]
-        self._starts = np.cumsum([0] + [len(r) for r in self.readers])
+        self.frames = FrameAggregate(root, episodes)
+        self.reader = self.frames.readers[0]
         self.cfg = cfg
         self.sampler = sampler
         self.seed = seed
@@ -64,21 +94,15 @@ class TrainingFrames(torch.utils.data.Dataset):
         self.epoch = epoch
 
     def __len__(self) -> int:
-        return int(self._starts[-1])
+        return len(self.frames)
 
     def fingerprint(self) -> str:
-        """SHA-256 of the datasets' contents (:func:`dataset_fingerprint`; of each, in order)."""
-        prints = [dataset_fingerprint(r.metadata, r.episode_metadata) for r in self.readers]
-        if len(prints) == 1:
-            return prints[0]
-        return hashlib.sha256(",".join(prints).encode()).hexdigest()
+        """The aggregate's :meth:`FrameAggregate.fingerprint`."""
+        return self.frames.fingerprint()
 
     def frame(self, index: int) -> dict[str, np.ndarray]:
-        """Frame ``index`` of the aggregate, as :meth:`expert.dataset.FrameReader.__getitem__`."""
-        if not 0 <= index < len(self):
-            raise IndexError(f"frame {index} of {len(self)}")
-        k = int(np.searchsorted(self._starts, index, side="right")) - 1
-        return self.readers[k][index - int(self._starts[k])]
+        """Frame ``index`` of the aggregate, without queries."""
+        return self.frames[index]
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         f = self.frame(index)
