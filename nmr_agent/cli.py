@@ -12,6 +12,7 @@ import typer
 from expert.config import CollectConfig
 from nmr_agent.cli_options import config_options
 from nmr_agent.training.config import TrainConfig
+from nmr_agent.training.dagger import DaggerConfig
 from nmr_agent.training.paths import TRAIN_DATA, VAL_DATA
 from nmr_env.records import write_json_atomic
 
@@ -545,6 +546,26 @@ def collect(
     _write_json(json_path, summary)
     if not report.ok:
         raise typer.Exit(1)
+
+
+@app.command()
+@config_options(DaggerConfig)
+def dagger(fields: dict) -> None:
+    """DAgger rounds: on-policy collection, fine-tuning on the aggregate, a closed-loop check.
+
+    Rerun the same command to resume; the curve DS-vs-round is in OUT/MODEL-curve.json.
+    """
+    from nmr_agent.model.checkpoint import CheckpointError
+    from nmr_agent.training.dagger import dagger as run
+
+    try:
+        cfg = DaggerConfig(**fields)
+        curve = run(cfg)
+    except (ValueError, CheckpointError) as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    for r in curve["rounds"]:
+        typer.echo(f"round {r['round']}: DS {r['driving_score']:.1f}  ({r['checkpoint']})")
 
 
 def _print_report(report) -> None:

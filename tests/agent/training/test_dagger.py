@@ -1,0 +1,38 @@
+"""``nmr dagger`` on a tiny budget: a round runs end to end, and a rerun resumes from its files."""
+
+import json
+
+from typer.testing import CliRunner
+
+from expert.dataset import FrameReader, read_metadata
+from nmr_agent.cli import app
+from nmr_agent.model.checkpoint import load_checkpoint
+
+runner = CliRunner()
+
+
+def test_one_tiny_round_then_a_rerun_reuses_every_stage(tiny_dataset, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the fine-tuning run goes to runs/train here
+    args = ["dagger", "--model", "planar", "--rounds", "1", "--episodes", "1"]
+    args += ["--episode-steps", "8", "--route-length", "40", "--train-steps", "2"]
+    args += ["--routes", "1", "--workers", "1", "--calibrate-frames", "2"]
+    args += ["--expert-data", str(tiny_dataset), "--val", str(tiny_dataset)]
+    args += ["--data-root", str(tmp_path / "data"), "--out", str(tmp_path / "dagger")]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert "round 0: DS" in result.output and "round 1: DS" in result.output
+    curve = json.loads((tmp_path / "dagger" / "planar-curve.json").read_text())
+    assert [r["round"] for r in curve["rounds"]] == [0, 1]
+    assert all(0.0 <= r["driving_score"] <= 100.0 for r in curve["rounds"])
+    # Round 1's data was driven by the shipped file and labelled by the expert.
+    onpolicy = tmp_path / "data" / "planar-dagger-r1"
+    assert read_metadata(onpolicy / "data")["nmr"]["plan"]["driver"] == "planar"
+    assert len(FrameReader(onpolicy)) == 8
+    # Its checkpoint was fine-tuned on the aggregate and calibrated.
+    ckpt = load_checkpoint(tmp_path / "dagger" / "planar-r1.pt")
+    assert list(ckpt["train"]["data"]) == [str(tiny_dataset), str(onpolicy)]
+    assert ckpt["train"]["init"].endswith("planar.pt") and "calibration" in ckpt
+    again = runner.invoke(app, args)
+    assert again.exit_code == 0 and "0 new frames" in again.output
+    assert "fine-tune" not in again.output and "bench" not in again.output
+    assert json.loads((tmp_path / "dagger" / "planar-curve.json").read_text()) == curve
