@@ -5,13 +5,16 @@ On the same episodes (same plan: towns, seeds), it measures
 * the bare environment: the expert driving with cameras, nothing recorded (one process);
 * the collector with one worker: driving, labelling, PNG encoding, writing;
 * the collector with two workers, in a fresh directory;
-* the training reader: random frames decoded with their labels, on one core.
+* the training reader: random frames decoded with their labels, on one core;
+* with a learned driver, the on-policy collector with two workers (the learner drives, the
+  expert labels each row with its counterfactual 2 s: :mod:`expert.onpolicy`).
 """
 
 from __future__ import annotations
 
 import shutil
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,9 +25,19 @@ from nmr_env.records import machine
 
 
 def measure_collect(
-    work_dir: Path, episodes: int = 8, route_length: float = 150.0, reads: int = 2000
+    work_dir: Path,
+    episodes: int = 8,
+    route_length: float = 150.0,
+    reads: int = 2000,
+    driver: str = "expert",
+    learner_factory=None,
+    checkpoint_sha256: str = "",
 ) -> dict:
-    """Run the measurements in ``work_dir`` (emptied first); returns the figures."""
+    """Run the measurements in ``work_dir`` (emptied first); returns the figures.
+
+    With ``driver`` a learned agent (built by ``learner_factory``), the on-policy collector's
+    rate with two workers is measured too (``onpolicy_steps_per_s_2_workers``).
+    """
     if work_dir.exists():
         shutil.rmtree(work_dir)
     work_dir.mkdir(parents=True)
@@ -56,7 +69,15 @@ def measure_collect(
     for i in idx:
         reader[int(i)]
     read_rate = reads / (time.perf_counter() - t0)
+    onpolicy = {}
+    if driver != "expert":
+        on_cfg = replace(cfg, driver=driver, checkpoint_sha256=checkpoint_sha256)
+        run = collect(work_dir / "onpolicy-v0", on_cfg, workers=2, progress=False, pool=True,
+                      learner_factory=learner_factory)  # fmt: skip
+        onpolicy = {"driver": driver, "onpolicy_steps_per_s_2_workers": run["frames_per_s"],
+                    "onpolicy_frames": run["frames_recorded"]}  # fmt: skip
     return {
+        **onpolicy,
         "env_steps_per_s": env_rate,
         "collect_steps_per_s_1_worker": one["frames_per_s"],
         "collect_steps_per_s_2_workers": two["frames_per_s"],

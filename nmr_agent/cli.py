@@ -197,12 +197,30 @@ def perf_collect(
     episodes: int = typer.Option(8, min=1, help="episodes per measurement"),
     route_length: float = typer.Option(150.0, min=20.0, help="route length [m]"),
     work_dir: Path = typer.Option(Path("runs/perf_collect"), help="scratch directory (emptied)"),
+    driver: str = typer.Option(
+        "expert", help="also time on-policy collection with this learned driver (nmr, planar)"
+    ),
 ) -> None:
     """Collector vs bare env steps/s, scaling to two workers, KB per frame, reader frames/s."""
+    import functools
+
+    from expert.dataset import sha256
     from expert.perf import measure_collect
 
-    figures = measure_collect(work_dir, episodes, route_length)
+    extra = {}
+    if driver != "expert":
+        from nmr_agent.driving.registry import LEARNED, make_agent
+        from nmr_agent.model.checkpoint import default_checkpoint
+
+        if driver not in LEARNED:
+            raise typer.BadParameter(f"must be expert or one of {LEARNED}", param_hint="--driver")
+        ckpt = default_checkpoint(driver)
+        extra = dict(driver=driver, learner_factory=functools.partial(make_agent, driver, ckpt),
+                     checkpoint_sha256=sha256(ckpt))  # fmt: skip
+    figures = measure_collect(work_dir, episodes, route_length, **extra)
+    keys = ["onpolicy_steps_per_s_2_workers"] if driver != "expert" else []
     for key in (
+        *keys,
         "env_steps_per_s",
         "collect_steps_per_s_1_worker",
         "collect_steps_per_s_2_workers",
