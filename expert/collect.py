@@ -50,7 +50,7 @@ _WORKER_LOCKS: list = []  # a worker's open lock files (held until it exits)
 
 
 #: Fields of :class:`CollectConfig` added after the first datasets were collected.
-NEW_PLAN_FIELDS = ("driver", "beta", "checkpoint_sha256")
+NEW_PLAN_FIELDS = ("driver", "beta", "checkpoint_sha256", "counterfactual")
 
 
 @dataclass(frozen=True)
@@ -144,11 +144,14 @@ class PerturbedExpert:
     privileged = True
     needs_images = False
 
-    def __init__(self, expert, perturber: Perturber | None) -> None:
+    def __init__(self, expert, perturber: Perturber | None, env: gym.Env | None = None) -> None:
         self.expert = expert
         self.perturber = perturber
+        self.env = env  # given: label each state with the expert's counterfactual future
         self.expert_action = np.zeros(3, np.float32)
         self.in_spell = False
+        self.future: list = []
+        self.future_valid: list[bool] = []
 
     def reset(self) -> None:
         """Start a new episode."""
@@ -156,6 +159,11 @@ class PerturbedExpert:
 
     def act(self, obs: dict, snapshot) -> np.ndarray:
         """The executed action for ``snapshot``."""
+        if self.env is not None:
+            from expert.onpolicy import expert_future
+
+            dt = self.env.unwrapped.config.policy_dt
+            self.future, self.future_valid = expert_future(self.env, self.expert, dt)
         self.expert_action = self.expert.act(obs, snapshot)
         if self.perturber is None:
             return self.expert_action
@@ -201,7 +209,7 @@ def drive_episode(
         driver = MixedDriver(learner, expert, env, cfg.beta, rng, dt)
     else:
         perturber = Perturber(np.random.default_rng([plan.seed, 1]), dt) if plan.perturbed else None
-        driver = PerturbedExpert(expert, perturber)
+        driver = PerturbedExpert(expert, perturber, env if cfg.counterfactual else None)
     rec: dict[str, list] = {k: [] for k in ("images", "speed", "target_point", "snaps")}
     rec.update({k: [] for k in (*ROW_FIELDS, "futures", "future_valid", "learner_drove")})
 
@@ -217,10 +225,10 @@ def drive_episode(
         cause = BRAKE_CAUSES.index(expert.brake_cause or "none")
         spell = driver.learner_drove if cfg.on_policy else driver.in_spell
         row = (driver.expert_action, step.action, spell, cause, step.reward)
-        if cfg.on_policy:
+        if cfg.on_policy or cfg.counterfactual:
             rec["futures"].append(driver.future)
             rec["future_valid"].append(driver.future_valid)
-            rec["learner_drove"].append(driver.learner_drove)
+            rec["learner_drove"].append(cfg.on_policy and driver.learner_drove)
         for key, value in zip(ROW_FIELDS, (*row, step.terminated, step.truncated), strict=True):
             rec[key].append(value)
 

@@ -36,6 +36,9 @@ class CollectConfig:
         beta: with a learned driver, the probability that a spell of 1-3 s executes the
             expert's action instead (1: the expert drives throughout).
         checkpoint_sha256: SHA-256 of the learned driver's checkpoint (set from ``--ckpt``).
+        counterfactual: label every row's future with the expert's counterfactual 2 s from
+            that state (always so with a learned driver), so perturbed rows keep their
+            waypoint labels (``clean_future`` 1).
     """
 
     episodes: int = 20
@@ -50,6 +53,7 @@ class CollectConfig:
     driver: str = "expert"
     beta: float = 0.0
     checkpoint_sha256: str = ""
+    counterfactual: bool = False
 
     def __post_init__(self) -> None:
         if self.episodes < 1:

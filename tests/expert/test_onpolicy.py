@@ -130,3 +130,27 @@ def test_collect_rejects_a_checkpoint_without_a_learned_driver(tmp_path):
     args = ["collect", "--out", str(tmp_path / "y"), "--driver", "nmr"]
     missing = runner.invoke(app, [*args, "--ckpt", str(tmp_path / "none.pt"), *TINY_COLLECT])
     assert missing.exit_code != 0 and "not found" in missing.output
+
+
+def test_counterfactual_expert_rows_keep_their_labels_through_perturbations(tmp_path):
+    """An expert collection with ``--counterfactual``: rows near a perturbation spell regain
+    clean waypoint labels, and every other row's labels equal the recorded future's."""
+    base = ["collect", "--episodes", "1", "--perturb-fraction", "1", *TINY_COLLECT]
+    base[base.index("--max-steps") + 1] = "60"
+    plain, cf = tmp_path / "plain-v0", tmp_path / "cf-v0"
+    assert runner.invoke(app, [*base, "--out", str(plain)]).exit_code == 0
+    result = runner.invoke(app, [*base, "--out", str(cf), "--counterfactual"])
+    assert result.exit_code == 0, result.output
+    a, b = FrameReader(plain), FrameReader(cf)
+    rows_a = [a[i] for i in range(len(a))]
+    rows_b = [b[i] for i in range(len(b))]
+    assert len(rows_a) == len(rows_b) == 60
+    assert all(r["clean_future"] == 1 for r in rows_b)
+    dirty = [i for i, r in enumerate(rows_a) if not r["clean_future"]]
+    assert dirty, "no perturbation spell in this episode: pick another plan"
+    for ra, rb in zip(rows_a, rows_b, strict=True):
+        assert np.array_equal(ra["executed_action"], rb["executed_action"])  # same drive
+        if ra["clean_future"] and ra["label_valid"].all():
+            assert np.array_equal(ra["waypoints"], rb["waypoints"])
+            assert np.array_equal(ra["semantics"], rb["semantics"])
+    assert any(not np.array_equal(rows_a[i]["waypoints"], rows_b[i]["waypoints"]) for i in dirty)
