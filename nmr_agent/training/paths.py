@@ -4,7 +4,8 @@ A light module (no torch, no pybullet) so that the CLI's option defaults and
 :class:`nmr_agent.training.train.TrainConfig` share one value.
 """
 
-#: The training split both shipped files were trained on (``nmr collect --episodes 144``).
+#: The expert's training split both shipped files were trained on (``nmr collect --episodes
+#: 144``); the shipped NMR file also on its DAgger round (``nmr dagger``).
 TRAIN_DATA = "data/nmr-train-v3"
 #: The validation split (other town seeds), read by ``nmr train`` and ``nmr eval``.
 VAL_DATA = "data/nmr-val-v2"

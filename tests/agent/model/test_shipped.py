@@ -2,7 +2,7 @@
 
 ``data/shipped_outputs.npz`` holds the shipped files' logits, offsets and surface on the fixed
 inputs below, computed with one torch thread by the code that shipped them (both files: the
-five-camera rig with decision heads; NMR v4 and planar v4).
+five-camera rig with decision heads; NMR DAgger round 1 and planar v4).
 """
 
 from pathlib import Path
@@ -14,6 +14,7 @@ import torch
 from nmr_agent.model import ModelConfig, load_checkpoint, model_from_checkpoint
 from nmr_agent.model.checkpoint import default_checkpoint
 from nmr_agent.training.config import TrainConfig
+from nmr_agent.training.dagger import DaggerConfig
 
 REFERENCE = Path(__file__).parent / "data" / "shipped_outputs.npz"
 #: Options of a run that say where it ran or how it is named, not what it trains.
@@ -42,6 +43,14 @@ def test_the_default_recipe_is_the_shipped_one(kind):
     assert stored == built
     defaults = TrainConfig(model=kind).__dict__
     trained = {k: v for k, v in ckpt["train"].items() if k not in RUN_PLACES | CHOSEN}
+    if trained.get("init"):  # a DAgger round: fine-tuned by nmr dagger with its defaults
+        dagger = DaggerConfig(model=kind)
+        assert (trained.pop("max_steps"), trained.pop("lr")) == (dagger.train_steps, dagger.lr)
+        rounds = [Path(d).name for d in ckpt["train"]["data"]][1:]
+        k = len(rounds)
+        assert rounds == [f"{kind}-dagger-r{j}" for j in range(1, k + 1)]
+        init = Path(trained.pop("init")).name  # round 1 starts from the base recipe's file
+        assert k == 1 or init == f"{kind}-r{k - 1}.pt"
     assert trained == {k: defaults[k] for k in trained}
 
 
