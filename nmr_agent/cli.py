@@ -202,21 +202,17 @@ def perf_collect(
     ),
 ) -> None:
     """Collector vs bare env steps/s, scaling to two workers, KB per frame, reader frames/s."""
-    import functools
-
-    from expert.dataset import sha256
     from expert.perf import measure_collect
 
     extra = {}
     if driver != "expert":
-        from nmr_agent.driving.registry import LEARNED, make_agent
-        from nmr_agent.model.checkpoint import default_checkpoint
+        from nmr_agent.driving.registry import learner_factory
 
-        if driver not in LEARNED:
-            raise typer.BadParameter(f"must be expert or one of {LEARNED}", param_hint="--driver")
-        ckpt = default_checkpoint(driver)
-        extra = dict(driver=driver, learner_factory=functools.partial(make_agent, driver, ckpt),
-                     checkpoint_sha256=sha256(ckpt))  # fmt: skip
+        try:
+            factory, sha = learner_factory(driver)
+        except ValueError as err:
+            raise typer.BadParameter(str(err), param_hint="--driver") from None
+        extra = dict(driver=driver, learner_factory=factory, checkpoint_sha256=sha)
     figures = measure_collect(work_dir, episodes, route_length, **extra)
     keys = ["onpolicy_steps_per_s_2_workers"] if driver != "expert" else []
     for key in (
@@ -521,22 +517,20 @@ def collect(
     The expert drives by default; with ``--driver nmr|planar`` the learned agent drives and
     the expert labels every state it reaches (on-policy rows for DAgger).
     """
-    import functools
-
     from expert.collect import collect as run
-    from expert.dataset import sha256
     from expert.verify import verify_dataset
 
     factory = None
     if fields["driver"] != "expert":
-        from nmr_agent.driving.registry import make_agent
-        from nmr_agent.model.checkpoint import default_checkpoint
+        from nmr_agent.driving.registry import learner_factory
+        from nmr_agent.model.checkpoint import CheckpointError
 
-        ckpt = ckpt or default_checkpoint(fields["driver"])
-        if not ckpt.is_file():
-            raise typer.BadParameter(f"{ckpt}: checkpoint not found", param_hint="--ckpt")
-        fields["checkpoint_sha256"] = sha256(ckpt)
-        factory = functools.partial(make_agent, fields["driver"], ckpt.resolve())
+        try:
+            factory, fields["checkpoint_sha256"] = learner_factory(fields["driver"], ckpt)
+        except CheckpointError as err:
+            raise typer.BadParameter(str(err), param_hint="--ckpt") from None
+        except ValueError as err:
+            raise typer.BadParameter(str(err), param_hint="--driver") from None
     elif ckpt is not None:
         raise typer.BadParameter("applies to --driver nmr|planar only", param_hint="--ckpt")
     try:

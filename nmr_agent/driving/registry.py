@@ -6,6 +6,8 @@ the benchmark never looks inside an agent.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from pathlib import Path
 
 from nmr_env.dynamics import VehicleParams
@@ -65,3 +67,22 @@ def make_agent(
         kind, _, variant = name.partition("-oracle")
         return OracleAgent(kind, ckpt, dt, ORACLE_VARIANTS[variant], settings)
     raise ValueError(f"unknown agent {name!r}; available: {', '.join(AGENTS)}")
+
+
+def learner_factory(name: str, ckpt: Path | None = None) -> tuple[Callable[..., Agent], str]:
+    """The learned agent ``name`` driving ``ckpt`` (default: the shipped file) for a collection.
+
+    Returns a picklable factory (``factory(dt=…)`` builds the agent in a collector's worker)
+    and the checkpoint's SHA-256 (the collection plan names it). ``ValueError`` for a name that
+    is not a learned agent, ``CheckpointError`` for a missing file.
+    """
+    from expert.dataset import sha256
+    from nmr_agent.model.checkpoint import CheckpointError, default_checkpoint
+
+    if name not in LEARNED:
+        raise ValueError(f"a learned driver is one of {LEARNED}, got {name!r}")
+    path = Path(ckpt) if ckpt else default_checkpoint(name)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    path = path.resolve()
+    return functools.partial(make_agent, name, path), sha256(path)

@@ -75,9 +75,8 @@ class TrainConfig:
     init: str = ""
 
     def __post_init__(self) -> None:
-        if isinstance(self.data, str):
-            object.__setattr__(self, "data", (self.data,))
-        object.__setattr__(self, "data", tuple(self.data))
+        data = (self.data,) if isinstance(self.data, str) else tuple(self.data)
+        object.__setattr__(self, "data", data)
         if not self.data:
             raise ValueError("data must name at least one dataset")
         if self.model not in MODELS:

@@ -20,7 +20,6 @@ written after every round to ``{out}/{model}-curve.json``.
 
 from __future__ import annotations
 
-import functools
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -96,6 +95,10 @@ class DaggerConfig:
             return Path(self.init) if self.init else default_checkpoint(self.model)
         return Path(self.out) / f"{self.model}-r{k}.pt"
 
+    def aggregate(self, k: int) -> list[Path]:
+        """The data of round ``k``'s fine-tuning: the expert's, then rounds 1..``k``."""
+        return [Path(self.expert_data), *(self.dataset(j) for j in range(1, k + 1))]
+
     def bench_json(self, k: int) -> Path:
         """Round ``k``'s closed-loop result."""
         return Path(self.out) / f"{self.model}-r{k}-{self.suite}.json"
@@ -128,10 +131,9 @@ def _collect(cfg: DaggerConfig, k: int) -> None:
     """Round ``k``'s on-policy data, driven by round ``k − 1``'s checkpoint (resumes)."""
     from expert.collect import collect
     from expert.config import CollectConfig
-    from expert.dataset import sha256
-    from nmr_agent.driving.registry import make_agent
+    from nmr_agent.driving.registry import learner_factory
 
-    ckpt = cfg.checkpoint(k - 1).resolve()
+    factory, sha = learner_factory(cfg.model, cfg.checkpoint(k - 1))
     ccfg = CollectConfig(
         episodes=cfg.episodes,
         town_seeds="train",
@@ -140,10 +142,9 @@ def _collect(cfg: DaggerConfig, k: int) -> None:
         route_length=cfg.route_length,
         driver=cfg.model,
         beta=cfg.beta,
-        checkpoint_sha256=sha256(ckpt),
+        checkpoint_sha256=sha,
     )
-    _log(f"round {k}: collect {cfg.episodes} episodes driven by {ckpt}")
-    factory = functools.partial(make_agent, cfg.model, ckpt)
+    _log(f"round {k}: collect {cfg.episodes} episodes driven by {cfg.checkpoint(k - 1)}")
     summary = collect(cfg.dataset(k), ccfg, cfg.workers or None, learner_factory=factory)
     _log(f"round {k}: {summary['frames_recorded']} new frames, {summary['frames_per_s']:.1f}/s")
 
@@ -153,7 +154,7 @@ def _train(cfg: DaggerConfig, k: int) -> Path:
     from nmr_agent.training.config import TrainConfig
     from nmr_agent.training.train import train
 
-    data = (cfg.expert_data, *(str(cfg.dataset(j)) for j in range(1, k + 1)))
+    data = tuple(map(str, cfg.aggregate(k)))
     tcfg = TrainConfig(
         model=cfg.model,
         data=data,
@@ -197,9 +198,8 @@ def dagger(cfg: DaggerConfig) -> dict:
         _collect(cfg, k)
         model_pt = _train(cfg, k)
         if not cfg.checkpoint(k).is_file():
-            data = [Path(cfg.expert_data), *(cfg.dataset(j) for j in range(1, k + 1))]
             _log(f"round {k}: calibrate")
-            calibrate(model_pt, data, cfg.calibrate_frames, cfg.checkpoint(k))
+            calibrate(model_pt, cfg.aggregate(k), cfg.calibrate_frames, cfg.checkpoint(k))
         curve["rounds"].append(point(k, _bench(cfg, k)))
         write_json_atomic(curve_path, curve)
         _log(f"round {k}: DS {curve['rounds'][-1]['driving_score']:.1f}")
