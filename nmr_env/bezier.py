@@ -93,7 +93,10 @@ def _constants_like(source: Callable[[int], tuple], n: int, a: Any) -> tuple:
 def _tensors(source: Callable[[int], tuple], n: int, dtype: Any, device: Any) -> tuple:
     import torch
 
-    return tuple(torch.as_tensor(v, dtype=dtype, device=device) for v in source(n))
+    # Made outside inference mode even when first asked inside it (an agent's step), so that a
+    # process that drives and then trains (``nmr dagger``) can use them under autograd.
+    with torch.inference_mode(False):
+        return tuple(torch.as_tensor(v, dtype=dtype, device=device) for v in source(n))
 
 
 def bernstein_derivative(n: int, t: Any) -> Any:

@@ -107,3 +107,18 @@ def test_bernstein_basis_is_the_closed_form_in_numpy_and_torch(n):
     np.testing.assert_allclose(basis.detach().sum(-1).numpy(), 1.0, atol=1e-14)  # unity
     (basis * torch.arange(n + 1.0)).sum().backward()  # Σ k B_k = n t, so the gradient is n
     np.testing.assert_allclose(tt.grad.numpy(), n, atol=1e-12)
+
+
+def test_basis_first_built_in_inference_mode_still_serves_autograd():
+    """An agent's step (inference mode) may build the cached basis constants first; a later
+    training step in the same process (``nmr dagger``) must still backpropagate through them."""
+    import torch
+
+    from nmr_env import bezier
+
+    bezier._tensors.cache_clear()
+    with torch.inference_mode():
+        bezier.bernstein(5, torch.rand(4, dtype=torch.float64))
+    t = torch.rand(4, dtype=torch.float64, requires_grad=True)
+    bezier.bernstein(5, t).sum().backward()
+    assert t.grad is not None and torch.isfinite(t.grad).all()
