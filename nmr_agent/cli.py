@@ -327,13 +327,13 @@ def results(
     seed: int = typer.Option(0, help="draws the suites' routes"),
     route_length: float = typer.Option(300.0, min=20.0, help="route length [m]"),
     agents: str = typer.Option("expert,nmr,planar", help="comma-separated agents"),
-    suites: str = typer.Option("graded,flat,steep", help="comma-separated suites"),
+    suites: str = typer.Option("graded,flat,steep,crest", help="comma-separated suites"),
     workers: int = typer.Option(0, min=0, help="worker processes (0: all cores)"),
     nmr_ckpt: Path = typer.Option(None, help="NMR checkpoint (default: shipped)"),
     planar_ckpt: Path = typer.Option(None, help="planar checkpoint (default: shipped)"),
     max_steps: int = typer.Option(0, min=0, help="cap on steps per route (0: none; smoke runs)"),
 ) -> None:
-    """Expert, NMR and planar on the Graded, Flat and Steep suites: table, JSON and bar plot."""
+    """Expert, NMR and planar on the Graded, Flat, Steep and Crest suites: table, JSON, plot."""
     from nmr_agent.driving.registry import AGENTS
     from nmr_agent.evaluation.results import report, run_results
     from nmr_env.suites import SUITES
@@ -352,7 +352,7 @@ def results(
 def figures(
     out: Path = typer.Option(Path("docs/figures"), help="directory for the PNG and JSON"),
     routes: int = typer.Option(3, min=1, help="test routes sampled for measurements"),
-    suite: str = typer.Option("graded", help="suite of the routes: graded | steep"),
+    suite: str = typer.Option("graded", help="suite of the routes: graded | steep | crest"),
     ckpt: Path = typer.Option(None, help="NMR checkpoint for its error (default: shipped)"),
     no_model: bool = typer.Option(False, "--no-model", help="skip NMR's predicted surface"),
 ) -> None:
@@ -360,8 +360,10 @@ def figures(
     from nmr_agent.evaluation.figures import make_figures
     from nmr_agent.model.checkpoint import default_checkpoint
 
-    if suite not in ("graded", "steep"):
-        raise typer.BadParameter(f"must be graded or steep, got {suite!r}", param_hint="--suite")
+    if suite not in ("graded", "steep", "crest"):
+        raise typer.BadParameter(
+            f"must be graded, steep or crest, got {suite!r}", param_hint="--suite"
+        )
     path = None if no_model else (ckpt or default_checkpoint("nmr"))
     summary = make_figures(out, routes, path, suite)
     png = summary.pop("png")
@@ -459,7 +461,7 @@ def _check_agent(agent: str, ckpt: Path | None) -> None:
 def bench(
     agent: str = _agent_option("expert"),
     ckpt: Path = typer.Option(None, help="checkpoint of a learned agent"),
-    suite: str = typer.Option("graded", help="graded | flat | steep"),
+    suite: str = typer.Option("graded", help="graded | flat | steep | crest"),
     routes: int = typer.Option(20, min=1, help="routes in the suite"),
     seed: int = typer.Option(0, help="draws the suite's towns and episode seeds"),
     max_grade: float = typer.Option(None, help="override the suite's max_grade [m/m]"),

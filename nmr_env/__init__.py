@@ -4,6 +4,7 @@ Registered ids (options are ``gym.make`` keywords, see :class:`nmr_env.config.En
 
 * ``NMR-Graded-v0``: roads over a heightfield with grades up to ``max_grade = 0.12``.
 * ``NMR-Flat-v0``: the same layouts with ``h ≡ 0`` (the paired control).
+* ``NMR-Crest-v0``: the same grade bound over shorter crests and sags (``relief="crest"``).
 
 Importing the package registers the ids and loads neither pybullet nor highway-env: the
 environment class is imported when ``gym.make`` (or ``nmr_env.NMRDrivingEnv``) needs it.
@@ -22,6 +23,11 @@ register(
     id="NMR-Graded-v0", entry_point=ENTRY_POINT, kwargs={"max_grade": SUITES["graded"].max_grade}
 )
 register(id="NMR-Flat-v0", entry_point=ENTRY_POINT, kwargs={"flat": True})
+register(
+    id="NMR-Crest-v0",
+    entry_point=ENTRY_POINT,
+    kwargs={"max_grade": SUITES["crest"].max_grade, "relief": SUITES["crest"].relief},
+)
 
 __all__ = ["EnvConfig", "NMRDrivingEnv"]
 

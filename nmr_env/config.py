@@ -13,6 +13,7 @@ import numpy as np
 
 from nmr_env.dynamics import VehicleParams
 from nmr_env.suites import GRADED_MAX_GRADE
+from nmr_env.terrain import RELIEFS
 
 ROUTE_LENGTHS = (20.0, 5000.0)  # [m] the range of ``route_length``
 
@@ -24,6 +25,8 @@ class EnvConfig:
     Attributes:
         max_grade: bound of the terrain gradient, hence of every lane's grade [m/m].
         flat: zero terrain height (same layout as the graded town of the same seed).
+        relief: the terrain's wave shape: ``rolling`` (every default, training included) or
+            ``crest`` (vertical curves; :data:`nmr_env.terrain.RELIEFS`).
         town_seed: fix the town; ``None`` draws one per reset from the episode's seed.
         town_pool: with ``town_seed=None``, towns are drawn from ``range(town_pool)``.
         grid: junctions per side of the town.
@@ -46,6 +49,7 @@ class EnvConfig:
 
     max_grade: float = GRADED_MAX_GRADE
     flat: bool = False
+    relief: str = "rolling"
     town_seed: int | None = None
     town_pool: int = 1000
     grid: tuple[int, int] = (3, 3)
@@ -80,6 +84,7 @@ class EnvConfig:
             "policy_dt": 0.0 < self.policy_dt <= 1.0,
             "physics_substeps": self.physics_substeps >= 1,
             "lanes_per_direction": self.lanes_per_direction >= 1,
+            "relief": self.relief in RELIEFS,
         }
         for name, ok in checks.items():
             if not ok:

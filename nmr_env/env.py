@@ -166,6 +166,7 @@ class NMRDrivingEnv(gym.Env):
             lanes_per_direction=cfg.lanes_per_direction,
             max_grade=cfg.max_grade,
             flat=cfg.flat,
+            relief=cfg.relief,
         )
         self.action_space = spaces.Box(
             np.array([-1.0, 0.0, 0.0], np.float32),

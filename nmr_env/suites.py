@@ -4,6 +4,10 @@
   (the training towns' terrain, and every option's default).
 * **Flat**: the same layouts with ``h ≡ 0`` (the paired control of Graded).
 * **Steep**: :data:`STEEP_MAX_GRADE`, beyond anything in training.
+* **Crest**: Graded's gradient bound on the ``crest`` relief (:data:`nmr_env.terrain.RELIEFS`):
+  shorter crests and sags, where one plane through the car misplaces the road ahead most (the
+  road 25 m ahead is inclined to the road under the car by 2.9° median against Graded's 1.0°);
+  never in training.
 """
 
 from __future__ import annotations
@@ -22,10 +26,12 @@ class SuiteTerrain:
     Attributes:
         max_grade: gradient bound of the terrain [m/m] (the env option; ignored when flat).
         flat: zero terrain height.
+        relief: the terrain's wave shape (the env option).
     """
 
     max_grade: float
     flat: bool
+    relief: str = "rolling"
 
 
 #: Suite name → terrain.
@@ -33,6 +39,7 @@ SUITES: dict[str, SuiteTerrain] = {
     "graded": SuiteTerrain(GRADED_MAX_GRADE, flat=False),
     "flat": SuiteTerrain(GRADED_MAX_GRADE, flat=True),
     "steep": SuiteTerrain(STEEP_MAX_GRADE, flat=False),
+    "crest": SuiteTerrain(GRADED_MAX_GRADE, flat=False, relief="crest"),
 }
 
 

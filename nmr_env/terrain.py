@@ -9,6 +9,16 @@ The whole field is scaled so that ``max |∇h| <= max_grade`` over the town's ex
 directional derivative along any lane is at most ``|∇h|``, this bounds the longitudinal grade of
 every lane; the cross-slope is bounded by the same number (and is usually smaller, since the
 gradient rarely points across a road at its maximum).
+
+Two reliefs (:data:`RELIEFS`) share the construction and differ in their waves:
+
+* ``rolling`` (every town's default, training included): five waves of 110–320 m and a tilt that
+  takes 35 % of the budget. On the Graded suite's routes the road 25 m ahead is inclined to the
+  road under the car by 1.0° (median; 90th percentile 3.2°).
+* ``crest``: two waves of 70–110 m and a small tilt, so that most of the budget goes into
+  vertical curves: crests and sags (the Crest suite; never in training). Same grade bound, and
+  the road 25 m ahead is inclined to the road under the car by 2.9° (median; 90th
+  percentile 6.4°).
 """
 
 from __future__ import annotations
@@ -17,13 +27,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# Wavelengths of the crest/sag waves [m]: long enough for a car to feel a sustained grade,
-# short enough that a 300 m route meets several crests.
-MIN_WAVELENGTH = 110.0
-MAX_WAVELENGTH = 320.0
-NUM_WAVES = 5
-# Fraction of the grade budget the planar tilt may take (the rest goes to the waves).
-TILT_SHARE = 0.35
+
+@dataclass(frozen=True)
+class Relief:
+    """The shape of a terrain's waves.
+
+    Attributes:
+        wavelengths: ``(min, max)`` of the uniformly drawn wavelengths [m].
+        num_waves: number of cosine waves.
+        tilt_share: fraction of the grade budget the planar tilt takes (the waves take the rest).
+    """
+
+    wavelengths: tuple[float, float]
+    num_waves: int
+    tilt_share: float
+
+
+#: Relief name → wave shape. ``rolling``: waves long enough for a car to feel a sustained grade,
+#: short enough that a 300 m route meets several crests. ``crest``: vertical curves.
+RELIEFS: dict[str, Relief] = {
+    "rolling": Relief((110.0, 320.0), num_waves=5, tilt_share=0.35),
+    "crest": Relief((70.0, 110.0), num_waves=2, tilt_share=0.1),
+}
+#: Along-route window of :func:`profile_stats`'s grade change [m].
+GRADE_CHANGE_WINDOW = 50.0
+#: Look-ahead of :func:`profile_stats`'s relative inclination [m] (the middle of the BEV range).
+INCLINATION_LOOKAHEAD = 25.0
 # Grid step used to estimate max |∇h| when scaling [m]; the field varies over >= 110 m.
 GRADE_GRID_STEP = 2.0
 # Scale to 99 % of the budget so that the grid estimate of the maximum is a safe bound.
@@ -57,6 +86,7 @@ class Terrain:
         rng: np.random.Generator,
         bounds: tuple[float, float, float, float],
         max_grade: float,
+        relief: str = "rolling",
     ) -> Terrain:
         """Draw a random graded terrain whose gradient stays within ``max_grade`` on ``bounds``.
 
@@ -64,24 +94,30 @@ class Terrain:
             rng: source of randomness.
             bounds: ``(x_min, y_min, x_max, y_max)`` of the region to bound [m].
             max_grade: largest allowed ``|∇h|`` [m/m]; 0 gives the flat plane.
+            relief: the waves' shape, a key of :data:`RELIEFS`.
         """
         if max_grade < 0:
             raise ValueError(f"max_grade must be >= 0, got {max_grade}")
+        if relief not in RELIEFS:
+            raise ValueError(f"unknown relief {relief!r}; valid: {', '.join(RELIEFS)}")
         if max_grade == 0:
             return cls.flat()
-        wavelengths = rng.uniform(MIN_WAVELENGTH, MAX_WAVELENGTH, NUM_WAVES)
-        angles = rng.uniform(0.0, 2 * np.pi, NUM_WAVES)
+        shape = RELIEFS[relief]
+        n = shape.num_waves
+        wavelengths = rng.uniform(*shape.wavelengths, n)
+        angles = rng.uniform(0.0, 2 * np.pi, n)
         wavenumbers = 2 * np.pi / wavelengths
         wave_vectors = np.stack([np.cos(angles), np.sin(angles)], axis=1) * wavenumbers[:, None]
         # Equal slope contribution per wave: a_k |κ_k| ~ const, with a random spread.
-        amplitudes = rng.uniform(0.5, 1.0, NUM_WAVES) / wavenumbers
-        phases = rng.uniform(0.0, 2 * np.pi, NUM_WAVES)
+        amplitudes = rng.uniform(0.5, 1.0, n) / wavenumbers
+        phases = rng.uniform(0.0, 2 * np.pi, n)
         tilt_angle = rng.uniform(0.0, 2 * np.pi)
         unit = cls(np.zeros(2), wave_vectors, amplitudes, phases)
         wave_peak = unit.max_grade_on(bounds)
-        # Mix: the tilt carries TILT_SHARE of the budget, the waves the rest.
-        tilt = TILT_SHARE * np.array([np.cos(tilt_angle), np.sin(tilt_angle)])
-        mixed = cls(tilt, wave_vectors, amplitudes * (1 - TILT_SHARE) / wave_peak, phases)
+        # Mix: the tilt carries tilt_share of the budget, the waves the rest.
+        tilt = shape.tilt_share * np.array([np.cos(tilt_angle), np.sin(tilt_angle)])
+        amplitudes = amplitudes * (1 - shape.tilt_share) / wave_peak
+        mixed = cls(tilt, wave_vectors, amplitudes, phases)
         scale = GRADE_SAFETY * max_grade / mixed.max_grade_on(bounds)
         return cls(mixed.tilt * scale, wave_vectors, mixed.amplitudes * scale, phases)
 
@@ -141,6 +177,41 @@ class Terrain:
         gx, gy = np.meshgrid(xs, ys, indexing="ij")
         hx, hy = self.gradient(gx, gy)
         return float(np.sqrt(hx**2 + hy**2).max())
+
+
+def profile_stats(terrain: Terrain, points: np.ndarray) -> dict[str, float]:
+    """The vertical profile of a plan polyline on the terrain (a route's, 1 m apart).
+
+    Args:
+        terrain: the heightfield.
+        points: ``(M, 2)`` plan polyline [m], world frame.
+
+    Returns:
+        ``max_abs_grade``: the largest ``|dh/ds|`` along it [m/m]; ``max_grade_change``: the
+        largest difference between two grades within :data:`GRADE_CHANGE_WINDOW` of each other
+        along it [m/m] (0.10 is a crest or sag that turns a 5 % climb into a 5 % descent);
+        ``mean_rel_inclination``: the mean ``|θ(s + d) − θ(s)|`` of the road's inclination
+        ``θ = atan(dh/ds)`` :data:`INCLINATION_LOOKAHEAD` ahead against here [rad] (what a plane
+        through the car gets wrong about the road ahead; 0 where the polyline is shorter).
+    """
+    pts = np.asarray(points, float).reshape(-1, 2)
+    if len(pts) < 2:
+        return {"max_abs_grade": 0.0, "max_grade_change": 0.0, "mean_rel_inclination": 0.0}
+    ds = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    keep = ds > 1e-9
+    grade = np.diff(terrain.height(pts[:, 0], pts[:, 1]))[keep] / ds[keep]
+    s = np.concatenate([[0.0], np.cumsum(ds[keep])])[:-1]
+    end = np.searchsorted(s, s + GRADE_CHANGE_WINDOW, side="right")
+    change = max(float(np.ptp(grade[i:j])) for i, j in enumerate(end)) if len(grade) else 0.0
+    ahead = np.searchsorted(s, s + INCLINATION_LOOKAHEAD)
+    has = ahead < len(s)
+    theta = np.arctan(grade)
+    rel = np.abs(theta[ahead[has]] - theta[has])
+    return {
+        "max_abs_grade": float(np.abs(grade).max(initial=0.0)),
+        "max_grade_change": change,
+        "mean_rel_inclination": float(rel.mean()) if rel.size else 0.0,
+    }
 
 
 def surface_frames(

@@ -23,7 +23,7 @@ from highway_env.road.road import RoadNetwork
 
 from nmr_env.lanes import SampledLane, offset_polyline, resample_polyline
 from nmr_env.suites import GRADED_MAX_GRADE, grade_bound
-from nmr_env.terrain import Terrain
+from nmr_env.terrain import RELIEFS, Terrain
 
 LaneKey = tuple[str, str, int]
 
@@ -55,6 +55,7 @@ class TownConfig:
         drop_edges: number of grid edges removed (keeps connectivity, no dead ends).
         max_grade: bound of the terrain gradient, hence of every lane's grade [m/m].
         flat: use ``h ≡ 0`` regardless of ``max_grade``.
+        relief: the terrain's wave shape, a key of :data:`nmr_env.terrain.RELIEFS`.
     """
 
     grid: tuple[int, int] = (3, 3)
@@ -65,6 +66,7 @@ class TownConfig:
     drop_edges: int = 1
     max_grade: float = GRADED_MAX_GRADE
     flat: bool = False
+    relief: str = "rolling"
 
     def __post_init__(self) -> None:
         if min(self.grid) < 2:
@@ -73,6 +75,8 @@ class TownConfig:
             raise ValueError(f"lanes_per_direction must be >= 1, got {self.lanes_per_direction}")
         if self.max_grade < 0:
             raise ValueError(f"max_grade must be >= 0, got {self.max_grade}")
+        if self.relief not in RELIEFS:
+            raise ValueError(f"unknown relief {self.relief!r}; valid: {', '.join(RELIEFS)}")
         if self.spacing < 60:
             raise ValueError(f"spacing must be >= 60 m, got {self.spacing}")
 
@@ -346,7 +350,8 @@ def generate_town(seed: int, config: TownConfig | None = None) -> Town:
         float(pts[:, 1].max() + MARGIN),
     )
     terrain_rng = np.random.default_rng([seed, 1])  # terrain stream, independent of the layout
-    terrain = Terrain.generate(terrain_rng, bounds, grade_bound(config.max_grade, config.flat))
+    grade = grade_bound(config.max_grade, config.flat)
+    terrain = Terrain.generate(terrain_rng, bounds, grade, config.relief)
     network = RoadNetwork()
     roads, road_of_lane = _lay_roads(rng, config, nodes, edges, network)
     links = _connect_junctions(

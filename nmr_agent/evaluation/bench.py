@@ -23,6 +23,7 @@ from nmr_env.rollout import Transition, rollout
 from nmr_env.scoring import PENALTIES, RouteScore, suite_summary
 from nmr_env.splits import split_seeds
 from nmr_env.suites import MAX_GRADE_LIMIT, suite_terrain
+from nmr_env.terrain import profile_stats
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,7 @@ class RouteSpec:
         route_length: [m].
         max_grade: terrain gradient bound [m/m].
         flat: flat terrain.
+        relief: the terrain's wave shape (:data:`nmr_env.terrain.RELIEFS`).
     """
 
     index: int
@@ -44,6 +46,7 @@ class RouteSpec:
     route_length: float
     max_grade: float
     flat: bool
+    relief: str = "rolling"
 
 
 @dataclass(frozen=True)
@@ -57,7 +60,7 @@ class Suite:
     max_grade: float | None = None
 
     def terrain(self) -> dict:
-        """``{"max_grade": ..., "flat": ...}`` of the suite (``max_grade`` overrides the preset)."""
+        """``{"max_grade", "flat", "relief"}`` of the suite (``max_grade`` overrides the preset)."""
         terrain = asdict(suite_terrain(self.name))
         if self.max_grade is not None:
             if not 0 < self.max_grade < MAX_GRADE_LIMIT:
@@ -77,7 +80,7 @@ class Suite:
         town_seeds = rng.choice(towns, self.routes, replace=self.routes > len(towns))
         seeds = rng.integers(0, 2**31 - 1, self.routes)
         return [
-            RouteSpec(k, int(t), int(s), self.route_length, terrain["max_grade"], terrain["flat"])
+            RouteSpec(k, int(t), int(s), self.route_length, **terrain)
             for k, (t, s) in enumerate(zip(town_seeds, seeds, strict=True))
         ]
 
@@ -115,6 +118,7 @@ def run_route(
         cameras=4 if (agent.needs_images or video) else None,
         max_grade=spec.max_grade,
         flat=spec.flat,
+        relief=spec.relief,
         route_length=spec.route_length,
     )
     recorder = _Recorder(env, agent, video) if video else None
@@ -140,6 +144,7 @@ def run_route(
         )
         bar.close()
         score: RouteScore = env.unwrapped.score
+        profile = profile_stats(env.unwrapped.town.terrain, env.unwrapped.route.points)
     finally:
         if recorder is not None:
             recorder.close(still)
@@ -157,7 +162,8 @@ def run_route(
         "attribution": attribute(
             tracer.records, [i.as_dict() for i in score.infractions], run.info["end_reason"]
         ),
-        "grades": run.grades(),  # of the ego's body pitch along what it drove [rad]
+        # the ego's body pitch along what it drove [rad]; the route's profile [m/m]
+        "grades": {**run.grades(), **{f"route_{k}": v for k, v in profile.items()}},
         "steps": run.steps,
         "sim_time_s": run.info["time"],
         "wall_s": run.wall_s,

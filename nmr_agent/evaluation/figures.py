@@ -79,7 +79,12 @@ def measure(
 
     rows = []
     for spec in Suite(suite, routes, seed, 300.0).specs():
-        env = gym.make("NMR-Graded-v0", town_seed=spec.town_seed, max_grade=spec.max_grade)
+        env = gym.make(
+            "NMR-Graded-v0",
+            town_seed=spec.town_seed,
+            max_grade=spec.max_grade,
+            relief=spec.relief,
+        )
         u = env.unwrapped
         rig = u.rig
         cam = np.array(rig.mount)

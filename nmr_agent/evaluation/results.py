@@ -1,9 +1,10 @@
-"""``nmr results``: expert, NMR and planar on the Graded, Flat and Steep suites, side by side.
+"""``nmr results``: expert, NMR and planar on the Graded, Flat, Steep and Crest suites.
 
 Every agent drives the same routes of each suite (:class:`nmr_agent.evaluation.bench.Suite`, test
 towns, disjoint from the training and validation towns); the Steep suite's ``max_grade`` (0.18) is
-beyond anything in training (0.12). Writes ``results.json`` (every route), ``results.md`` (the
-table) and ``results.png`` (DS / RC / IS bars per agent and suite).
+beyond anything in training (0.12), and the Crest suite's shorter crests and sags
+(:data:`nmr_env.terrain.RELIEFS`) are too. Writes ``results.json`` (every route), ``results.md``
+(the table) and ``results.png`` (DS / RC / IS bars per agent and suite).
 
 ``results.json`` is rewritten after every agent/suite run, and a rerun with the same parameters
 and the same checkpoints (by SHA-256) reuses the runs already there, so an interrupted hour of
@@ -23,7 +24,7 @@ from nmr_agent.evaluation.bench import Suite, run_suite
 from nmr_env.records import write_json_atomic
 
 AGENTS = ("expert", "nmr", "planar")
-SUITE_NAMES = ("graded", "flat", "steep")
+SUITE_NAMES = ("graded", "flat", "steep", "crest")
 
 
 def run_results(
@@ -149,12 +150,9 @@ def analysis_table(runs: dict) -> str:
     ]
     for key, r in runs.items():
         agent, suite = key.split("/")
-        ref = runs.get(f"expert/{suite}", r)["routes"]
-        steep = np.array([x.get("grades", {}).get("max_abs_pitch", 0.0) for x in ref])
+        upper, split = steeper_half(runs, key)
         ds = np.array([x["driving_score"] for x in r["routes"]])
         ends = [x["end_reason"] for x in r["routes"]]
-        split = float(np.median(steep)) if len(steep) else 0.0
-        upper = steep > split if len(steep) == len(ds) else np.zeros(len(ds), bool)
         gentle = f"{ds[~upper].mean():.1f}" if (~upper).any() else "–"
         steeper = f"{ds[upper].mean():.1f}" if upper.any() else "–"
         n = {e: ends.count(e) for e in ("completed", "blocked", "timeout")}
@@ -166,6 +164,35 @@ def analysis_table(runs: dict) -> str:
             f"{speed:.2f} |"
         )
     return "\n".join(rows) + "\n"
+
+
+def steeper_half(runs: dict, key: str) -> tuple[np.ndarray, float]:
+    """The routes of run ``key`` (``agent/suite``) above the suite's median steepness.
+
+    A route's steepness is the max |pitch| [rad] the expert met on it (the run's own where the
+    expert did not drive the suite). Returns the boolean mask over the run's routes and the
+    median [rad].
+    """
+    suite, r = key.split("/")[1], runs[key]
+    ref = runs.get(f"expert/{suite}", r)["routes"]
+    steep = np.array([x.get("grades", {}).get("max_abs_pitch", 0.0) for x in ref])
+    split = float(np.median(steep)) if len(steep) else 0.0
+    n = len(r["routes"])
+    return (steep > split if len(steep) == n else np.zeros(n, bool)), split
+
+
+def inclined_half(routes: list[dict]) -> np.ndarray | None:
+    """The routes above their median ``route_mean_rel_inclination``.
+
+    That is the road 25 m ahead against the road under the car
+    (:func:`nmr_env.terrain.profile_stats`); ``None`` for runs recorded before the benchmark
+    stored it.
+    """
+    rel = [x.get("grades", {}).get("route_mean_rel_inclination") for x in routes]
+    if not rel or None in rel:
+        return None
+    rel = np.array(rel)
+    return rel > np.median(rel)
 
 
 def paired_differences(a: list[dict], b: list[dict]) -> dict:
@@ -185,18 +212,25 @@ def paired_differences(a: list[dict], b: list[dict]) -> dict:
 def paired_table(runs: dict) -> str:
     """NMR − planar DS paired over each suite's routes (where both drove it).
 
+    Over all of them, the steeper half (:func:`steeper_half`) and the half whose road ahead is
+    more inclined to the road under the car (:func:`inclined_half`).
+
     With privileged-perception agents among the runs, a second table pairs each with the
     learned agent whose decision stack it drives (``nmr-oracle`` − ``nmr``): what perfect
     perception of its parts is worth.
     """
     rows = [
-        "| suite | NMR − planar DS (± s.e.) | NMR better / worse / routes |",
-        "|---|---:|---:|",
+        "| suite | NMR − planar DS (± s.e.) | NMR better / worse / routes | steeper half | "
+        "more inclined half |",
+        "|---|---:|---:|---:|---:|",
     ]
     suites = list(dict.fromkeys(k.split("/")[1] for k in runs))
     for suite in suites:
         if f"nmr/{suite}" in runs and f"planar/{suite}" in runs:
-            rows.append(_paired_row(f"| {suite} |", runs[f"nmr/{suite}"], runs[f"planar/{suite}"]))
+            a, b = runs[f"nmr/{suite}"], runs[f"planar/{suite}"]
+            halves = [steeper_half(runs, f"nmr/{suite}")[0], inclined_half(a["routes"])]
+            cells = [_half_cell(a["routes"], b["routes"], m) for m in halves]
+            rows.append(_paired_row(f"| {suite} |", a, b) + " " + " | ".join(cells) + " |")
     oracles = [k for k in runs if "-oracle" in k.split("/")[0]]
     base = {k: f"{k.split('/')[0].split('-')[0]}/{k.split('/')[1]}" for k in oracles}
     oracles = [k for k in oracles if base[k] in runs]
@@ -211,6 +245,15 @@ def paired_table(runs: dict) -> str:
             label = f"| {suite} | {agent} − {base[k].split('/')[0]} |"
             rows.append(_paired_row(label, runs[k], runs[base[k]]))
     return "\n".join(rows) + "\n"
+
+
+def _half_cell(a: list[dict], b: list[dict], mask: np.ndarray | None) -> str:
+    """Paired ``a`` − ``b`` DS on the routes of ``mask`` (``–`` without one)."""
+    if mask is None or not mask.any():
+        return "–"
+    keep = np.flatnonzero(mask)
+    p = paired_differences([a[i] for i in keep], [b[i] for i in keep])
+    return f"{p['mean']:+.1f} ± {p['se']:.1f} ({p['n']})"
 
 
 def _paired_row(label: str, a: dict, b: dict) -> str:

@@ -55,13 +55,17 @@ def test_results_on_two_short_routes_per_suite_writes_its_table(tiny_checkpoints
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     table = (tmp_path / "results.md").read_text()
-    for suite in ("graded", "flat", "steep"):
+    for suite in ("graded", "flat", "steep", "crest"):
         for agent in ("expert", "nmr", "planar"):
             assert table.count(f"| {suite} | {agent} |") == 2  # scores and the analysis
-        assert f"| {suite} | " in table.split("NMR − planar")[1]  # the paired differences
+        paired = next(r for r in table.split("NMR − planar")[1].splitlines() if f"| {suite} |" in r)
+        # the steeper and the more inclined half: one route of two each; none where all are flat
+        assert paired.count("(1)") == (0 if suite == "flat" else 2)
     data = json.loads((tmp_path / "results.json").read_text())
     assert len(data["runs"]["nmr/steep"]["routes"]) == 2
-    assert data["runs"]["nmr/steep"]["routes"][0]["grades"]["max_abs_pitch"] >= 0
+    grades = data["runs"]["nmr/crest"]["routes"][0]["grades"]
+    assert grades["max_abs_pitch"] >= 0 and 0 < grades["route_max_abs_grade"] <= 0.12
+    assert data["runs"]["nmr/crest"]["suite"]["relief"] == "crest"
     assert data["runs"]["nmr/steep"]["suite"]["max_grade"] == 0.18
     assert (tmp_path / "results.png").stat().st_size > 1000
     # a rerun with the same parameters and checkpoints reuses what is there
