@@ -70,11 +70,20 @@ def actor_hazards(snap: WorldSnapshot, window: RouteWindow) -> list[Hazard]:
     """Vehicles and pedestrians in the ego's corridor now or within the prediction times."""
     ego_half_w = snap.ego.size[1] / 2
     ego_xy = snap.ego.position[:2]
+    lo, hi = window.points.min(axis=0), window.points.max(axis=0)  # the corridor's box [m]
+    t_max = PREDICTION_TIMES[-1]
     out = []
     for a in snap.actors:
         if a.kind == "static":
             continue
-        if np.linalg.norm(a.position[:2] - ego_xy) > HORIZON + 10.0:
+        p = a.position[:2]
+        if np.linalg.norm(p - ego_xy) > HORIZON + 10.0:
+            continue
+        # Far from the corridor's box along its whole predicted path: never inside (the lateral
+        # test of _actor_hazard is against the same points, with at most this reach).
+        reach = ego_half_w + (a.size[0] + a.size[1]) / 2 + PEDESTRIAN_MARGIN
+        q = p + t_max * a.velocity[:2]
+        if np.any(np.minimum(p, q) > hi + reach) or np.any(np.maximum(p, q) < lo - reach):
             continue
         hazard = _actor_hazard(a, window, ego_half_w, snap.ego.speed)
         if hazard is not None:

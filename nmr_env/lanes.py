@@ -10,6 +10,9 @@ scoring stay cheap.
 
 from __future__ import annotations
 
+import math
+from bisect import bisect_right
+
 import numpy as np
 from highway_env.road.lane import AbstractLane, LineType
 
@@ -62,6 +65,10 @@ class SampledLane(AbstractLane):
         heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
         # Heading at samples: segment headings, with the last one repeated.
         self._heading = np.concatenate([heading, heading[-1:]])
+        # Python copies for the scalar path (pose_at): no array overhead per call.
+        self._s_list = self.s.tolist()
+        self._x_list, self._y_list = self.points[:, 0].tolist(), self.points[:, 1].tolist()
+        self._heading_list = self._heading.tolist()
         self.width = float(width)
         self.speed_limit = float(speed_limit)
         self.line_types = list(line_types)
@@ -83,6 +90,31 @@ class SampledLane(AbstractLane):
         # Straight extrapolation beyond either end.
         extra = s - sc
         return np.stack([x + extra * np.cos(yaw), y + extra * np.sin(yaw)], -1), yaw
+
+    def pose_at(self, s: float) -> tuple[float, float, float]:
+        """:meth:`pose` at one arc length ``s`` [m]: ``(x, y, heading)`` [m, m, rad].
+
+        The same linear interpolation as ``np.interp`` (and the same straight extrapolation),
+        in Python floats: traffic asks for one vehicle's pose at a time, tens of times a step.
+        """
+        sc = min(max(float(s), 0.0), self.length)
+        xs = self._s_list
+        j = bisect_right(xs, sc) - 1
+        if j >= len(xs) - 1:  # at the far end
+            x, y, yaw = self._x_list[-1], self._y_list[-1], self._heading_list[-1]
+        else:
+            j = max(j, 0)
+            d = sc - xs[j]
+            w = xs[j + 1] - xs[j]
+
+            def lerp(f: list[float]) -> float:
+                return (f[j + 1] - f[j]) / w * d + f[j]
+
+            x, y, yaw = lerp(self._x_list), lerp(self._y_list), lerp(self._heading_list)
+        extra = float(s) - sc
+        if extra:
+            x, y = x + extra * math.cos(yaw), y + extra * math.sin(yaw)
+        return x, y, yaw
 
     def heading_at(self, longitudinal: float) -> float:
         """Heading of the centreline [rad] at ``s`` [m]."""

@@ -14,6 +14,7 @@ grade.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -342,10 +343,10 @@ class Traffic:
 
     def pose_of(self, v: TrafficVehicle) -> tuple[np.ndarray, float]:
         """Plan position ``(2,)`` [m] and heading [rad] of a vehicle."""
-        lane = self.town.lane(v.lane)
-        p, yaw = lane.pose(np.array(v.s))
-        yaw = float(yaw)
-        return p + v.lateral * np.array([-np.sin(yaw), np.cos(yaw)]), yaw
+        x, y, yaw = self.town.lane(v.lane).pose_at(v.s)
+        if v.lateral:
+            x, y = x - v.lateral * math.sin(yaw), y + v.lateral * math.cos(yaw)
+        return np.array([x, y]), yaw
 
     def poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Plan positions ``(N, 2)`` [m], headings ``(N,)`` [rad] and speeds ``(N,)`` [m/s]."""

@@ -41,3 +41,14 @@ def test_terrain_scaling_bounds_gradient():
     assert 0.07 < t.max_grade_on((0, 0, 300, 300)) <= 0.08
     with pytest.raises(ValueError, match="max_grade"):
         Terrain.generate(rng, (0, 0, 1, 1), -0.1)
+
+
+def test_scalar_lane_pose_is_np_interp_bit_for_bit():
+    town = generate_town(5)
+    rng = np.random.default_rng(0)
+    for key in list(town.successors)[:20]:
+        lane = town.lane(key)
+        ss = np.concatenate([rng.uniform(-5, lane.length + 5, 30), [0.0, lane.length, *lane.s[:3]]])
+        for s in ss:
+            p, yaw = lane.pose(np.array(s))
+            assert lane.pose_at(float(s)) == (p[0], p[1], float(yaw))

@@ -124,3 +124,29 @@ def test_expert_brakes_for_a_jaywalker_in_its_path():
         assert info["route_progress"] > 40.0  # it went on once the pedestrian had crossed
     finally:
         env.close()
+
+
+def test_the_corridor_box_prefilter_drops_no_hazard():
+    from expert.hazards import HORIZON, RouteWindow, _actor_hazard, actor_hazards
+
+    env = gym.make("NMR-Graded-v0", cameras=None, town_seed=3, traffic_density=12.0)
+    obs, _ = env.reset(seed=0)
+    u = env.unwrapped
+    expert, found = Autopilot(u.config.vehicle, u.config.policy_dt), 0
+    for _ in range(200):
+        snap = u.snapshot()
+        window = RouteWindow(snap)
+        every = [
+            h
+            for a in snap.actors
+            if a.kind != "static"
+            and np.linalg.norm(a.position[:2] - snap.ego.position[:2]) <= HORIZON + 10.0
+            and (h := _actor_hazard(a, window, snap.ego.size[1] / 2, snap.ego.speed)) is not None
+        ]
+        assert actor_hazards(snap, window) == every
+        found += len(every)
+        obs, _, term, trunc, _ = env.step(expert.act(obs, snap))
+        if term or trunc:
+            break
+    assert found > 0  # the drive met hazards to compare
+    env.close()
