@@ -50,7 +50,7 @@ _WORKER_LOCKS: list = []  # a worker's open lock files (held until it exits)
 
 
 #: Fields of :class:`CollectConfig` added after the first datasets were collected.
-NEW_PLAN_FIELDS = ("driver", "beta", "checkpoint_sha256", "counterfactual")
+NEW_PLAN_FIELDS = ("driver", "beta", "checkpoint_sha256", "counterfactual", "relief")
 
 
 @dataclass(frozen=True)
@@ -122,12 +122,13 @@ def _env(cfg: CollectConfig, flat: bool) -> gym.Env:
     """This process's environment for the terrain ``flat`` (made once, reused)."""
     import nmr_env  # noqa: F401  (registers the ids)
 
-    key = (flat, cfg.max_grade, cfg.route_length, cfg.cameras)
+    key = (flat, cfg.max_grade, cfg.relief, cfg.route_length, cfg.cameras)
     if key not in _ENVS:
         _ENVS[key] = gym.make(
             "NMR-Graded-v0",
             flat=flat,
             max_grade=cfg.max_grade,
+            relief=cfg.relief,
             route_length=cfg.route_length,
             cameras=cfg.cameras or None,
         )
@@ -253,6 +254,7 @@ def drive_episode(
         "perturbed": plan.perturbed,
         "driver": cfg.driver,
         "max_grade": grade_bound(cfg.max_grade, plan.flat),
+        "relief": cfg.relief,
         "route": {
             "lanes": ["|".join(map(str, k)) for k in route.lanes],
             "length": route.length,

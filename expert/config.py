@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from nmr_env.config import ROUTE_LENGTHS
 from nmr_env.splits import split_seeds
 from nmr_env.suites import GRADED_MAX_GRADE, MAX_GRADE_LIMIT
+from nmr_env.terrain import RELIEFS
 
 #: Who can drive a collection: the expert, or a learned agent labelled by the expert.
 DRIVERS = ("expert", "nmr", "planar")
@@ -28,6 +29,8 @@ class CollectConfig:
         seed: draws the plan.
         route_length: length of each episode's route [m].
         max_grade: terrain gradient bound of the graded towns [m/m].
+        relief: the graded towns' wave shape: ``rolling`` (training) or ``crest``
+            (:data:`nmr_env.terrain.RELIEFS`; for evaluation data).
         cameras: surround cameras (0: a state-only dataset).
         max_steps: cap on an episode's steps (0: until the route ends).
         driver: who drives: ``expert``, or a learned agent (``nmr``, ``planar``) whose states
@@ -48,6 +51,7 @@ class CollectConfig:
     seed: int = 0
     route_length: float = 300.0
     max_grade: float = GRADED_MAX_GRADE
+    relief: str = "rolling"
     cameras: int = 4
     max_steps: int = 0
     driver: str = "expert"
@@ -73,6 +77,8 @@ class CollectConfig:
             )
         if not 0.0 <= self.max_grade <= MAX_GRADE_LIMIT:
             raise ValueError(f"max_grade must be in [0, {MAX_GRADE_LIMIT:g}], got {self.max_grade}")
+        if self.relief not in RELIEFS:
+            raise ValueError(f"relief must be one of {tuple(RELIEFS)}, got {self.relief!r}")
         if self.driver not in DRIVERS:
             raise ValueError(f"driver must be one of {DRIVERS}, got {self.driver!r}")
         if not 0.0 <= self.beta <= 1.0:

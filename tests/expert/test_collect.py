@@ -196,3 +196,14 @@ def test_ray_backend_on_a_local_two_cpu_cluster(tmp_path, monkeypatch):
     assert result.exit_code == 0, result.output
     report = verify_dataset(out)
     assert report.ok and report.episodes == 2
+
+
+def test_a_crest_collection_records_its_relief_and_refuses_an_unknown_one(tmp_path):
+    out = tmp_path / "crest-v0"
+    args = ["collect", "--out", str(out), "--episodes", "1", "--flat-fraction", "0", *TINY]
+    result = runner.invoke(app, [*args, "--relief", "crest"])
+    assert result.exit_code == 0, result.output
+    meta = json.loads((out / "data" / "0" / "metadata.json").read_text())
+    assert meta["relief"] == "crest" and meta["max_grade"] == 0.12
+    bad = runner.invoke(app, [*args, "--relief", "alpine"])
+    assert bad.exit_code != 0 and "relief" in bad.output
