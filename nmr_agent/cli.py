@@ -579,7 +579,8 @@ def dagger(fields: dict) -> None:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
     for r in curve["rounds"]:
-        typer.echo(f"round {r['round']}: DS {r['driving_score']:.1f}  ({r['checkpoint']})")
+        ds = f"DS {r['driving_score']:.1f}" if "driving_score" in r else "not benched"
+        typer.echo(f"round {r['round']}: {ds}  ({r['checkpoint']})")
 
 
 def _print_report(report) -> None:

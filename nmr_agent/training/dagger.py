@@ -51,6 +51,8 @@ class DaggerConfig:
         routes: routes of that check.
         out: directory of the round checkpoints, bench results and the curve.
         workers: processes for collection and bench (0: all cores).
+        bench: run the closed-loop check of every round (and of round 0); without it the
+            rounds make their files only (reproducing a shipped file) and the curve has no DS.
     """
 
     model: str = "nmr"
@@ -71,6 +73,7 @@ class DaggerConfig:
     routes: int = 20
     out: str = "runs/dagger"
     workers: int = 0
+    bench: bool = True
 
     def __post_init__(self) -> None:
         from nmr_agent.model.config import MODELS
@@ -182,17 +185,15 @@ def dagger(cfg: DaggerConfig) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     curve_path = out / f"{cfg.model}-curve.json"
 
-    def point(k: int, result: dict) -> dict:
-        s = result["summary"]
+    def point(k: int) -> dict:
+        here = {"round": k, "checkpoint": str(cfg.checkpoint(k))}
+        if not cfg.bench:
+            return here
+        s = _bench(cfg, k)["summary"]
         keys = ("driving_score", "route_completion", "infraction_score", "infractions_per_km")
-        return {
-            "round": k,
-            "checkpoint": str(cfg.checkpoint(k)),
-            **{x: s[x] for x in keys},
-            "end_reasons": s.get("end_reasons", {}),
-        }
+        return {**here, **{x: s[x] for x in keys}, "end_reasons": s.get("end_reasons", {})}
 
-    curve = {"config": asdict(cfg), "rounds": [point(0, _bench(cfg, 0))]}
+    curve = {"config": asdict(cfg), "rounds": [point(0)]}
     write_json_atomic(curve_path, curve)
     for k in range(1, cfg.rounds + 1):
         _collect(cfg, k)
@@ -200,7 +201,8 @@ def dagger(cfg: DaggerConfig) -> dict:
         if not cfg.checkpoint(k).is_file():
             _log(f"round {k}: calibrate")
             calibrate(model_pt, cfg.aggregate(k), cfg.calibrate_frames, cfg.checkpoint(k))
-        curve["rounds"].append(point(k, _bench(cfg, k)))
+        curve["rounds"].append(point(k))
         write_json_atomic(curve_path, curve)
-        _log(f"round {k}: DS {curve['rounds'][-1]['driving_score']:.1f}")
+        if cfg.bench:
+            _log(f"round {k}: DS {curve['rounds'][-1]['driving_score']:.1f}")
     return curve

@@ -36,3 +36,10 @@ def test_one_tiny_round_then_a_rerun_reuses_every_stage(tiny_dataset, tmp_path, 
     assert again.exit_code == 0 and "0 new frames" in again.output
     assert "fine-tune" not in again.output and "bench" not in again.output
     assert json.loads((tmp_path / "dagger" / "planar-curve.json").read_text()) == curve
+    # Without the closed-loop checks the round makes its file only (reproducing a shipped one).
+    files_only = [a if a != str(tmp_path / "dagger") else str(tmp_path / "files") for a in args]
+    result = runner.invoke(app, [*files_only, "--no-bench"])
+    assert result.exit_code == 0, result.output
+    assert "round 1: not benched" in result.output
+    assert (tmp_path / "files" / "planar-r1.pt").is_file()
+    assert not list((tmp_path / "files").glob("*-graded.json"))
