@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from nmr_env.config import ROUTE_LENGTHS
 from nmr_env.splits import split_seeds
 from nmr_env.suites import GRADED_MAX_GRADE, MAX_GRADE_LIMIT
-from nmr_env.terrain import RELIEFS
+from nmr_env.terrain import relief_shape
 
 #: Who can drive a collection: the expert, or a learned agent labelled by the expert.
 DRIVERS = ("expert", "nmr", "planar")
@@ -77,8 +77,7 @@ class CollectConfig:
             )
         if not 0.0 <= self.max_grade <= MAX_GRADE_LIMIT:
             raise ValueError(f"max_grade must be in [0, {MAX_GRADE_LIMIT:g}], got {self.max_grade}")
-        if self.relief not in RELIEFS:
-            raise ValueError(f"relief must be one of {tuple(RELIEFS)}, got {self.relief!r}")
+        relief_shape(self.relief)  # validates
         if self.driver not in DRIVERS:
             raise ValueError(f"driver must be one of {DRIVERS}, got {self.driver!r}")
         if not 0.0 <= self.beta <= 1.0:

@@ -352,17 +352,20 @@ def results(
 def figures(
     out: Path = typer.Option(Path("docs/figures"), help="directory for the PNG and JSON"),
     routes: int = typer.Option(3, min=1, help="test routes sampled for measurements"),
-    suite: str = typer.Option("graded", help="suite of the routes: graded | steep | crest"),
+    suite: str = typer.Option("graded", help="a suite with terrain: graded | steep | crest"),
     ckpt: Path = typer.Option(None, help="NMR checkpoint for its error (default: shipped)"),
     no_model: bool = typer.Option(False, "--no-model", help="skip NMR's predicted surface"),
 ) -> None:
     """The coplanarity analysis: flat-ground localisation error against road inclination."""
     from nmr_agent.evaluation.figures import make_figures
     from nmr_agent.model.checkpoint import default_checkpoint
+    from nmr_env.suites import SUITES
 
-    if suite not in ("graded", "steep", "crest"):
+    graded = [name for name, terrain in SUITES.items() if not terrain.flat]
+    if suite not in graded:
         raise typer.BadParameter(
-            f"must be graded, steep or crest, got {suite!r}", param_hint="--suite"
+            f"must be a suite with terrain ({', '.join(graded)}), got {suite!r}",
+            param_hint="--suite",
         )
     path = None if no_model else (ckpt or default_checkpoint("nmr"))
     summary = make_figures(out, routes, path, suite)

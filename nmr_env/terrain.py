@@ -49,6 +49,16 @@ RELIEFS: dict[str, Relief] = {
     "rolling": Relief((110.0, 320.0), num_waves=5, tilt_share=0.35),
     "crest": Relief((70.0, 110.0), num_waves=2, tilt_share=0.1),
 }
+
+
+def relief_shape(name: str) -> Relief:
+    """The wave shape of relief ``name``; ``ValueError`` naming the valid reliefs."""
+    try:
+        return RELIEFS[name]
+    except KeyError:
+        raise ValueError(f"unknown relief {name!r}; valid: {', '.join(RELIEFS)}") from None
+
+
 #: Along-route window of :func:`profile_stats`'s grade change [m].
 GRADE_CHANGE_WINDOW = 50.0
 #: Look-ahead of :func:`profile_stats`'s relative inclination [m] (the middle of the BEV range).
@@ -98,11 +108,9 @@ class Terrain:
         """
         if max_grade < 0:
             raise ValueError(f"max_grade must be >= 0, got {max_grade}")
-        if relief not in RELIEFS:
-            raise ValueError(f"unknown relief {relief!r}; valid: {', '.join(RELIEFS)}")
+        shape = relief_shape(relief)
         if max_grade == 0:
             return cls.flat()
-        shape = RELIEFS[relief]
         n = shape.num_waves
         wavelengths = rng.uniform(*shape.wavelengths, n)
         angles = rng.uniform(0.0, 2 * np.pi, n)

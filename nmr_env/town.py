@@ -23,7 +23,7 @@ from highway_env.road.road import RoadNetwork
 
 from nmr_env.lanes import SampledLane, offset_polyline, resample_polyline
 from nmr_env.suites import GRADED_MAX_GRADE, grade_bound
-from nmr_env.terrain import RELIEFS, Terrain
+from nmr_env.terrain import Terrain, relief_shape
 
 LaneKey = tuple[str, str, int]
 
@@ -75,8 +75,7 @@ class TownConfig:
             raise ValueError(f"lanes_per_direction must be >= 1, got {self.lanes_per_direction}")
         if self.max_grade < 0:
             raise ValueError(f"max_grade must be >= 0, got {self.max_grade}")
-        if self.relief not in RELIEFS:
-            raise ValueError(f"unknown relief {self.relief!r}; valid: {', '.join(RELIEFS)}")
+        relief_shape(self.relief)  # validates
         if self.spacing < 60:
             raise ValueError(f"spacing must be >= 60 m, got {self.spacing}")
 
