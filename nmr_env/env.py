@@ -54,6 +54,9 @@ REWARD_INFRACTION = {
 REWARD_OFF_ROAD = -1.0  # per metre driven off the road
 REPEAT_TIME = 5.0  # [s] a collision with the same actor within this time is the same one
 REPEAT_DISTANCE = 3.0  # [m] a collision this close to an earlier one is the same one
+# [m] actors whose ground points are farther than this from the ego's cannot touch it: half the
+# longest vehicle (5 m) and of the ego, with room for a step's travel of both.
+CONTACT_REACH = 15.0
 OBS_LIMIT = 1000.0  # [m] bound of target_point coordinates in the observation space
 SPEED_LIMIT_OBS = 60.0  # [m/s] bound of the speed in the observation space
 
@@ -185,6 +188,7 @@ class NMRDrivingEnv(gym.Env):
         self.town: Town | None = None
         self._images: np.ndarray | None = None
         self._render_obs = True  # False inside state_only(): observations carry no images
+        self._scene_partial = False  # only the bodies near the ego are where they should be
         self._episode = 0  # counts resets; a saved state restores only into its own episode
 
     # -- episode --------------------------------------------------------------------------
@@ -415,7 +419,13 @@ class NMRDrivingEnv(gym.Env):
         if len(xy):
             origins, rots = surface_frames(self.town.terrain, xy, yaw)
             self._moving_origin, self._moving_rot = origins, rots
-            self.scene.place_actors(*self._moving_actors(), origins, rots)
+            # A step that renders nothing moves only the bodies that can touch the ego; the
+            # others follow before anything renders (_complete_scene).
+            self._scene_partial = not (self.rig is not None and self._render_obs)
+            near = (np.array([self.ego.x, self.ego.y]), CONTACT_REACH)
+            self.scene.place_actors(
+                *self._moving_actors(), origins, rots, near if self._scene_partial else None
+            )
         else:
             self._moving_origin, self._moving_rot = np.zeros((0, 3)), np.zeros((0, 3, 3))
         self.scene.set_lights(self._light_state)
@@ -506,6 +516,7 @@ class NMRDrivingEnv(gym.Env):
         """The surround images ``(S, H, W, 3)`` of the current state (rendered once per step)."""
         self._check_open()
         if self._images is None:
+            self._complete_scene()
             self._images = self.scene.render(self._ego_origin, self._ego_rot)
         return self._images
 
@@ -514,7 +525,14 @@ class NMRDrivingEnv(gym.Env):
         self._check_open()
         if self.rig is None:
             raise RuntimeError("lamp_pixels needs cameras (cameras=None)")
+        self._complete_scene()
         return self.scene.lamp_pixels(self._ego_origin, self._ego_rot, approach_id)
+
+    def _complete_scene(self) -> None:
+        """Move every actor's body to its pose, after steps that moved only those near the ego."""
+        if self._scene_partial:
+            self.scene.place_actors(*self._moving_actors(), self._moving_origin, self._moving_rot)
+            self._scene_partial = False
 
     def _info(self, infractions: list[Infraction], rewards: dict, end_reason: str | None) -> dict:
         return {
@@ -554,14 +572,18 @@ class NMRDrivingEnv(gym.Env):
         speeds = [v.speed for v in self.traffic.vehicles] + [q.speed for q in self.crowd.people]
         ids, sizes = self._moving_actors()
         n_veh = len(self.traffic.vehicles)
+        # One read-only copy of all positions and velocities; each actor holds rows of it.
+        origins = frozen(self._moving_origin)
+        velocities = frozen(self._moving_rot[:, :, 0] * np.reshape(speeds, (-1, 1)))
+        yaws = self._moving_yaw.tolist()
         for k, actor_id in enumerate(ids):
             actors.append(
                 ActorSnapshot(
                     actor_id,
                     "vehicle" if k < n_veh else "pedestrian",
-                    frozen(self._moving_origin[k]),
-                    float(self._moving_yaw[k]),
-                    frozen(self._moving_rot[k][:, 0] * speeds[k]),
+                    origins[k],
+                    yaws[k],
+                    velocities[k],
                     tuple(sizes[k]),
                 )
             )

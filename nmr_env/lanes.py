@@ -11,10 +11,11 @@ scoring stay cheap.
 from __future__ import annotations
 
 import math
-from bisect import bisect_right
 
 import numpy as np
 from highway_env.road.lane import AbstractLane, LineType
+
+from nmr_env.polyline import interp_at
 
 # Spacing of centreline samples [m]; curvature radii in towns are >= 30 m, so chords of 1 m
 # deviate from the arc by < 5 mm.
@@ -98,19 +99,7 @@ class SampledLane(AbstractLane):
         in Python floats: traffic asks for one vehicle's pose at a time, tens of times a step.
         """
         sc = min(max(float(s), 0.0), self.length)
-        xs = self._s_list
-        j = bisect_right(xs, sc) - 1
-        if j >= len(xs) - 1:  # at the far end
-            x, y, yaw = self._x_list[-1], self._y_list[-1], self._heading_list[-1]
-        else:
-            j = max(j, 0)
-            d = sc - xs[j]
-            w = xs[j + 1] - xs[j]
-
-            def lerp(f: list[float]) -> float:
-                return (f[j + 1] - f[j]) / w * d + f[j]
-
-            x, y, yaw = lerp(self._x_list), lerp(self._y_list), lerp(self._heading_list)
+        x, y, yaw = interp_at(sc, self._s_list, self._x_list, self._y_list, self._heading_list)
         extra = float(s) - sc
         if extra:
             x, y = x + extra * math.cos(yaw), y + extra * math.sin(yaw)

@@ -12,10 +12,12 @@ Crossing points are put on the ego's route just past crests where possible (see
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
 
+from nmr_env.polyline import interp_at, segment_index
 from nmr_env.town import SIDEWALK_WIDTH, Town
 
 PEDESTRIAN_SIZE = (0.5, 0.6, 1.75)  # (length, width, height) [m]
@@ -63,21 +65,32 @@ class Pedestrian:
     def __post_init__(self) -> None:
         seg = np.linalg.norm(np.diff(self.path, axis=0), axis=1)
         self._s = np.concatenate([[0.0], np.cumsum(seg)])
+        # Python copies for the scalar lookups (nmr_env.polyline): a walker's pose is asked for
+        # one at a time, several times a step.
+        self._s_list = self._s.tolist()
+        self._x_list, self._y_list = self.path[:, 0].tolist(), self.path[:, 1].tolist()
+
+    def __deepcopy__(self, memo: dict) -> Pedestrian:
+        """A copy whose path geometry (never changed after construction) is shared."""
+        out = copy.copy(self)
+        memo[id(self)] = out
+        return out
 
     @property
     def length(self) -> float:
         """Length of the path [m]."""
-        return float(self._s[-1])
+        return self._s_list[-1]
 
     def position(self) -> np.ndarray:
         """Plan position ``(2,)`` [m]."""
-        return np.array([np.interp(self.s, self._s, self.path[:, k]) for k in (0, 1)])
+        return np.array(interp_at(float(self.s), self._s_list, self._x_list, self._y_list))
 
     def heading(self) -> float:
         """Walking direction [rad]."""
-        i = int(np.clip(np.searchsorted(self._s, self.s) - 1, 0, len(self.path) - 2))
-        d = (self.path[i + 1] - self.path[i]) * self.direction
-        return float(np.arctan2(d[1], d[0]))
+        i = segment_index(float(self.s), self._s_list)
+        dx = (self._x_list[i + 1] - self._x_list[i]) * self.direction
+        dy = (self._y_list[i + 1] - self._y_list[i]) * self.direction
+        return float(np.arctan2(dy, dx))  # numpy's, not libm's: they differ in the last bit
 
     @property
     def speed(self) -> float:
@@ -88,8 +101,8 @@ class Pedestrian:
 
     def ahead(self, distance: float) -> np.ndarray:
         """Plan position ``(2,)`` [m] ``distance`` metres further along its walking direction."""
-        s = float(np.clip(self.s + self.direction * distance, 0.0, self.length))
-        return np.array([np.interp(s, self._s, self.path[:, k]) for k in (0, 1)])
+        s = min(max(float(self.s + self.direction * distance), 0.0), self.length)
+        return np.array(interp_at(s, self._s_list, self._x_list, self._y_list))
 
 
 @dataclass(frozen=True)

@@ -214,6 +214,7 @@ class Scene:
             if body >= 0:
                 p.removeBody(body, physicsClientId=self.client)
         self.actor_bodies, self._actor_body, self.ego_body = {}, {}, -1
+        self._placed: dict[int, tuple[float, float]] = {}  # body -> plan point last placed [m]
 
     def spawn(
         self, ego_size: tuple[float, float, float], actors: list[tuple[int, tuple, tuple]]
@@ -227,6 +228,7 @@ class Scene:
             body = self._actor_box(size, rgba, mass=0.0)
             self.actor_bodies[body] = actor_id
             self._actor_body[actor_id] = body
+        self._placed = {}  # spawned below the ground, far from everything
         self._lamp_state = None
 
     def _actor_box(self, size: tuple, rgba: tuple | None, mass: float) -> int:
@@ -239,10 +241,31 @@ class Scene:
         self._place_bodies([body], origin[None], rot[None], [size])
 
     def place_actors(
-        self, ids: list[int], sizes: list, origins: np.ndarray, rots: np.ndarray
+        self,
+        ids: list[int],
+        sizes: list,
+        origins: np.ndarray,
+        rots: np.ndarray,
+        near: tuple[np.ndarray, float] | None = None,
     ) -> None:
-        """Place actors' bodies on ``(N, 3)`` ground points [m] with ``(N, 3, 3)`` rotations."""
-        self._place_bodies([self._actor_body[i] for i in ids], origins, rots, sizes)
+        """Place actors' bodies on ``(N, 3)`` ground points [m] with ``(N, 3, 3)`` rotations.
+
+        With ``near = (centre, reach)`` only the bodies whose new ground point or last placed
+        one lies within ``reach`` [m] of the plan point ``centre`` are moved: every body near
+        there is where it should be, the others are too far to touch a body at ``centre``
+        (for steps that render nothing and only detect the ego's contacts).
+        """
+        bodies = [self._actor_body[i] for i in ids]
+        xy = np.asarray(origins)[:, :2]
+        if near is not None:
+            centre, reach = near
+            last = np.array([self._placed.get(b, (np.inf, np.inf)) for b in bodies]).reshape(-1, 2)
+            keep = (np.hypot(*(xy - centre).T) < reach) | (np.hypot(*(last - centre).T) < reach)
+            idx = np.flatnonzero(keep)
+            bodies, sizes = [bodies[k] for k in idx], [sizes[k] for k in idx]
+            origins, rots, xy = origins[idx], rots[idx], xy[idx]
+        self._place_bodies(bodies, origins, rots, sizes)
+        self._placed.update(zip(bodies, map(tuple, xy.tolist()), strict=True))
 
     def _place_bodies(
         self, bodies: list[int], origins: np.ndarray, rots: np.ndarray, sizes: list

@@ -74,3 +74,38 @@ def test_state_of_another_episode_is_refused(state_env):
         state_env.unwrapped.restore_state(state)
     with pytest.raises(ValueError, match="WorldState"):
         state_env.unwrapped.restore_state({"ego": None})
+
+
+def test_steps_without_images_move_only_the_bodies_near_the_ego():
+    import pybullet as p
+
+    from nmr_env.env import CONTACT_REACH
+
+    env = gym.make("NMR-Graded-v0", cameras=5, town_seed=2, camera_width=64, camera_height=48)
+    try:
+        u = env.unwrapped
+        obs, _ = env.reset(seed=3)
+        expert = Autopilot(u.config.vehicle, u.config.policy_dt)
+
+        def misplaced() -> tuple[int, int]:
+            """Bodies away from their actor's ground point: (near the ego, far from it)."""
+            ego = np.array([u.ego.x, u.ego.y])
+            near = far = 0
+            for k, actor_id in enumerate(u._moving_actors()[0]):
+                body = u.scene._actor_body[actor_id]
+                xy = np.array(p.getBasePositionAndOrientation(body, u.scene.client)[0][:2])
+                if np.linalg.norm(xy - u._moving_origin[k, :2]) > 0.3:  # lift along the normal
+                    dist = np.linalg.norm(u._moving_origin[k, :2] - ego)
+                    near, far = near + (dist < CONTACT_REACH), far + (dist >= CONTACT_REACH)
+            return near, far
+
+        with u.state_only():
+            for _ in range(40):
+                obs, *_ = u.step(expert.act(obs, u.snapshot()))
+                near, far = misplaced()
+                assert near == 0
+        assert far > 0  # walkers and traffic away from the ego were left where they were
+        u.camera_images()  # rendering first moves every body to its pose
+        assert misplaced() == (0, 0)
+    finally:
+        env.close()

@@ -52,3 +52,34 @@ def test_scalar_lane_pose_is_np_interp_bit_for_bit():
         for s in ss:
             p, yaw = lane.pose(np.array(s))
             assert lane.pose_at(float(s)) == (p[0], p[1], float(yaw))
+
+
+def test_scalar_interpolation_is_np_interp_bit_for_bit():
+    from nmr_env.polyline import interp_at, segment_index
+
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        n = int(rng.integers(2, 12))  # with repeated abscissae (zero-length segments)
+        xs = np.concatenate([[0.0], np.cumsum(rng.random(n - 1) * rng.choice([0, 1, 3], n - 1))])
+        f = rng.normal(size=n) * 50
+        for x in np.concatenate([rng.uniform(-1, xs[-1] + 1, 10), xs]):
+            assert interp_at(float(x), xs.tolist(), f.tolist()) == (np.interp(x, xs, f),)
+            i = int(np.clip(np.searchsorted(xs, x) - 1, 0, n - 2))
+            assert segment_index(float(x), xs.tolist()) == i
+
+
+def test_walker_pose_is_the_numpy_formula_bit_for_bit():
+    from nmr_env.pedestrians import Pedestrian
+
+    rng = np.random.default_rng(1)
+    path = np.cumsum(rng.normal(size=(7, 2)) * 3, axis=0)
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    walker = Pedestrian(0, False, path, 0.0, -1.0, 1.3)
+    for s in np.concatenate([rng.uniform(0, cum[-1], 50), cum]):
+        walker.s = float(s)
+        expected = np.array([np.interp(s, cum, path[:, k]) for k in (0, 1)])
+        assert np.array_equal(walker.position(), expected)
+        i = int(np.clip(np.searchsorted(cum, s) - 1, 0, len(path) - 2))
+        d = (path[i + 1] - path[i]) * walker.direction
+        assert walker.heading() == float(np.arctan2(d[1], d[0]))
