@@ -51,6 +51,8 @@ class DaggerConfig:
         routes: routes of that check.
         out: directory of the round checkpoints, bench results and the curve.
         workers: processes for collection and bench (0: all cores).
+        threads: torch intra-op threads of each round's fine-tuning (1 where two chains share
+            the machine, as ``scripts/reproduce.sh`` runs them).
         bench: run the closed-loop check of every round (and of round 0); without it the
             rounds make their files only (reproducing a shipped file) and the curve has no DS.
     """
@@ -73,6 +75,7 @@ class DaggerConfig:
     routes: int = 20
     out: str = "runs/dagger"
     workers: int = 0
+    threads: int = 2
     bench: bool = True
 
     def __post_init__(self) -> None:
@@ -80,7 +83,7 @@ class DaggerConfig:
 
         if self.model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
-        for name in ("rounds", "episodes", "train_steps", "routes"):
+        for name in ("rounds", "episodes", "train_steps", "routes", "threads"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.lr <= 0:
@@ -167,6 +170,7 @@ def _train(cfg: DaggerConfig, k: int) -> Path:
         max_steps=cfg.train_steps,
         lr=cfg.lr,
         init=str(cfg.checkpoint(k - 1)),
+        threads=cfg.threads,
     )
     run_dir = Path(tcfg.out) / tcfg.name
     if (run_dir / "model.pt").is_file():

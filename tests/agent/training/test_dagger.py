@@ -15,7 +15,7 @@ def test_one_tiny_round_then_a_rerun_reuses_every_stage(tiny_dataset, tmp_path, 
     monkeypatch.chdir(tmp_path)  # the fine-tuning run goes to runs/train here
     args = ["dagger", "--model", "planar", "--rounds", "1", "--episodes", "1"]
     args += ["--episode-steps", "8", "--route-length", "40", "--train-steps", "2"]
-    args += ["--routes", "1", "--workers", "1", "--calibrate-frames", "2"]
+    args += ["--routes", "1", "--workers", "1", "--calibrate-frames", "2", "--threads", "1"]
     args += ["--expert-data", str(tiny_dataset), "--val", str(tiny_dataset)]
     args += ["--data-root", str(tmp_path / "data"), "--out", str(tmp_path / "dagger")]
     result = runner.invoke(app, args)
@@ -32,6 +32,7 @@ def test_one_tiny_round_then_a_rerun_reuses_every_stage(tiny_dataset, tmp_path, 
     ckpt = load_checkpoint(tmp_path / "dagger" / "planar-r1.pt")
     assert list(ckpt["train"]["data"]) == [str(tiny_dataset), str(onpolicy)]
     assert ckpt["train"]["init"].endswith("planar.pt") and "calibration" in ckpt
+    assert ckpt["train"]["threads"] == 1  # --threads reaches the fine-tuning
     again = runner.invoke(app, args)
     assert again.exit_code == 0 and "0 new frames" in again.output
     assert "fine-tune" not in again.output and "bench" not in again.output
