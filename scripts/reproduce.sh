@@ -6,7 +6,7 @@
 #
 # After the expert's collection, the two models' chains run side by side, each with one torch
 # thread and one collection worker (logs: runs/reproduce_{nmr,planar}.log): on two cores, two
-# one-thread training runs make about 1.7 times the progress of one two-thread run.
+# one-thread training runs make about 1.6 times the progress of one two-thread run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 nmr collect --out data/nmr-train-v3 --episodes 144 --town-seeds train --seed 0
