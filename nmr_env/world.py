@@ -69,6 +69,7 @@ class Scene:
         self.static_bodies: dict[int, int] = {}  # body id -> static actor id
         self.actor_bodies: dict[int, int] = {}  # body id -> actor id
         self._actor_body: dict[int, int] = {}  # actor id -> body id
+        self._placed: dict[int, tuple[float, float]] = {}  # body -> plan point last placed [m]
         self._lamps: list[tuple[tuple[int, int, int], ...]] = []  # per approach, per head
         self._lamp_state: np.ndarray | None = None
         self.ego_body = -1
@@ -214,7 +215,7 @@ class Scene:
             if body >= 0:
                 p.removeBody(body, physicsClientId=self.client)
         self.actor_bodies, self._actor_body, self.ego_body = {}, {}, -1
-        self._placed: dict[int, tuple[float, float]] = {}  # body -> plan point last placed [m]
+        self._placed = {}  # bodies spawn below the ground, far from everything
 
     def spawn(
         self, ego_size: tuple[float, float, float], actors: list[tuple[int, tuple, tuple]]
@@ -228,7 +229,6 @@ class Scene:
             body = self._actor_box(size, rgba, mass=0.0)
             self.actor_bodies[body] = actor_id
             self._actor_body[actor_id] = body
-        self._placed = {}  # spawned below the ground, far from everything
         self._lamp_state = None
 
     def _actor_box(self, size: tuple, rgba: tuple | None, mass: float) -> int:
