@@ -422,10 +422,10 @@ class NMRDrivingEnv(gym.Env):
             # A step that renders nothing moves only the bodies that can touch the ego; the
             # others follow before anything renders (_complete_scene).
             self._scene_partial = not (self.rig is not None and self._render_obs)
-            near = (np.array([self.ego.x, self.ego.y]), CONTACT_REACH)
-            self.scene.place_actors(
-                *self._moving_actors(), origins, rots, near if self._scene_partial else None
+            near = (
+                (np.array([self.ego.x, self.ego.y]), CONTACT_REACH) if self._scene_partial else None
             )
+            self.scene.place_actors(*self._moving_actors(), origins, rots, near)
         else:
             self._moving_origin, self._moving_rot = np.zeros((0, 3)), np.zeros((0, 3, 3))
         self.scene.set_lights(self._light_state)

@@ -64,10 +64,9 @@ class Pedestrian:
 
     def __post_init__(self) -> None:
         seg = np.linalg.norm(np.diff(self.path, axis=0), axis=1)
-        self._s = np.concatenate([[0.0], np.cumsum(seg)])
-        # Python copies for the scalar lookups (nmr_env.polyline): a walker's pose is asked for
-        # one at a time, several times a step.
-        self._s_list = self._s.tolist()
+        # Arc lengths and path in Python floats for the scalar lookups (nmr_env.polyline): a
+        # walker's pose is asked for one at a time, several times a step.
+        self._s_list = np.concatenate([[0.0], np.cumsum(seg)]).tolist()
         self._x_list, self._y_list = self.path[:, 0].tolist(), self.path[:, 1].tolist()
 
     def __deepcopy__(self, memo: dict) -> Pedestrian:
