@@ -2,12 +2,8 @@
 
 From four waypoints (ego frame [m], 0.5 s apart) to ``(steer, throttle, brake)``:
 
-* **lateral**: ``pursuit`` (the expert's law, :func:`expert.controllers.pure_pursuit_steer`):
-  the arc to the plan's point at the expert's look-ahead distance (``max(4 m, 0.9 s · v)``
-  along the waypoints, extended straight past their end) gives the bicycle's steering angle;
-  or ``pid``: a PID on the heading error to the aim point (the mean of the first two
-  waypoints), whose steering for a given heading error does not grow as the aim point nears,
-  so at 1–4 m/s it under-steers the plan by a factor 2–3. Positive to the left;
+* **lateral**: a PID on the heading error to the aim point (the mean of the first two
+  waypoints), positive to the left;
 * **longitudinal**: the target speed is the speed the plan reaches, the mean spacing of its last
   :data:`SPEED_SEGMENTS` waypoint segments over 0.5 s (the mean over the whole plan lags behind an
   expert that accelerates from a stop), capped; a PID on
@@ -37,7 +33,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from expert.autopilot import idm_accel
-from expert.controllers import lookahead_distance, pure_pursuit_steer
 from expert.hazards import Hazard
 from nmr_env.dynamics import GRAVITY, VehicleParams
 from nmr_env.labels import LABEL_DT
@@ -58,7 +53,6 @@ RED_PATIENCE = 45.0  # [s] held by a predicted red before it is overridden (reds
 RED_OVERRIDE = 5.0  # [s] the override lasts (long enough to clear the stop zone at creep speed)
 ROUTE_GAIN = 1.0  # share of the route target's bearing miss added to the aim
 ROUTE_MIN_X, ROUTE_MAX_X = 10.0, 40.0  # [m] ahead, where the next route target corrects the aim
-ROUTE_NEAR_X = 4.0  # [m] ahead, the nearest target the ``pursuit`` law's correction uses
 ROUTE_MAX_MISS = 2.5  # [m] a larger miss is a turn the plan knows better
 #: Leader kind of the car-following law for each flagged hazard (its standstill gap s0).
 IDM_LEADER = {"red_light": "red_light", "obstacle": "vehicle"}
@@ -66,61 +60,25 @@ BRAKE_DEADBAND = 0.3  # [m/s²] decelerations below this coast instead of brakin
 STANDSTILL = 0.1  # [m/s] below this the car stands
 HOLD_SPEED = 0.3  # [m/s] below this, a hazard that still asks to slow holds the full brake
 MAX_BRAKE_DECEL = VehicleParams().max_brake_decel  # [m/s²] at brake = 1
-LATERAL_LAWS = ("pursuit", "pid")
-
-
-def plan_length(waypoints: np.ndarray) -> float:
-    """Length [m] of the path from the origin through ``waypoints``' ``(x, y)``."""
-    path = np.vstack([np.zeros(2), np.asarray(waypoints, np.float64)[:, :2]])
-    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
-
-
-def point_along(waypoints: np.ndarray, distance: float) -> np.ndarray:
-    """The point [m] ``distance`` [m] along the path from the origin through ``waypoints``.
-
-    The path is the polyline from the ego (the origin of the ego frame) through the waypoints'
-    ``(x, y)``; past its end it goes on straight along its last segment. A path shorter than
-    5 cm (a plan that stands) points straight ahead.
-    """
-    path = np.vstack([np.zeros(2), np.asarray(waypoints, np.float64)[:, :2]])
-    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    keep = np.concatenate([[True], seg > 1e-6])
-    path, s = path[keep], np.concatenate([[0.0], np.cumsum(seg[seg > 1e-6])])
-    if s[-1] < 0.05:
-        return np.array([distance, 0.0])
-    if distance <= s[-1]:
-        return np.array([np.interp(distance, s, path[:, k]) for k in (0, 1)])
-    direction = (path[-1] - path[-2]) / (s[-1] - s[-2])
-    return path[-1] + direction * (distance - s[-1])
 
 
 def route_correction(
-    waypoints: np.ndarray,
-    target_point: np.ndarray | None,
-    max_miss: float = ROUTE_MAX_MISS,
-    follow_curve: bool = False,
+    waypoints: np.ndarray, target_point: np.ndarray | None, max_miss: float = ROUTE_MAX_MISS
 ) -> float:
     """Heading correction [rad] that steers the plan back onto the route's next target.
 
     The route's sparse targets lie on the lane centres. Where the next target is ahead and
     nearly in line with the plan (between :data:`ROUTE_MIN_X` and :data:`ROUTE_MAX_X` ahead,
-    within ``max_miss`` [m] of the plan), the plan's lateral miss ``e`` at the target's distance
-    ``x`` turns the aim by ``ROUTE_GAIN · atan(e / x)``: a plan that only holds the car's heading
-    (the clone's copy of its own motion) no longer lets it drift out of its lane. Turns, where
-    the target lies off the plan, are left to the plan.
-
-    Past its end the plan is extended straight, or with ``follow_curve`` (the ``pursuit`` law)
-    along its own arc: the circle tangent to the car's heading through the plan's last point (a
-    plan that curves with the road then misses a target beyond it by the road's offset, not by
-    the curve's sagitta, which would steer the car out of the curve); a circle that does not
-    reach the target's distance is a turn, left to the plan. ``follow_curve`` also corrects from
-    :data:`ROUTE_NEAR_X` ahead (the approach to a stop line, where the plan is short), with the
-    angle taken over at least :data:`ROUTE_MIN_X`.
+    within ``max_miss`` [m] of the plan, extended straight past its end), the plan's
+    lateral miss ``e`` at the target's distance ``x`` turns the aim by
+    ``ROUTE_GAIN · atan(e / x)``: a plan that only holds the car's heading (the clone's copy of
+    its own motion) no longer lets it drift out of its lane. Turns, where the target lies off
+    the plan, are left to the plan.
     """
     if target_point is None:
         return 0.0
     tx, ty = float(target_point[0]), float(target_point[1])
-    if not (ROUTE_NEAR_X if follow_curve else ROUTE_MIN_X) <= tx <= ROUTE_MAX_X:
+    if not ROUTE_MIN_X <= tx <= ROUTE_MAX_X:
         return 0.0
     path = np.vstack([np.zeros(2), np.asarray(waypoints, float)[:, :2]])
     if np.any(np.diff(path[:, 0]) <= 1e-3):  # a plan that stands or turns back: no straight line
@@ -128,17 +86,12 @@ def route_correction(
     end, prev = path[-1], path[-2]
     if tx <= end[0]:
         y = float(np.interp(tx, path[:, 0], path[:, 1]))
-    elif follow_curve:
-        curvature = 2.0 * end[1] / float(end @ end)
-        if abs(curvature * tx) >= 1.0:
-            return 0.0
-        y = curvature * tx * tx / (1.0 + math.sqrt(1.0 - (curvature * tx) ** 2))
     else:  # beyond the plan: extended straight
         y = end[1] + (end[1] - prev[1]) / (end[0] - prev[0]) * (tx - end[0])
     miss = ty - y
     if abs(miss) > max_miss:
         return 0.0
-    return ROUTE_GAIN * math.atan2(miss, max(tx, ROUTE_MIN_X))
+    return ROUTE_GAIN * math.atan2(miss, tx)
 
 
 class PID:
@@ -185,18 +138,11 @@ class WaypointController:
     Args:
         dt: control period [s].
         route_max_miss: the largest plan-to-target miss [m] the route correction steers back.
-        lateral: the steering law, ``"pursuit"`` or ``"pid"`` (module docstring).
     """
 
-    def __init__(
-        self, dt: float, route_max_miss: float = ROUTE_MAX_MISS, lateral: str = "pid"
-    ) -> None:
-        if lateral not in LATERAL_LAWS:
-            raise ValueError(f"lateral must be one of {LATERAL_LAWS}, got {lateral!r}")
+    def __init__(self, dt: float, route_max_miss: float = ROUTE_MAX_MISS) -> None:
         self.dt = dt
         self.route_max_miss = route_max_miss  # [m] (:func:`route_correction`)
-        self.lateral_law = lateral
-        self.params = VehicleParams()
         self.lateral = PID(STEER_KP, STEER_KI, STEER_KD, dt)
         self.longitudinal = PID(SPEED_KP, SPEED_KI, SPEED_KD, dt)
         self.reset()
@@ -229,19 +175,11 @@ class WaypointController:
         where the plan misses it (:func:`route_correction`).
         """
         wp = np.asarray(waypoints, np.float64)
-        correction = route_correction(
-            wp, target_point, self.route_max_miss, self.lateral_law == "pursuit"
-        )
         aim = wp[:2, :2].mean(0)
-        angle = math.atan2(aim[1], max(aim[0], 1e-3)) + correction
-        steer = float(np.clip(self.lateral(angle), -1.0, 1.0))  # the PID keeps its state
-        reach = lookahead_distance(speed)
-        if self.lateral_law == "pursuit" and plan_length(wp) >= reach:
-            aim = point_along(wp, reach)
-            angle = math.atan2(aim[1], max(aim[0], 1e-3)) + correction
-            steer = pure_pursuit_steer(
-                self.params, reach * math.cos(angle), reach * math.sin(angle)
-            )
+        angle = math.atan2(aim[1], max(aim[0], 1e-3)) + route_correction(
+            wp, target_point, self.route_max_miss
+        )
+        steer = float(np.clip(self.lateral(angle), -1.0, 1.0))
         spacing = np.linalg.norm(np.diff(np.vstack([np.zeros(2), wp[:, :2]]), axis=0), axis=1)
         target = float(min(np.mean(spacing[-SPEED_SEGMENTS:]) / LABEL_DT, MAX_SPEED))
         stopped = abs(speed) < STANDSTILL

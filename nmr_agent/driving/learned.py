@@ -50,9 +50,6 @@ ACTOR_ON = 0.5  # p(the expert brakes for a pedestrian or a vehicle) that brakes
 #: plan. A walker waiting on the kerb for the car to pass otherwise holds both for good (the
 #: head reads it as a crossing walker; the expert, which never stops there, does not).
 ACTOR_PATIENCE, ACTOR_OVERRIDE = 8.0, 6.0
-#: The controller's steering law (:class:`~nmr_agent.driving.controller.WaypointController`):
-#: 1 the PID on the aim point's bearing, 0 the expert's pure pursuit.
-LATERAL_PID = 1.0
 #: The decision rule's settings an experiment may change per agent (``nmr bench --agent-set``),
 #: with their defaults: the constants above.
 SETTINGS: dict[str, float] = {
@@ -64,7 +61,6 @@ SETTINGS: dict[str, float] = {
     "actor_patience": ACTOR_PATIENCE,
     "actor_override": ACTOR_OVERRIDE,
     "route_max_miss": ROUTE_MAX_MISS,
-    "lateral_pid": LATERAL_PID,
 }
 
 
@@ -79,8 +75,6 @@ def decision_settings(changes: dict[str, float] | None = None) -> dict[str, floa
         out[name] = float(value)
     if out["light_off"] > out["light_on"]:
         raise ValueError("agent setting 'light_off' must not exceed 'light_on'")
-    if out["lateral_pid"] not in (0.0, 1.0):
-        raise ValueError("agent setting 'lateral_pid' must be 0 (pure pursuit) or 1 (PID)")
     if out["commit_decel"] <= 0:
         raise ValueError("agent setting 'commit_decel' must be > 0")
     return out
@@ -110,11 +104,7 @@ class LearnedAgent:
         self.model, self.meta = model_from_checkpoint(ckpt or default_checkpoint(kind), kind)
         self.model.for_inference()
         self.kind = kind
-        self.controller = WaypointController(
-            dt,
-            self.settings["route_max_miss"],
-            "pid" if self.settings["lateral_pid"] else "pursuit",
-        )
+        self.controller = WaypointController(dt, self.settings["route_max_miss"])
         self.reset()
 
     def reset(self) -> None:

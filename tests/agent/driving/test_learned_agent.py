@@ -173,25 +173,6 @@ def test_route_target_pulls_a_drifting_plan_back_but_leaves_turns_alone():
     assert route_correction(plan, np.array([5.0, 1.0, 0.0])) == 0.0  # too close to steer by
     assert route_correction(_straight(0.0), np.array([25.0, 2.0, 0.0])) == 0.0  # standing plan
     assert route_correction(plan, None) == 0.0
-    # the pursuit law's correction from 4 m, over at least 10 m
-    near = route_correction(plan, np.array([5.0, 1.0, 0.0]), follow_curve=True)
-    assert near == pytest.approx(np.arctan2(1.0, 10.0))
-
-
-def test_route_correction_extends_a_curving_plan_along_its_arc():
-    from nmr_agent.driving.controller import route_correction
-
-    radius = 60.0
-    plan = _arc(9.0, radius)  # 18 m of a left curve; the route's target 32 m along the same arc
-    target = np.array([radius * np.sin(32 / radius), radius * (1 - np.cos(32 / radius)), 0.0])
-    assert abs(route_correction(plan, target, follow_curve=True)) < 1e-3  # on the plan's arc
-    assert route_correction(plan, target) > 0.03  # straight on, the plan seems to miss it
-    shifted = target + np.array([0.0, -1.0, 0.0])  # the road's centre 1 m right of the arc
-    assert route_correction(plan, shifted, follow_curve=True) == pytest.approx(
-        -np.arctan2(1.0, target[0]), abs=2e-3
-    )
-    tight = _arc(2.0, 8.0)  # a 4 m plan on an 8 m circle: a target 20 m ahead is a turn
-    assert route_correction(tight, np.array([20.0, 3.0, 0.0]), follow_curve=True) == 0.0
 
 
 def _rule(**settings):
@@ -228,8 +209,6 @@ def test_decision_settings_change_the_rule_and_bad_ones_are_named():
         decision_settings({"light_off": 0.6})  # above light_on
     with pytest.raises(ValueError, match="speed_floor"):
         decision_settings({"speed_floor": float("nan")})
-    with pytest.raises(ValueError, match="lateral_pid"):
-        decision_settings({"lateral_pid": 0.5})
 
 
 def test_decision_heads_stop_for_the_light_with_hysteresis_and_brake_for_actors():
@@ -284,38 +263,3 @@ def test_light_stop_commits_to_go_on_a_yellow_inside_the_dilemma_zone():
     # a red that turns on inside the zone is still a stop (braking beats running it)
     agent.light_stop, agent.light_commit = False, None
     assert agent._decide(heads(red, zone - 4), "", None, v) == ("red_light", zone - 4)
-
-
-def _arc(speed, radius):
-    """Waypoints 0.5 s apart on a left arc of ``radius`` [m] tangent to the ego's heading."""
-    s = speed * np.arange(1, 5) * 0.5
-    return np.stack([radius * np.sin(s / radius), radius * (1 - np.cos(s / radius)), 0 * s], -1)
-
-
-def test_pure_pursuit_steers_the_plans_curvature_where_the_pid_under_steers():
-    params, radius = VehicleParams(), 15.0
-
-    def curvature(steer):
-        return np.tan(steer * params.max_steer) / params.wheelbase
-
-    for v in (3.0, 5.0, 9.0):
-        steer = WaypointController(0.1, lateral="pursuit").control(_arc(v, radius), v)[0]
-        assert curvature(steer) == pytest.approx(1 / radius, rel=0.05)
-    pid = WaypointController(0.1, lateral="pid").control(_arc(3.0, radius), 3.0)[0]
-    assert 0 < curvature(pid) < 0.4 / radius  # the bearing PID's low-speed under-steer
-    # a plan shorter than the look-ahead (4 m at 1.5 m/s) is steered by the PID
-    short = WaypointController(0.1, lateral="pursuit").control(_arc(1.5, radius), 1.5)[0]
-    assert short == WaypointController(0.1, lateral="pid").control(_arc(1.5, radius), 1.5)[0]
-    with pytest.raises(ValueError, match="lateral"):
-        WaypointController(0.1, lateral="stanley")
-
-
-def test_point_along_the_plan_interpolates_and_extends_straight():
-    from nmr_agent.driving.controller import point_along
-
-    plan = np.array([[2.0, 0.0, 0.0], [4.0, 0.0, 0.0], [4.0, 2.0, 0.0], [4.0, 4.0, 0.0]])
-    assert point_along(plan, 3.0) == pytest.approx([3.0, 0.0])
-    assert point_along(plan, 5.0) == pytest.approx([4.0, 1.0])
-    assert point_along(plan, 10.0) == pytest.approx([4.0, 6.0])  # past the end, straight on
-    standing = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.01, 0.0, 0.0], [0.02, 0.0, 0.0]])
-    assert point_along(standing, 4.0) == pytest.approx([4.0, 0.0])
