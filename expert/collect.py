@@ -211,13 +211,16 @@ def drive_episode(
     else:
         perturber = Perturber(np.random.default_rng([plan.seed, 1]), dt) if plan.perturbed else None
         driver = PerturbedExpert(expert, perturber, env if cfg.counterfactual else None)
-    rec: dict[str, list] = {k: [] for k in ("images", "speed", "target_point", "snaps")}
+    rec: dict[str, list] = {
+        k: [] for k in ("images", "speed", "target_point", "next_target_point", "snaps")
+    }
     rec.update({k: [] for k in (*ROW_FIELDS, "futures", "future_valid", "learner_drove")})
 
     def keep_state(obs: dict, snap) -> None:
         rec["snaps"].append(snap)
         rec["speed"].append(obs["speed"])
         rec["target_point"].append(obs["target_point"])
+        rec["next_target_point"].append(obs["next_target_point"])
         if "images" in obs:
             rec["images"].append(obs["images"])
 
@@ -337,6 +340,7 @@ def record_episode(
         np.array(rec["trunc"]),
         labels,
         ds.camera_names(_env(cfg, plan.flat)),
+        np.stack(rec["next_target_point"]),
     )
     meta = {
         "seed": plan.seed,

@@ -106,10 +106,19 @@ def camera_names(env: gym.Env) -> tuple[str, ...]:
     return CameraRig.of(cfg).names if cfg.cameras else ()
 
 
+#: The observation fields a dataset records (every field of the env's observation).
+RECORDED_OBS = ("images", "speed", "target_point", "next_target_point")
+
+
 def dataset_observation_space(env_space: spaces.Dict, names: tuple[str, ...]) -> spaces.Dict:
-    """The dataset's observation space: the env's, with one image space per camera ``names``."""
+    """The dataset's observation space: the env's :data:`RECORDED_OBS`, images per camera.
+
+    ``names`` are the camera names; each gets its own image space.
+    """
     out = OrderedDict()
     for key, space in env_space.spaces.items():
+        if key not in RECORDED_OBS:
+            continue
         if key == "images":
             s, h, w, c = space.shape
             if len(names) != s:
@@ -145,6 +154,7 @@ def episode_batch(
     truncations: np.ndarray,
     labels: dict[str, np.ndarray],
     names: tuple[str, ...] = (),
+    next_target_point: np.ndarray | None = None,
 ) -> pa.RecordBatch:
     """One episode as the record batch Minari's arrow storage reads.
 
@@ -158,6 +168,8 @@ def episode_batch(
         truncations: ``(N,)`` bool.
         labels: every field of :data:`LABEL_FIELDS`, ``N+1`` rows each.
         names: the ``S`` camera names (:func:`camera_names`), with ``images``.
+        next_target_point: ``(N+1, 3)`` ego frame [m], the route target after
+            ``target_point`` (recordings made before the env observed it have none).
     """
     rows = len(speed)
     if len(actions) != rows - 1:
@@ -176,6 +188,9 @@ def episode_batch(
         _fixed_list(target_point.astype(np.float32)),
     ]
     obs_names += ["speed", "target_point"]
+    if next_target_point is not None:
+        obs_arrays.append(_fixed_list(next_target_point.astype(np.float32)))
+        obs_names.append("next_target_point")
     pad = lambda a: np.concatenate([a, np.zeros((1, *a.shape[1:]), a.dtype)])  # noqa: E731
     fields, arrays = [], []
     for name, (dtype, shape) in LABEL_FIELDS.items():
@@ -365,6 +380,7 @@ class _Episode:
     target_point: np.ndarray
     actions: np.ndarray
     labels: dict[str, np.ndarray]
+    next_target_point: np.ndarray  # the target itself in recordings without the field
 
 
 def episode_views(batch: pa.RecordBatch, path: Path) -> _Episode:
@@ -392,13 +408,16 @@ def episode_views(batch: pa.RecordBatch, path: Path) -> _Episode:
             else np.zeros((len(batch), *shape), dtype)
             for name, (dtype, shape) in LABEL_FIELDS.items()
         }
+        target = fixed(obs.field("target_point"), np.float32, (3,))
+        has_next = obs.type.get_field_index("next_target_point") >= 0
         return _Episode(
             batch,
             cams,
             fixed(obs.field("speed"), np.float32, (1,)),
-            fixed(obs.field("target_point"), np.float32, (3,)),
+            target,
             fixed(batch.column("actions"), np.float32, (3,)),
             labels,
+            fixed(obs.field("next_target_point"), np.float32, (3,)) if has_next else target,
         )
     except (KeyError, ValueError, pa.ArrowInvalid) as err:
         raise DatasetError(f"{path}: unexpected layout ({err})") from None
@@ -464,7 +483,8 @@ class FrameReader:
     def __getitem__(self, index: int) -> dict[str, np.ndarray]:
         """Frame ``index`` as a dict of arrays (copies, safe to modify).
 
-        Keys: ``images`` (S, H, W, 3) uint8 RGB, ``speed``, ``target_point``, ``action`` and
+        Keys: ``images`` (S, H, W, 3) uint8 RGB, ``speed``, ``target_point``,
+        ``next_target_point`` (``target_point`` again in recordings without it), ``action`` and
         every label of :data:`LABEL_FIELDS`.
         """
         episode_id, row = self.locate(index)
@@ -472,6 +492,7 @@ class FrameReader:
         out = {
             "speed": ep.speed[row].copy(),
             "target_point": ep.target_point[row].copy(),
+            "next_target_point": ep.next_target_point[row].copy(),
             "action": ep.actions[row].copy(),
         }
         if ep.cameras:

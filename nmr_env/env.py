@@ -120,7 +120,10 @@ class NMRDrivingEnv(gym.Env):
     ``Dict``: ``images`` uint8 ``(S, H, W, 3)`` (front, left, right, rear for S = 4; absent with
     ``cameras=None``); ``speed`` float32 ``(1,)`` [m/s] along the body X axis; ``target_point``
     float32 ``(3,)`` [m], the next sparse route target in the ego frame (X forward, Y left,
-    Z up, origin at the ground contact point, pitching and rolling with the body).
+    Z up, origin at the ground contact point, pitching and rolling with the body), and
+    ``next_target_point``, the target after it in the same frame (the last target again at the
+    route's end): the part of the sparse global plan a CARLA agent reads to look past a
+    target it is about to reach.
 
     ## Rewards
     ``progress`` (metres gained along the route) plus negative terms per infraction
@@ -149,7 +152,7 @@ class NMRDrivingEnv(gym.Env):
     >>> env = gym.make("NMR-Graded-v0", cameras=None)
     >>> obs, info = env.reset(seed=0)
     >>> sorted(obs)
-    ['speed', 'target_point']
+    ['next_target_point', 'speed', 'target_point']
     >>> env.close()
     """
 
@@ -179,6 +182,7 @@ class NMRDrivingEnv(gym.Env):
         obs = {
             "speed": spaces.Box(-SPEED_LIMIT_OBS, SPEED_LIMIT_OBS, (1,), np.float32),
             "target_point": spaces.Box(-OBS_LIMIT, OBS_LIMIT, (3,), np.float32),
+            "next_target_point": spaces.Box(-OBS_LIMIT, OBS_LIMIT, (3,), np.float32),
         }
         if self.rig is not None:
             shape = (len(self.rig), cfg.camera_height, cfg.camera_width, 3)
@@ -499,18 +503,25 @@ class NMRDrivingEnv(gym.Env):
 
     # -- views ----------------------------------------------------------------------------
     def _observation(self) -> dict[str, np.ndarray]:
-        tgt = self.route.targets[self.tracker.next_target()]
-        tz = float(self.town.terrain.height(tgt[0], tgt[1]))
-        rel = self._ego_rot.T @ (np.array([tgt[0], tgt[1], tz]) - self._ego_origin)
+        k = self.tracker.next_target()
         obs = {
             "speed": np.array(
                 [np.clip(self.ego.speed, -SPEED_LIMIT_OBS, SPEED_LIMIT_OBS)], np.float32
             ),
-            "target_point": np.clip(rel, -OBS_LIMIT, OBS_LIMIT).astype(np.float32),
+            "target_point": self._ego_point(self.route.targets[k]),
+            "next_target_point": self._ego_point(
+                self.route.targets[min(k + 1, len(self.route.targets) - 1)]
+            ),
         }
         if self.rig is not None and self._render_obs:
             obs["images"] = self.camera_images()
         return obs
+
+    def _ego_point(self, xy: np.ndarray) -> np.ndarray:
+        """The terrain point under world ``xy`` [m] in the ego frame [m], float32, bounded."""
+        z = float(self.town.terrain.height(xy[0], xy[1]))
+        rel = self._ego_rot.T @ (np.array([xy[0], xy[1], z]) - self._ego_origin)
+        return np.clip(rel, -OBS_LIMIT, OBS_LIMIT).astype(np.float32)
 
     def camera_images(self) -> np.ndarray:
         """The surround images ``(S, H, W, 3)`` of the current state (rendered once per step)."""

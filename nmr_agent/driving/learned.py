@@ -122,14 +122,15 @@ class LearnedAgent:
 
     @torch.inference_mode()
     def act(self, obs: dict, snapshot: WorldSnapshot | None = None) -> np.ndarray:
-        """``(steer, throttle, brake)`` from ``obs`` (images, speed, target point)."""
+        """``(steer, throttle, brake)`` from ``obs`` (images, speed, route targets)."""
         if "images" not in obs:
             raise ValueError("the learned agents need camera images in the observation")
         speed = float(obs["speed"][0])
         images = self.model.cfg.views(torch.from_numpy(np.asarray(obs["images"]))[None])
         enc = self.model.encode(images, torch.tensor([[max(speed, self.settings["speed_floor"])]]))
         enc = self._adjust_encoding(enc, snapshot)
-        target = torch.from_numpy(np.asarray(obs["target_point"], np.float32))[None]
+        target_point = self.route_target(obs)
+        target = torch.from_numpy(target_point)[None]
         out = self._adjust_plan(plan(self.model, enc, target, speed), snapshot)
         waypoints = out["waypoints"][0].numpy()
         hazard, distance = self._hazard(
@@ -139,13 +140,20 @@ class LearnedAgent:
         if decision is not None:
             hazard, distance = self._decide(decision, hazard, distance, speed)
         grade = self._grade(out["ctrl"]) if "ctrl" in out else 0.0
-        action = self.controller.control(
-            waypoints, speed, hazard, grade, distance, np.asarray(obs["target_point"])
-        )
+        action = self.controller.control(waypoints, speed, hazard, grade, distance, target_point)
         self.last = {"waypoints": waypoints, "hazard": hazard, "hazard_distance": distance,
                      "grade": grade, "enc": enc, "target": target,
                      "decision": self.controller.decision}  # fmt: skip
         return action
+
+    def route_target(self, obs: dict) -> np.ndarray:
+        """The route target the model reads and the controller steers for (ego frame [m]).
+
+        The observation's ``target_point``, or its ``next_target_point`` where the model was
+        trained to look past a near target
+        (:meth:`~nmr_agent.model.config.ModelConfig.target_input`).
+        """
+        return self.model.cfg.target_input(obs["target_point"], obs.get("next_target_point"))
 
     def _adjust_encoding(self, enc: dict, snapshot: WorldSnapshot | None) -> dict:
         """The frame's encoding as the planner reads it (the model's own here)."""

@@ -94,7 +94,8 @@ def encode_frame(model, f: dict) -> tuple[dict, torch.Tensor, torch.Tensor]:
     enc = model.encode(images, torch.from_numpy(f["speed"])[None])
     if model.kind == "nmr":
         pts = lift_to_surface(pts, enc["ctrl"])
-    return enc, torch.from_numpy(f["target_point"])[None], pts
+    target = model.cfg.target_input(f["target_point"], f.get("next_target_point"))
+    return enc, torch.from_numpy(target)[None], pts
 
 
 def query_cells(model, enc: dict, target: torch.Tensor, pts: torch.Tensor, t: int) -> dict:

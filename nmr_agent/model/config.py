@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import numpy as np
+
 from nmr_env.labels import CLASSES, H_Z, LIGHT_CLASSES
 
 MODELS = ("nmr", "planar")
@@ -34,7 +36,11 @@ ADDED: dict[str, object] = {
     "eta_brake": 1.0,
     "light_weights": (1.0, 1.0, 1.0, 1.0),  # unweighted before
     "decision_speed": True,  # the heads read the mixed tokens, speed included
+    "target_switch": 0.0,  # the env's next target as is
 }
+#: Fields that change what a model is fed, not its weights: ``--init`` may fine-tune a file
+#: trained with other values into these.
+INPUT_FIELDS = ("target_switch",)
 
 
 @dataclass(frozen=True)
@@ -92,6 +98,11 @@ class ModelConfig:
         projected_stages: ResNet stages (0-based) whose feature maps :attr:`projected_tokens`
             samples too, beside the tokens (stage 2 of the cpu preset: 64 channels at stride 8,
             a 12 × 16 map of a 96 × 128 image); each adds its width to the field's inputs.
+        target_switch: [m] a route target nearer than this (planar distance) gives way, as the
+            model's target input, to the one after it (:meth:`target_input`); 0 feeds the env's
+            next target as is, which it drops only 2 m before reaching it. A target a few
+            metres ahead, at the mouth of a junction, does not say which way the route turns
+            there; the route planners of LBC and TransFuser drop a target within 7.5 m.
     """
 
     name: str = "cpu"
@@ -129,6 +140,7 @@ class ModelConfig:
     eta_brake: float = 1.0
     light_weights: tuple[float, ...] = (1.0, 1.0, 8.0, 1.0)
     decision_speed: bool = False
+    target_switch: float = 0.0
 
     def __post_init__(self) -> None:
         if self.surround_cameras < 1:
@@ -152,6 +164,8 @@ class ModelConfig:
                 f"light_weights must be {len(LIGHT_CLASSES)} positive weights "
                 f"({', '.join(LIGHT_CLASSES)}), got {self.light_weights}"
             )
+        if not 0.0 <= self.target_switch < 30.0:
+            raise ValueError(f"target_switch must be in [0, 30) m, got {self.target_switch}")
         for name in ("iterations", "newton_iterations", "surface_token_channels"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -165,6 +179,17 @@ class ModelConfig:
     def surround_cameras(self) -> int:
         """Images per frame from the surround rig (all but the narrow camera)."""
         return self.cameras - int(self.narrow_camera)
+
+    def target_input(self, target: np.ndarray, next_target: np.ndarray | None) -> np.ndarray:
+        """The route target this model reads (ego frame [m], float32 ``(3,)``).
+
+        ``target`` (the observation's ``target_point``), or ``next_target`` (its
+        ``next_target_point``) where ``target`` is nearer than :attr:`target_switch`.
+        """
+        target = np.asarray(target, np.float32)
+        if next_target is not None and float(np.hypot(target[0], target[1])) < self.target_switch:
+            return np.asarray(next_target, np.float32)
+        return target
 
     def views(self, images):
         """The images this model reads from ``images`` ``(..., S_env, H, W, 3)``.

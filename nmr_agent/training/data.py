@@ -148,7 +148,9 @@ class TrainingFrames(torch.utils.data.Dataset):
             **decision,
             "images": cfg.views(torch.from_numpy(f["images"])),
             "speed": torch.from_numpy(f["speed"]),
-            "target_point": torch.from_numpy(f["target_point"]),
+            "target_point": torch.from_numpy(
+                cfg.target_input(f["target_point"], f["next_target_point"])
+            ),
             "surface_ctrl": torch.from_numpy(f["surface_ctrl"]),
             "waypoints": torch.from_numpy(f["waypoints"]),
             "query_points": torch.from_numpy(points.astype(np.float32)),

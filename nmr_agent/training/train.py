@@ -23,6 +23,7 @@ import torch
 import torch.distributed as dist
 
 from nmr_agent.model.checkpoint import load_checkpoint, save_checkpoint
+from nmr_agent.model.config import ADDED, INPUT_FIELDS
 from nmr_agent.model.networks import build_model
 from nmr_agent.training.config import TrainConfig
 from nmr_agent.training.data import TrainingFrames, model_inputs
@@ -115,11 +116,16 @@ class _Run:
         self.writer = self.log = None
 
     def _initialise(self, path: Path) -> None:
-        """Start from the weights of checkpoint ``path`` (fine-tuning): same model and config."""
+        """Start from the weights of checkpoint ``path`` (fine-tuning): same model and config.
+
+        The configs may differ in :data:`~nmr_agent.model.config.INPUT_FIELDS` (what the model
+        is fed, not its weights).
+        """
         ckpt = load_checkpoint(path, self.cfg.model)
-        if ckpt.get("config") != self.mcfg.to_dict():
-            theirs = ckpt.get("config") or {}
-            diff = sorted(k for k, v in self.mcfg.to_dict().items() if theirs.get(k) != v)
+        theirs = {**ADDED, **(ckpt.get("config") or {})}
+        ours = self.mcfg.to_dict()
+        diff = sorted(k for k, v in ours.items() if k not in INPUT_FIELDS and theirs.get(k) != v)
+        if diff:
             raise ValueError(f"{path}: --init checkpoint has another model config ({diff})")
         self.model.load_state_dict(ckpt["state_dict"])
 

@@ -130,8 +130,13 @@ def test_observation_matches_design():
         assert obs["images"].shape == (5, 96, 128, 3) and obs["images"].dtype == np.uint8
         assert obs["speed"].shape == (1,) and obs["target_point"].shape == (3,)
         assert obs["images"].std() > 5  # a rendered scene, not a blank image
-        # The first target lies ahead on the route, tens of metres away.
+        # The first target lies ahead on the route, tens of metres away; the next one is the
+        # route target after it, in the same ego frame.
         assert 10 < obs["target_point"][0] < 45
+        u = env.unwrapped
+        world = [np.array([*xy, u.town.terrain.height(*xy)]) for xy in u.route.targets[:2]]
+        seen = np.linalg.norm(obs["next_target_point"] - obs["target_point"])
+        assert seen == pytest.approx(np.linalg.norm(world[1] - world[0]), abs=1e-3)
         for key in ("speed", "route_progress", "infractions", "score", "rewards"):
             assert key in info
     finally:
