@@ -506,6 +506,49 @@ def bench(
 
 
 @app.command()
+def trace(
+    agent: str = _agent_option("nmr"),
+    ckpt: Path = typer.Option(None, help="checkpoint of a learned agent"),
+    suite: str = typer.Option("graded", help="graded | flat | steep | crest"),
+    route: int = typer.Option(0, min=0, help="the route's index in the suite"),
+    routes: int = typer.Option(20, min=1, help="routes in the suite (as drawn by nmr bench)"),
+    seed: int = typer.Option(0, help="draws the suite's towns and episode seeds"),
+    every: int = typer.Option(3, min=1, help="steps between printed rows (0.1 s each)"),
+    start: float = typer.Option(0.0, help="first simulation time printed [s]"),
+    stop: float = typer.Option(1e9, help="last simulation time printed [s]"),
+    max_steps: int = typer.Option(0, min=0, help="cap on the route's steps (0: none)"),
+    agent_set: list[str] = typer.Option(
+        [], "--agent-set", help="NAME=VALUE change to a learned agent's decision rule (repeatable)"
+    ),
+) -> None:
+    """One bench route step by step: offset from the route, action, hazard, target, plan."""
+    from nmr_agent.evaluation.bench import Suite
+    from nmr_agent.evaluation.trace import HEADER, trace_route
+    from nmr_env.suites import SUITES
+
+    _check_agent(agent, ckpt)
+    if suite not in SUITES:
+        raise typer.BadParameter(
+            f"unknown suite {suite!r}; available: {', '.join(SUITES)}", param_hint="--suite"
+        )
+    if route >= routes:
+        raise typer.BadParameter(
+            f"must be < --routes ({routes}), got {route}", param_hint="--route"
+        )
+    settings = _agent_settings(agent, agent_set)
+    spec = Suite(suite, routes, seed).specs()[route]
+    rows, score = trace_route(spec, agent, ckpt, settings, every, start, stop, max_steps)
+    typer.echo(HEADER)
+    for row in rows:
+        typer.echo(row.line())
+    typer.echo(
+        f"route {route} of {suite}: RC {score['route_completion']:.1f}  "
+        f"IP {score['infraction_penalty']:.3f}  DS {score['driving_score']:.1f}  "
+        f"end {score['end_reason']} at {score['time']:.1f} s  infractions {score['infractions']}"
+    )
+
+
+@app.command()
 @config_options(CollectConfig, skip=("checkpoint_sha256",))
 def collect(
     fields: dict,

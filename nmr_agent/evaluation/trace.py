@@ -1,0 +1,162 @@
+"""One benchmark route, step by step (``nmr trace``): what the agent planned, against its route.
+
+The diagnostic behind the blocked-route analyses of ``docs/experiments.md`` (notes n, p, q):
+every ``every``-th step of a route of ``nmr bench``'s suite, the ego's signed offset and heading
+error against its route, its speed and action, and, for a learned agent, the hazard it
+followed, its aim angle, the route target it steered for and its planned waypoints. The route
+drives exactly as in the benchmark (same towns, seeds, agent and settings).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from nmr_env.snapshot import WorldSnapshot
+
+
+@dataclass(frozen=True)
+class TraceRow:
+    """The state after one step, with what the agent decided in it.
+
+    Attributes:
+        time: simulation time [s].
+        progress: distance completed along the route [m].
+        lateral: signed offset of the ego from its route, left positive [m].
+        heading_error: the ego's heading minus its route's at the nearest segment, left
+            positive [deg].
+        speed: [m/s].
+        action: ``(steer, throttle, brake)`` of the step.
+        hazard: what the agent followed (``red_light``, ``obstacle`` or empty).
+        aim: the controller's aim angle, left positive [deg] (NaN for the expert).
+        target: the route target the agent steered for, ego frame ``(x, y)`` [m].
+        waypoints: the planned ``(x, y)`` [m] in the ego frame (empty for the expert).
+    """
+
+    time: float
+    progress: float
+    lateral: float
+    heading_error: float
+    speed: float
+    action: tuple[float, float, float]
+    hazard: str
+    aim: float
+    target: tuple[float, float]
+    waypoints: list[tuple[float, float]] = field(default_factory=list)
+
+    def line(self) -> str:
+        """One fixed-width line for a terminal."""
+        st, th, br = self.action
+        wp = " ".join(f"({x:4.1f},{y:+4.1f})" for x, y in self.waypoints)
+        return (
+            f"{self.time:6.1f} {self.progress:6.1f} {self.lateral:+6.2f} "
+            f"{self.heading_error:+6.1f} {self.speed:4.1f} {st:+5.2f} {th:4.2f} {br:4.2f} "
+            f"{self.aim:+6.1f} {self.hazard:9s} ({self.target[0]:5.1f},{self.target[1]:+5.1f}) "
+            f"{wp}"
+        )
+
+
+HEADER = (
+    "   t s  prog m  lat m  head°  v m/s steer  thr   brk   aim° hazard    target (x, y) m"
+    "  waypoints (x, y) m"
+)
+
+
+def route_heading_error(snap: WorldSnapshot) -> float:
+    """The ego's heading minus its route's at the route's nearest segment [rad], in [-π, π)."""
+    pts = snap.route.points
+    i = int(np.argmin(np.linalg.norm(pts - snap.ego.position[:2], axis=1)))
+    j = min(i, len(pts) - 2)
+    d = pts[j + 1] - pts[j]
+    return (snap.ego.yaw - math.atan2(d[1], d[0]) + math.pi) % (2 * math.pi) - math.pi
+
+
+def trace_route(
+    spec,
+    agent_name: str,
+    ckpt: Path | None = None,
+    settings: dict[str, float] | None = None,
+    every: int = 3,
+    start: float = 0.0,
+    stop: float = math.inf,
+    max_steps: int = 0,
+) -> tuple[list[TraceRow], dict]:
+    """Drive the route ``spec`` (:class:`~nmr_agent.evaluation.bench.RouteSpec`) and trace it.
+
+    Rows are taken every ``every`` steps with simulation time in ``[start, stop]`` [s];
+    ``max_steps`` > 0 stops early (``end_reason`` ``"max_steps"``). Returns the rows and the
+    route's score (``route_completion``, ``infraction_penalty``, ``driving_score``,
+    ``infractions``, ``end_reason``, ``time``).
+    """
+    import gymnasium as gym
+
+    import nmr_env  # noqa: F401  (registers the ids)
+    from nmr_agent.driving.registry import make_agent
+    from nmr_agent.evaluation.attribution import route_offset
+    from nmr_env.config import EnvConfig
+    from nmr_env.rollout import rollout
+
+    if every < 1:
+        raise ValueError(f"every must be >= 1, got {every}")
+    agent = make_agent(agent_name, ckpt, EnvConfig().policy_dt, settings=settings)
+    env = gym.make(
+        "NMR-Graded-v0",
+        cameras=4 if agent.needs_images else None,
+        max_grade=spec.max_grade,
+        flat=spec.flat,
+        relief=spec.relief,
+        route_length=spec.route_length,
+    )
+    rows: list[TraceRow] = []
+    steps = [0]
+
+    def on_step(step) -> None:
+        steps[0] += 1
+        snap = env.unwrapped.snapshot()
+        if steps[0] % every or not start <= snap.time <= stop:
+            return
+        last = getattr(agent, "last", None) or {}
+        decision = last.get("decision")
+        target = last.get("target")
+        target = step.obs["target_point"] if target is None else target.numpy()[0]
+        waypoints = last.get("waypoints")
+        rows.append(
+            TraceRow(
+                time=float(snap.time),
+                progress=float(snap.route_progress),
+                lateral=route_offset(snap),
+                heading_error=math.degrees(route_heading_error(snap)),
+                speed=float(snap.ego.speed),
+                action=tuple(float(a) for a in step.action),
+                hazard=str(last.get("hazard", "")),
+                aim=math.degrees(decision.aim_angle) if decision is not None else math.nan,
+                target=(float(target[0]), float(target[1])),
+                waypoints=[]
+                if waypoints is None
+                else [(float(x), float(y)) for x, y, *_ in waypoints],
+            )
+        )
+
+    try:
+        run = rollout(
+            env,
+            agent,
+            seed=spec.seed,
+            options={"town_seed": spec.town_seed},
+            max_steps=max_steps,
+            on_step=on_step,
+        )
+        score = env.unwrapped.score
+    finally:
+        env.close()
+    return rows, {
+        "route_completion": score.route_completion,
+        "infraction_penalty": score.infraction_penalty,
+        "driving_score": score.driving_score,
+        "infractions": score.counts(),
+        "end_reason": run.info["end_reason"] or "max_steps",
+        "time": run.info["time"],
+    }

@@ -1,0 +1,42 @@
+import math
+
+import numpy as np
+from typer.testing import CliRunner
+
+from nmr_agent.cli import app
+from nmr_agent.evaluation.bench import Suite
+from nmr_agent.evaluation.trace import TraceRow, trace_route
+
+runner = CliRunner()
+
+
+def test_the_expert_starts_on_its_route_and_the_trace_says_so():
+    spec = Suite("graded", routes=2).specs()[1]
+    rows, score = trace_route(spec, "expert", every=5, max_steps=40)
+    assert [round(r.time, 1) for r in rows] == [0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0]
+    assert score["end_reason"] == "max_steps"
+    # the route starts at the ego, along its heading: the expert holds it within centimetres
+    assert all(abs(r.lateral) < 0.3 and abs(r.heading_error) < 5.0 for r in rows)
+    assert rows[-1].progress > rows[0].progress > 0
+    assert all(math.isnan(r.aim) and r.waypoints == [] for r in rows)  # no plan to show
+    # the expert's target is the observation's: ahead, tens of metres away
+    assert 0 < rows[0].target[0] < 45
+
+
+def test_trace_cli_prints_the_rows_and_the_score_and_checks_its_arguments():
+    args = ["trace", "--agent", "expert", "--route", "1", "--routes", "2", "--max-steps", "20"]
+    result = runner.invoke(app, [*args, "--every", "10"])
+    assert result.exit_code == 0, result.output
+    lines = result.output.strip().splitlines()
+    assert lines[0].split()[:2] == ["t", "s"] and len(lines) == 4
+    assert lines[-1].startswith("route 1 of graded") and "end max_steps" in lines[-1]
+    bad = runner.invoke(app, ["trace", "--route", "3", "--routes", "2"])
+    assert bad.exit_code != 0 and "--route" in bad.output
+
+
+def test_trace_row_line_is_one_fixed_width_line():
+    row = TraceRow(1.0, 2.0, -0.5, 3.0, 4.0, (0.1, 0.5, 0.0), "obstacle", 2.5, (20.0, -1.0),
+                   [(1.0, 0.0), (2.0, 0.1)])  # fmt: skip
+    text = row.line()
+    assert "\n" not in text and "obstacle" in text and "( 2.0,+0.1)" in text
+    assert np.isclose(float(text.split()[2]), -0.5)
