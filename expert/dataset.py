@@ -106,19 +106,10 @@ def camera_names(env: gym.Env) -> tuple[str, ...]:
     return CameraRig.of(cfg).names if cfg.cameras else ()
 
 
-#: The observation fields a dataset records (every field of the env's observation).
-RECORDED_OBS = ("images", "speed", "target_point", "next_target_point")
-
-
 def dataset_observation_space(env_space: spaces.Dict, names: tuple[str, ...]) -> spaces.Dict:
-    """The dataset's observation space: the env's :data:`RECORDED_OBS`, images per camera.
-
-    ``names`` are the camera names; each gets its own image space.
-    """
+    """The dataset's observation space: the env's, with one image space per camera ``names``."""
     out = OrderedDict()
     for key, space in env_space.spaces.items():
-        if key not in RECORDED_OBS:
-            continue
         if key == "images":
             s, h, w, c = space.shape
             if len(names) != s:

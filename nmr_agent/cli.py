@@ -109,6 +109,12 @@ def _agent_option(default: str):
     )
 
 
+def _agent_set_option():
+    return typer.Option(
+        [], "--agent-set", help="NAME=VALUE change to a learned agent's decision rule (repeatable)"
+    )
+
+
 def _set_option(what: str):
     return typer.Option(
         [], "--set", help=f"FIELD=VALUE change to the {what} model config (repeatable)"
@@ -460,6 +466,15 @@ def _check_agent(agent: str, ckpt: Path | None) -> None:
         raise typer.BadParameter(f"checkpoint {ckpt} does not exist", param_hint="--ckpt")
 
 
+def _check_suite(suite: str) -> None:
+    from nmr_env.suites import SUITES
+
+    if suite not in SUITES:
+        raise typer.BadParameter(
+            f"unknown suite {suite!r}; available: {', '.join(SUITES)}", param_hint="--suite"
+        )
+
+
 @app.command()
 def bench(
     agent: str = _agent_option("expert"),
@@ -473,19 +488,13 @@ def bench(
     video: Path = typer.Option(None, help="write videos of chosen routes into this folder"),
     video_routes: str = typer.Option("0", help="comma-separated route indices for --video"),
     json_path: Path = typer.Option(None, "--json", help="write the results to this JSON file"),
-    agent_set: list[str] = typer.Option(
-        [], "--agent-set", help="NAME=VALUE change to a learned agent's decision rule (repeatable)"
-    ),
+    agent_set: list[str] = _agent_set_option(),
 ) -> None:
     """Closed-loop benchmark of an agent on a route suite, scored like the CARLA Leaderboard."""
     from nmr_agent.evaluation.bench import Suite, format_table, run_suite
-    from nmr_env.suites import SUITES
 
     _check_agent(agent, ckpt)
-    if suite not in SUITES:
-        raise typer.BadParameter(
-            f"unknown suite {suite!r}; available: {', '.join(SUITES)}", param_hint="--suite"
-        )
+    _check_suite(suite)
     try:
         chosen = tuple(int(v) for v in video_routes.split(",") if v.strip())
     except ValueError:
@@ -517,20 +526,14 @@ def trace(
     start: float = typer.Option(0.0, help="first simulation time printed [s]"),
     stop: float = typer.Option(1e9, help="last simulation time printed [s]"),
     max_steps: int = typer.Option(0, min=0, help="cap on the route's steps (0: none)"),
-    agent_set: list[str] = typer.Option(
-        [], "--agent-set", help="NAME=VALUE change to a learned agent's decision rule (repeatable)"
-    ),
+    agent_set: list[str] = _agent_set_option(),
 ) -> None:
     """One bench route step by step: offset from the route, action, hazard, target, plan."""
     from nmr_agent.evaluation.bench import Suite
     from nmr_agent.evaluation.trace import HEADER, trace_route
-    from nmr_env.suites import SUITES
 
     _check_agent(agent, ckpt)
-    if suite not in SUITES:
-        raise typer.BadParameter(
-            f"unknown suite {suite!r}; available: {', '.join(SUITES)}", param_hint="--suite"
-        )
+    _check_suite(suite)
     if route >= routes:
         raise typer.BadParameter(
             f"must be < --routes ({routes}), got {route}", param_hint="--route"

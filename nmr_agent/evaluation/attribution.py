@@ -11,6 +11,7 @@ from the records of the seconds before it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -123,15 +124,25 @@ def _belief(agent) -> tuple[str, bool, bool, float]:
     return kind, False, False, float("nan")
 
 
+def _nearest_segment(snap: WorldSnapshot) -> tuple[np.ndarray, np.ndarray]:
+    """``(start, direction)`` [m] of the route segment that starts at the ego's nearest point."""
+    pts = snap.route.points
+    i = int(np.argmin(np.linalg.norm(pts - snap.ego.position[:2], axis=1)))
+    j = min(i, len(pts) - 2)
+    return pts[j], pts[j + 1] - pts[j]
+
+
 def route_offset(snap: WorldSnapshot) -> float:
     """Signed lateral offset [m] of the ego from the nearest segment of its route (left +)."""
-    pts = snap.route.points
-    xy = snap.ego.position[:2]
-    i = int(np.argmin(np.linalg.norm(pts - xy, axis=1)))
-    j = min(i, len(pts) - 2)
-    d = pts[j + 1] - pts[j]
-    rel = xy - pts[j]
+    start, d = _nearest_segment(snap)
+    rel = snap.ego.position[:2] - start
     return float((d[0] * rel[1] - d[1] * rel[0]) / max(np.linalg.norm(d), 1e-9))
+
+
+def route_heading_error(snap: WorldSnapshot) -> float:
+    """The ego's heading minus its route's at the nearest segment [rad], in [-π, π)."""
+    _, d = _nearest_segment(snap)
+    return (snap.ego.yaw - math.atan2(d[1], d[0]) + math.pi) % (2 * math.pi) - math.pi
 
 
 def attribute(records: list[StepRecord], infractions: list[dict], end_reason: str) -> list[dict]:

@@ -85,6 +85,37 @@ class Suite:
         ]
 
 
+def route_agent_and_env(
+    spec: RouteSpec,
+    agent_name: str,
+    ckpt: str | Path | None = None,
+    settings: dict[str, float] | None = None,
+    render: bool = False,
+) -> tuple:
+    """The agent called ``agent_name`` and the env of route ``spec``, as the benchmark drives.
+
+    The env renders the cameras when the agent needs them or ``render`` (an ``rgb_array``
+    video) asks for them.
+    """
+    import nmr_env  # noqa: F401  (registers the ids)
+    from nmr_agent.driving.registry import make_agent
+    from nmr_env.config import EnvConfig
+
+    agent = make_agent(
+        agent_name, Path(ckpt) if ckpt else None, EnvConfig().policy_dt, settings=settings
+    )
+    env = gym.make(
+        "NMR-Graded-v0",
+        render_mode="rgb_array" if render else None,
+        cameras=4 if (agent.needs_images or render) else None,
+        max_grade=spec.max_grade,
+        flat=spec.flat,
+        relief=spec.relief,
+        route_length=spec.route_length,
+    )
+    return agent, env
+
+
 def run_route(
     spec: RouteSpec,
     agent_name: str,
@@ -104,23 +135,9 @@ def run_route(
     """
     from tqdm import tqdm
 
-    import nmr_env  # noqa: F401  (registers the ids)
-    from nmr_agent.driving.registry import make_agent
     from nmr_agent.evaluation.attribution import Tracer, attribute
-    from nmr_env.config import EnvConfig
 
-    agent = make_agent(
-        agent_name, Path(ckpt) if ckpt else None, EnvConfig().policy_dt, settings=settings
-    )
-    env = gym.make(
-        "NMR-Graded-v0",
-        render_mode="rgb_array" if video else None,
-        cameras=4 if (agent.needs_images or video) else None,
-        max_grade=spec.max_grade,
-        flat=spec.flat,
-        relief=spec.relief,
-        route_length=spec.route_length,
-    )
+    agent, env = route_agent_and_env(spec, agent_name, ckpt, settings, render=bool(video))
     recorder = _Recorder(env, agent, video) if video else None
     tracer = Tracer()
     bar = tqdm(desc="drive", unit="step", disable=not progress, mininterval=0.5)

@@ -13,10 +13,6 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
-from nmr_env.snapshot import WorldSnapshot
-
 
 @dataclass(frozen=True)
 class TraceRow:
@@ -65,15 +61,6 @@ HEADER = (
 )
 
 
-def route_heading_error(snap: WorldSnapshot) -> float:
-    """The ego's heading minus its route's at the route's nearest segment [rad], in [-π, π)."""
-    pts = snap.route.points
-    i = int(np.argmin(np.linalg.norm(pts - snap.ego.position[:2], axis=1)))
-    j = min(i, len(pts) - 2)
-    d = pts[j + 1] - pts[j]
-    return (snap.ego.yaw - math.atan2(d[1], d[0]) + math.pi) % (2 * math.pi) - math.pi
-
-
 def trace_route(
     spec,
     agent_name: str,
@@ -91,25 +78,13 @@ def trace_route(
     route's score (``route_completion``, ``infraction_penalty``, ``driving_score``,
     ``infractions``, ``end_reason``, ``time``).
     """
-    import gymnasium as gym
-
-    import nmr_env  # noqa: F401  (registers the ids)
-    from nmr_agent.driving.registry import make_agent
-    from nmr_agent.evaluation.attribution import route_offset
-    from nmr_env.config import EnvConfig
+    from nmr_agent.evaluation.attribution import route_heading_error, route_offset
+    from nmr_agent.evaluation.bench import route_agent_and_env
     from nmr_env.rollout import rollout
 
     if every < 1:
         raise ValueError(f"every must be >= 1, got {every}")
-    agent = make_agent(agent_name, ckpt, EnvConfig().policy_dt, settings=settings)
-    env = gym.make(
-        "NMR-Graded-v0",
-        cameras=4 if agent.needs_images else None,
-        max_grade=spec.max_grade,
-        flat=spec.flat,
-        relief=spec.relief,
-        route_length=spec.route_length,
-    )
+    agent, env = route_agent_and_env(spec, agent_name, ckpt, settings)
     rows: list[TraceRow] = []
     steps = [0]
 
