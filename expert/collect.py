@@ -31,7 +31,7 @@ import numpy as np
 
 from expert import dataset as ds
 from expert.config import CollectConfig
-from nmr_env.labels import BRAKE_CAUSES, H_Z, LABEL_DT, Labeller, light_label
+from nmr_env.labels import BRAKE_CAUSES, H_Z, LABEL_DT, Labeller, light_label, route_path
 from nmr_env.rollout import Transition, rollout
 from nmr_env.suites import grade_bound
 
@@ -306,6 +306,7 @@ def label_recording(rec: dict, dt: float, labeller: Labeller) -> dict[str, np.nd
         out["pitch"][i] = snap.ego.pitch
         out["roll"][i] = snap.ego.roll
         out["light_state"][i], out["light_distance"][i] = light_label(snap)
+        out["path"][i] = route_path(snap)
     out["executed_action"][:-1] = np.array(rec["executed"], np.float32)
     out["perturbed"][:-1] = perturbed[:-1]
     out["brake_cause"][:-1] = np.array(rec["brake_cause"], np.uint8)

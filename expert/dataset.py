@@ -19,6 +19,8 @@ labels of ``docs/design.md`` are per-row ``infos``:
 ``height``          float32 (96, 96)  terrain ego-frame Z at each cell centre [m]
 ``semantics``       uint8 (5, 96, 96) class per cell at t = 0..4 (0 none … 4 green light)
 ``waypoints``       float32 (4, 3)    the expert's positions at t = 1..4, ego frame [m]
+``path``            float32 (10, 3)   the route's lane centre 1..10 m ahead, ego frame [m]
+                                      (``nmr_env.labels.route_path``; zeros in datasets before it)
 ``label_valid``     uint8 (5,)        1 where label time t lies inside the episode
 ``clean_future``    uint8             1 if no perturbation acts on the next 2 s (waypoints are
                                       the expert's own driving)
@@ -63,7 +65,7 @@ import pyarrow as pa
 from gymnasium import spaces
 
 from nmr_env import bezier
-from nmr_env.labels import CLASSES, H_Z
+from nmr_env.labels import CLASSES, H_Z, PATH_POINTS
 from nmr_env.records import write_json_atomic
 
 FORMAT_VERSION = 1
@@ -78,6 +80,7 @@ LABEL_FIELDS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
     "height": (np.dtype(np.float32), (bezier.GRID_X, bezier.GRID_Y)),
     "semantics": (np.dtype(np.uint8), (1 + H_Z, bezier.GRID_X, bezier.GRID_Y)),
     "waypoints": (np.dtype(np.float32), (H_Z, 3)),
+    "path": (np.dtype(np.float32), (PATH_POINTS, 3)),
     "label_valid": (np.dtype(np.uint8), (1 + H_Z,)),
     "clean_future": (np.dtype(np.uint8), ()),
     "executed_action": (np.dtype(np.float32), (3,)),
@@ -91,7 +94,7 @@ LABEL_FIELDS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
     "learner_drove": (np.dtype(np.uint8), ()),
 }
 #: Label fields added after the first datasets: read as zeros from an episode without them.
-OPTIONAL_LABELS = ("learner_drove",)
+OPTIONAL_LABELS = ("learner_drove", "path")
 
 
 class DatasetError(ValueError):

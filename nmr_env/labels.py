@@ -6,7 +6,9 @@ Given the snapshot of a frame and those of the ``H_Z = 4`` label times after it 
 * ``surface_ctrl`` ``(5, 7, 3)``: the least-squares Bézier patch of the road surface;
 * ``height`` ``(96, 96)``: ego-frame Z of the terrain at each cell centre;
 * ``semantics`` ``(5, 96, 96)`` uint8: class of the surface point at each cell at t = 0..4;
-* ``waypoints`` ``(4, 3)``: the ego's positions at t = 1..4.
+* ``waypoints`` ``(4, 3)``: the ego's positions at t = 1..4;
+* ``path`` ``(10, 3)``: the route's lane centre 1..10 m ahead of the ego's projection on it
+  (:func:`route_path`; spaced in distance, so it does not shrink when the car slows).
 
 Cells are indexed ``[ix, iy]`` with ego X = −8 + 0.5 (ix + ½), Y = −24 + 0.5 (iy + ½). The surface
 point of a cell is where the line through ``(X, Y)`` along the ego Z axis meets the terrain.
@@ -35,6 +37,8 @@ LIGHT_CLASSES = ("none", "green", "yellow", "red")
 LIGHT_RANGE = 40.0  # [m] a stop line farther than this ahead of the front bumper is "none"
 #: Classes of the ``brake_cause`` label: what the expert brakes or holds for (none: it does not).
 BRAKE_CAUSES = ("none", "red_light", "pedestrian", "vehicle")
+PATH_POINTS = 10  # points of the ``path`` label
+PATH_SPACING = 1.0  # [m] along the route between them (TransFuser++'s path checkpoints)
 
 
 def light_label(snap: WorldSnapshot) -> tuple[int, float]:
@@ -84,6 +88,30 @@ class Labeller:
             "semantics": sem,
             "waypoints": waypoints.astype(np.float32),
         }
+
+
+def route_path(
+    snap: WorldSnapshot, points: int = PATH_POINTS, spacing: float = PATH_SPACING
+) -> np.ndarray:
+    """The route's lane centre ahead, ``(points, 3)`` [m, ego frame], ``spacing`` apart.
+
+    Point ``k`` (1-based) lies ``k · spacing`` along the route's dense polyline past the ego's
+    progress on it (its projection), on the terrain; past the route's end the polyline goes on
+    straight along its last heading. Where the ego is off its lane, the path starts back on the
+    lane centre: the label says where the car should be, not where it is.
+    """
+    r = snap.route
+    s = snap.route_progress + spacing * np.arange(1, points + 1)
+    x = np.interp(s, r.s, r.points[:, 0])
+    y = np.interp(s, r.s, r.points[:, 1])
+    beyond = s > r.s[-1]
+    if beyond.any() and len(r.s) > 1:
+        d = r.points[-1] - r.points[-2]
+        d = d / max(float(np.linalg.norm(d)), 1e-9)
+        x[beyond] += d[0] * (s[beyond] - r.s[-1])
+        y[beyond] += d[1] * (s[beyond] - r.s[-1])
+    world = np.stack([x, y, snap.terrain.height(x, y)], -1)
+    return ((world - snap.ego.position) @ snap.ego.rotation).astype(np.float32)
 
 
 def ground_and_zone(snap: WorldSnapshot, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -3,7 +3,9 @@
 From four waypoints (ego frame [m], 0.5 s apart) to ``(steer, throttle, brake)``:
 
 * **lateral**: a PID on the heading error to the aim point (the mean of the first two
-  waypoints), positive to the left;
+  waypoints), positive to the left; given a path (a model with a path head), the expert's own
+  law instead: pure pursuit on the point of the path at the expert's look-ahead
+  (:func:`path_aim`), which does not shrink onto the car when it slows as the waypoints do;
 * **longitudinal**: the target speed is the speed the plan reaches, the mean spacing of its last
   :data:`SPEED_SEGMENTS` waypoint segments over 0.5 s (the mean over the whole plan lags behind an
   expert that accelerates from a stop), capped; a PID on
@@ -33,9 +35,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from expert.autopilot import idm_accel
+from expert.controllers import lookahead_distance, pure_pursuit_steer
 from expert.hazards import Hazard
 from nmr_env.dynamics import GRAVITY, VehicleParams
-from nmr_env.labels import LABEL_DT
+from nmr_env.labels import LABEL_DT, PATH_SPACING
 
 MAX_SPEED = 9.0  # [m/s] cap on the target speed (the expert's cruise speed)
 STOP_SPEED = 0.4  # target speeds below this mean stop [m/s]
@@ -59,7 +62,21 @@ IDM_LEADER = {"red_light": "red_light", "obstacle": "vehicle"}
 BRAKE_DEADBAND = 0.3  # [m/s²] decelerations below this coast instead of braking
 STANDSTILL = 0.1  # [m/s] below this the car stands
 HOLD_SPEED = 0.3  # [m/s] below this, a hazard that still asks to slow holds the full brake
-MAX_BRAKE_DECEL = VehicleParams().max_brake_decel  # [m/s²] at brake = 1
+VEHICLE = VehicleParams()  # the ego's (the env's default vehicle)
+MAX_BRAKE_DECEL = VEHICLE.max_brake_decel  # [m/s²] at brake = 1
+
+
+def path_aim(path: np.ndarray, speed: float) -> np.ndarray:
+    """The aim point ``(x, y)`` [m, ego frame] on ``path`` ``(P, 2+)`` at ``speed`` [m/s].
+
+    ``path[k]`` lies ``(k + 1) · PATH_SPACING`` along the route (the ``path`` label); the aim is
+    the point the expert's look-ahead (:func:`expert.controllers.lookahead_distance`) along it,
+    interpolated between path points (the last one beyond the path's end).
+    """
+    p = np.asarray(path, np.float64)[:, :2]
+    s = PATH_SPACING * np.arange(1, len(p) + 1)
+    d = min(lookahead_distance(speed), float(s[-1]))
+    return np.array([np.interp(d, s, p[:, 0]), np.interp(d, s, p[:, 1])])
 
 
 def route_correction(
@@ -165,6 +182,7 @@ class WaypointController:
         grade: float = 0.0,
         hazard_distance: float | None = None,
         target_point: np.ndarray | None = None,
+        path: np.ndarray | None = None,
     ) -> np.ndarray:
         """``(steer, throttle, brake)`` for ``waypoints`` ``(H, 3)`` at ``speed`` [m/s].
 
@@ -172,14 +190,21 @@ class WaypointController:
         front bumper along the path is followed with the IDM (in full braking when no distance
         is given); ``grade`` [rad] is the predicted road pitch ahead relative to the body (0 for
         planar); ``target_point`` (ego frame [m]), the route's next target, corrects the aim
-        where the plan misses it (:func:`route_correction`).
+        where the plan misses it (:func:`route_correction`). Given ``path`` ``(P, 3)`` (ego frame
+        [m], the route's lane centre ahead), the car steers by pure pursuit on it
+        (:func:`path_aim`) instead, without the route correction.
         """
         wp = np.asarray(waypoints, np.float64)
-        aim = wp[:2, :2].mean(0)
-        angle = math.atan2(aim[1], max(aim[0], 1e-3)) + route_correction(
-            wp, target_point, self.route_max_miss
-        )
-        steer = float(np.clip(self.lateral(angle), -1.0, 1.0))
+        if path is not None:
+            aim = path_aim(path, speed)
+            angle = math.atan2(aim[1], max(aim[0], 1e-3))
+            steer = pure_pursuit_steer(VEHICLE, float(aim[0]), float(aim[1]))
+        else:
+            aim = wp[:2, :2].mean(0)
+            angle = math.atan2(aim[1], max(aim[0], 1e-3)) + route_correction(
+                wp, target_point, self.route_max_miss
+            )
+            steer = float(np.clip(self.lateral(angle), -1.0, 1.0))
         spacing = np.linalg.norm(np.diff(np.vstack([np.zeros(2), wp[:, :2]]), axis=0), axis=1)
         target = float(min(np.mean(spacing[-SPEED_SEGMENTS:]) / LABEL_DT, MAX_SPEED))
         stopped = abs(speed) < STANDSTILL

@@ -3,7 +3,8 @@
 Each step: encode the cameras and the speed, query the waypoint priors and then the path checks
 along the planned trajectory (:func:`nmr_agent.driving.planner.plan`), find the nearest hazard
 on it (a red stop zone within stopping range, or an obstacle where the car will be when it gets
-there) and its distance, and drive the waypoints with the shared
+there) and its distance, and drive the waypoints (steering along the predicted path, for a model
+with a path head) with the shared
 :class:`~nmr_agent.driving.controller.WaypointController`, which follows the hazard with the
 expert's car-following law (NMR adds the grade feed-forward from its predicted surface).
 """
@@ -61,6 +62,7 @@ SETTINGS: dict[str, float] = {
     "actor_patience": ACTOR_PATIENCE,
     "actor_override": ACTOR_OVERRIDE,
     "route_max_miss": ROUTE_MAX_MISS,
+    "path_steer": 1.0,  # a model with a path head steers along its path (0: by its waypoints)
 }
 
 
@@ -140,9 +142,12 @@ class LearnedAgent:
         if decision is not None:
             hazard, distance = self._decide(decision, hazard, distance, speed)
         grade = self._grade(out["ctrl"]) if "ctrl" in out else 0.0
-        action = self.controller.control(waypoints, speed, hazard, grade, distance, target_point)
-        self.last = {"waypoints": waypoints, "hazard": hazard, "hazard_distance": distance,
-                     "grade": grade, "enc": enc, "target": target,
+        path = out["path"][0].numpy() if "path" in out and self.settings["path_steer"] else None
+        action = self.controller.control(
+            waypoints, speed, hazard, grade, distance, target_point, path
+        )
+        self.last = {"waypoints": waypoints, "path": path, "hazard": hazard,
+                     "hazard_distance": distance, "grade": grade, "enc": enc, "target": target,
                      "decision": self.controller.decision}  # fmt: skip
         return action
 

@@ -4,14 +4,21 @@ Waypoints: for every time ``t``, the model's offsets from the prior points of
 :func:`nmr_agent.driving.queries.waypoint_queries` are added to the points and averaged. For NMR the
 sum is taken in arc-length coordinates on the *predicted* surface (quadrature, :func:`arc_to_uv`
 inverts it) and the waypoint is the surface point there; for the planar model in ``(x, y)`` on
-the ego plane (``z = 0``).
+the ego plane (``z = 0``). With a path head the path priors
+(:func:`nmr_agent.driving.queries.path_queries`) join the waypoint priors in the same query, and
+their path offsets give the path the same way (one point per prior).
 """
 
 from __future__ import annotations
 
 import torch
 
-from nmr_agent.driving.queries import lift_to_surface, path_checks, waypoint_queries
+from nmr_agent.driving.queries import (
+    lift_to_surface,
+    path_checks,
+    path_queries,
+    waypoint_queries,
+)
 from nmr_env import bezier
 
 ARC_NEWTON = 3  # iterations of the arc-length inversion (converged to float precision after 2)
@@ -42,28 +49,39 @@ def plan(model, enc: dict, target: torch.Tensor, speed: float) -> dict:
     first sample (obstacle rows only for a model with decision heads: its light head, not the
     stop zones, decides the light). Returns ``waypoints``, ``check_points`` ``(B, Qc, 3)``,
     ``check_t``, ``check_arc`` [m], ``check_light`` ``(Qc,)``, ``check_classes`` ``(B, Qc)``
-    (the last iteration's argmax) and, for NMR, the surface ``ctrl``.
+    (the last iteration's argmax), for NMR the surface ``ctrl``, and with a path head the
+    ``path`` ``(B, P, 3)`` [m] (the path priors moved by their path offsets; on the predicted
+    surface for NMR).
     """
     cfg = model.cfg
     points, t = waypoint_queries(speed, cfg.horizon)
+    nw = len(points)
+    if cfg.path_head:  # the path priors ride along with the waypoint priors
+        p_points, p_t = path_queries()
+        points, t = torch.cat([points, p_points]), torch.cat([t, p_t])
     b = target.shape[0]
     points = points[None].expand(b, -1, -1)
     t = t[None].expand(b, -1)
     if model.kind == "nmr":
         points = lift_to_surface(points, enc["ctrl"])
     out = model.query(enc, target, points, t)
-    offsets = out["offsets"][-1].reshape(b, cfg.horizon, 9, 2)
-    way_pts = points.reshape(b, cfg.horizon, 9, 3)
+    offsets = out["offsets"][-1][:, :nw].reshape(b, cfg.horizon, 9, 2)
+    path_off = out["path_offsets"][-1][:, nw:] if cfg.path_head else None
     if model.kind == "nmr":
         ctrl = enc["ctrl"]
         uv = out["uv"]
         s_prior = torch.stack(bezier.arc_lengths(ctrl, uv[..., 0], uv[..., 1]), -1)
-        s_goal = (s_prior.reshape(b, cfg.horizon, 9, 2) + offsets).mean(2)
+        s_goal = (s_prior[:, :nw].reshape(b, cfg.horizon, 9, 2) + offsets).mean(2)
+        if path_off is not None:
+            s_goal = torch.cat([s_goal, s_prior[:, nw:] + path_off], 1)
         uv_goal = arc_to_uv(ctrl, s_goal)
-        waypoints = bezier.evaluate(ctrl, uv_goal[..., 0], uv_goal[..., 1])
+        goals = bezier.evaluate(ctrl, uv_goal[..., 0], uv_goal[..., 1])
     else:
-        xy = (way_pts[..., :2] + offsets).mean(2)
-        waypoints = torch.cat([xy, torch.zeros_like(xy[..., :1])], -1)
+        xy = (points[:, :nw].reshape(b, cfg.horizon, 9, 3)[..., :2] + offsets).mean(2)
+        if path_off is not None:
+            xy = torch.cat([xy, points[:, nw:, :2] + path_off], 1)
+        goals = torch.cat([xy, torch.zeros_like(xy[..., :1])], -1)
+    waypoints = goals[:, : cfg.horizon]
     checks = path_checks(waypoints[0].numpy(), speed, cfg.horizon, not cfg.decision_heads)
     c_pts = torch.from_numpy(checks["points"]).to(points.dtype)[None].expand(b, -1, -1)
     c_t = torch.from_numpy(checks["t"])[None].expand(b, -1)
@@ -80,4 +98,6 @@ def plan(model, enc: dict, target: torch.Tensor, speed: float) -> dict:
     }
     if model.kind == "nmr":
         result["ctrl"] = enc["ctrl"]
+    if cfg.path_head:
+        result["path"] = goals[:, cfg.horizon :]
     return result

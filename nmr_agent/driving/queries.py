@@ -3,6 +3,9 @@
 * **waypoint priors**: for each future time ``t = 1..H_z``, a ``3 × 3`` grid spaced
   :data:`PRIOR_SPACING` around the position the ego would reach holding its speed; the model's
   offsets from these points, averaged, give the waypoint of time ``t``;
+* **path priors** (:func:`path_queries`, models with a path head): one point ``(k·Δ, 0)``
+  at ``t = 0`` for each path point of the ``path`` label; the model's path offsets from them
+  give the route's lane centre ahead;
 * **path checks** (:func:`path_checks`): points across the car's body along its *planned*
   trajectory (the waypoints, extended straight ahead to a minimum reach), each queried at the
   label time the car will be there (t = 0..H_z) for obstacles, and at t = 0 for the stop zones
@@ -18,7 +21,7 @@ import numpy as np
 import torch
 
 from nmr_env import bezier
-from nmr_env.labels import LABEL_DT
+from nmr_env.labels import LABEL_DT, PATH_POINTS, PATH_SPACING
 
 PRIOR_SPACING = 2.0  # [m]
 MIN_PRIOR_SPEED = 2.0  # priors assume at least this speed [m/s]
@@ -59,6 +62,18 @@ def waypoint_queries(speed: float, horizon: int) -> tuple[torch.Tensor, torch.Te
         pts.append(torch.stack([x, gy.reshape(-1), torch.zeros(9)], -1))
         ts.append(torch.full((9,), t))
     return torch.cat(pts), torch.cat(ts).long()
+
+
+def path_queries() -> tuple[torch.Tensor, torch.Tensor]:
+    """The path priors ``(points (P, 3), t (P,))``: ``(k·Δ, 0, 0)`` for ``k = 1..P``, at t = 0.
+
+    ``P`` = :data:`~nmr_env.labels.PATH_POINTS`, ``Δ`` = :data:`~nmr_env.labels.PATH_SPACING`
+    [m]; ``z`` is 0 (lift with :func:`lift_to_surface`). The same points in training and in the
+    agent: each prior is the slot of one path point.
+    """
+    x = PATH_SPACING * torch.arange(1, PATH_POINTS + 1, dtype=torch.float32)
+    points = torch.stack([x, torch.zeros_like(x), torch.zeros_like(x)], -1)
+    return points, torch.zeros(PATH_POINTS, dtype=torch.long)
 
 
 def path_checks(

@@ -14,6 +14,8 @@ On ``frames`` frames spread evenly over the dataset:
 * **waypoints** (frames whose next 2 s are inside the episode and unperturbed): the planner's
   waypoints (:func:`nmr_agent.driving.planner.plan`) against the expert's, 3-D Euclidean [m]:
   ``ade_m`` (mean over t = 1..4) and ``fde_m`` (t = 4, 2 s); ``ade_xy_m``/``fde_xy_m`` in the plan;
+* **path** (models with a path head, frames with a ``path`` label): ``path_err_xy_m``, the mean
+  plan distance [m] of the predicted path's points from the label's (1..10 m along the route);
 * **surface** (NMR): ``ctrl_l1_m`` (control points), ``height_rmse_m`` (the predicted surface's
   height at the cell centres; for planar, the ego plane ``z = 0``), ``arclen_err_m`` (the arc-length
   MLP on the predicted surface against quadrature on the true surface, at the cells),
@@ -166,10 +168,16 @@ def _evaluate_frame(model: torch.nn.Module, f: dict, tally: _Tally) -> None:
             float(d["light_distance"][0]), float(f["light_distance"]),
             int(d["brake_logits"][0].argmax()), int(f["brake_cause"]),
         )  # fmt: skip
+    has_path = model.cfg.path_head and bool(np.abs(f["path"]).max() > 0)
+    if (f["label_valid"].all() and f["clean_future"]) or has_path:
+        out = plan(model, enc, target, float(f["speed"][0]))
     if f["label_valid"].all() and f["clean_future"]:
-        w = plan(model, enc, target, float(f["speed"][0]))["waypoints"][0].numpy()
+        w = out["waypoints"][0].numpy()
         tally.disp.append(np.linalg.norm(w - f["waypoints"], axis=-1))
         tally.disp_xy.append(np.linalg.norm(w[:, :2] - f["waypoints"][:, :2], axis=-1))
+    if has_path:
+        p = out["path"][0].numpy()
+        tally.path_err.append(float(np.linalg.norm(p[:, :2] - f["path"][:, :2], axis=-1).mean()))
 
 
 class _Tally:
@@ -195,6 +203,7 @@ class _Tally:
         self.tp = self.fp = self.fn = 0
         self.disp: list[np.ndarray] = []
         self.disp_xy: list[np.ndarray] = []
+        self.path_err: list[float] = []  # [m] per frame with a path label (path heads)
         self.ctrl_err: list[float] = []
         self.h_err: list[float] = []
         self.h_err_near: list[float] = []
@@ -296,6 +305,8 @@ class _Tally:
             "ade_xy_m": float(np.mean(disp_xy)) if len(disp_xy) else None,
             "fde_xy_m": float(np.mean(disp_xy[:, -1])) if len(disp_xy) else None,
             "waypoint_frames": int(len(disp)),
+            "path_err_xy_m": float(np.mean(self.path_err)) if self.path_err else None,
+            "path_frames": len(self.path_err),
             "ctrl_l1_m": float(np.mean(self.ctrl_err)) if self.ctrl_err else None,
             "height_rmse_m": float(np.sqrt(np.mean(self.h_err))),
             "height_rmse_near_m": float(np.sqrt(np.mean(self.h_err_near))),

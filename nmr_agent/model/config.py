@@ -37,10 +37,15 @@ ADDED: dict[str, object] = {
     "light_weights": (1.0, 1.0, 1.0, 1.0),  # unweighted before
     "decision_speed": True,  # the heads read the mixed tokens, speed included
     "target_switch": 0.0,  # the env's next target as is
+    "path_head": False,  # no path
+    "eta_path": 1.0,
 }
 #: Fields that change what a model is fed, not its weights: ``--init`` may fine-tune a file
 #: trained with other values into these.
 INPUT_FIELDS = ("target_switch",)
+#: Fields that add a head to the model: ``--init`` may fine-tune a file without the head into
+#: one with it (the new head starts from its initialisation; everything else is loaded).
+HEAD_FIELDS = ("path_head", "eta_path")
 
 
 @dataclass(frozen=True)
@@ -103,6 +108,14 @@ class ModelConfig:
             next target as is, which it drops only 2 m before reaching it. A target a few
             metres ahead, at the mouth of a junction, does not say which way the route turns
             there; the route planners of LBC and TransFuser drop a target within 7.5 m.
+        path_head: whether the attention field also predicts the route's lane centre ahead:
+            from each of :data:`~nmr_env.labels.PATH_POINTS` prior points ``(k·Δ, 0)`` at
+            ``t = 0`` (``Δ`` = :data:`~nmr_env.labels.PATH_SPACING`), the offset to the path
+            point ``k·Δ`` along the route (the ``path`` label; in ``(s_u, s_v)`` on the surface
+            for NMR, in ``(x, y)`` for planar). Spaced in distance, the path does not collapse
+            onto the car when it slows, as the waypoints do (TransFuser++'s path checkpoints);
+            the agent steers along it.
+        eta_path: weight of the path-offset L1 loss [1/m].
     """
 
     name: str = "cpu"
@@ -141,6 +154,8 @@ class ModelConfig:
     light_weights: tuple[float, ...] = (1.0, 1.0, 8.0, 1.0)
     decision_speed: bool = False
     target_switch: float = 0.0
+    path_head: bool = False
+    eta_path: float = 1.0
 
     def __post_init__(self) -> None:
         if self.surround_cameras < 1:

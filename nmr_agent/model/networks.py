@@ -6,7 +6,9 @@ residual on the flat regular net),
 inverts every query point onto it with the declarative layer (:mod:`nmr_agent.model.declarative`),
 maps the closest point's ``(u, v)`` to arc-length coordinates ``(s_u, s_v)`` with an MLP
 conditioned on the surface, and predicts at every attention-field iteration the class of the
-query point and the offset from it to the waypoint of time ``t`` in ``(s_u, s_v)`` [m].
+query point and the offset from it to the waypoint of time ``t`` in ``(s_u, s_v)`` [m] (with
+``path_head``, also the offset to the route's path point of a path prior,
+:func:`nmr_agent.driving.queries.path_queries`).
 
 **Planar** (NEAT's coplanar design, the control): queries ``(x, y, t, x', y')`` on the ego plane,
 no surface; class and offset in ``(x, y)`` [m].
@@ -57,6 +59,7 @@ class _Base(nn.Module):
         self.decision = DecisionHeads(cfg) if cfg.decision_heads else None
         self.cls_head = mlp([width, cfg.hidden, cfg.classes])
         self.off_head = mlp([width, cfg.hidden, 2])
+        self.path_head = mlp([width, cfg.hidden, 2]) if cfg.path_head else None
         # Per-class logit offsets of the decision rule: zeros in training, fitted afterwards on
         # training frames by ``nmr calibrate`` (:mod:`nmr_agent.training.calibration`). A buffer,
         # so it travels in the state dict and every consumer of the logits (eval, planner) sees it.
@@ -77,17 +80,22 @@ class _Base(nn.Module):
     def _heads(self, field_out, coords: torch.Tensor, t: torch.Tensor) -> dict:
         enc = self.coords(coords)
         tt = (t.float() / self.cfg.horizon)[..., None]
-        logits, offsets, attention = [], [], []
+        logits, offsets, paths, attention = [], [], [], []
         for hidden, att in field_out:
             x = torch.cat([hidden, enc, tt], -1)
             logits.append(self.cls_head(x) + self.class_bias)
             offsets.append(self.off_head(x) * POS_SCALE / 4)
+            if self.path_head is not None:
+                paths.append(self.path_head(x) * POS_SCALE / 4)
             attention.append(att)
-        return {
+        out = {
             "logits": torch.stack(logits),  # (N, B, Q, M)
             "offsets": torch.stack(offsets),  # (N, B, Q, 2) [m]
             "attention": attention,
         }
+        if paths:  # offsets to the path points of the path priors (meaningful only there)
+            out["path_offsets"] = torch.stack(paths)  # (N, B, Q, 2) [m]
+        return out
 
     @staticmethod
     def _target(target: torch.Tensor, dims: int) -> torch.Tensor:

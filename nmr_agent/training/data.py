@@ -3,7 +3,9 @@
 One sample serves both models: the query points ``(X, Y, z)`` (a cell centre and its true
 surface height), their time and class, the waypoint offsets in arc-length coordinates for NMR
 (``s(w_t) − s(q)`` by quadrature on the true surface) and in ``(x, y)`` for the planar baseline,
-and random ``(u, v)`` with their true arc lengths for the arc-length supervision.
+and random ``(u, v)`` with their true arc lengths for the arc-length supervision. With a path
+head, the path priors follow the sampled queries (class ignored, no waypoint offset) with their
+offsets to the ``path`` label in the same two coordinates.
 """
 
 from __future__ import annotations
@@ -16,12 +18,14 @@ import numpy as np
 import torch
 
 from expert.dataset import FrameReader
+from nmr_agent.driving.queries import path_queries
 from nmr_agent.model.checkpoint import dataset_fingerprint
 from nmr_agent.model.config import ModelConfig
 from nmr_agent.training.sampling import sample_queries
 from nmr_env import bezier
 
 ARC_POINTS = 64  # random (u, v) per frame for the arc-length supervision
+IGNORE_CLASS = -100  # query class of the path priors: no class loss (cross-entropy's default)
 
 
 class FrameAggregate:
@@ -120,23 +124,56 @@ class TrainingFrames(torch.utils.data.Dataset):
         )
         points = np.stack([self.cell_x[ix, iy], self.cell_y[ix, iy], f["height"][ix, iy]], -1)
         ctrl = f["surface_ctrl"].astype(np.float64)
+        query_class = f["semantics"][t, ix, iy].astype(np.int64)
         wp = f["waypoints"][np.clip(t - 1, 0, None)]  # (Q, 3) waypoint of each query's time
         mask = (t >= 1) & (f["label_valid"][t] > 0) & bool(f["clean_future"])
+        n_path = 0
+        if cfg.path_head:  # the path priors after the sampled queries, on the true surface
+            prior = path_queries()[0].numpy().astype(np.float64)
+            u_p, v_p = bezier.xy_to_uv(prior[:, 0], prior[:, 1])
+            prior[:, 2] = bezier.evaluate(ctrl, u_p, v_p)[:, 2]
+            n_path = len(prior)
+            points = np.concatenate([points, prior])
+            t = np.concatenate([t, np.zeros(n_path, t.dtype)])
+            query_class = np.concatenate([query_class, np.full(n_path, IGNORE_CLASS)])
+            wp = np.concatenate([wp, np.zeros((n_path, 3), wp.dtype)])
+            mask = np.concatenate([mask, np.zeros(n_path, bool)])
+        path = f["path"].astype(np.float64)
         u_q, v_q = bezier.xy_to_uv(points[:, 0].astype(np.float64), points[:, 1].astype(np.float64))
         w4 = f["waypoints"].astype(np.float64)  # the 4 waypoints: arc lengths once each
         u_w, v_w = bezier.xy_to_uv(w4[:, 0], w4[:, 1])
+        u_p, v_p = bezier.xy_to_uv(path[:n_path, 0], path[:n_path, 1])
         arc_uv = rng.random((ARC_POINTS, 2))
-        # One quadrature for the queries, the 4 waypoints and the arc-supervision points.
+        # One quadrature for the queries, the 4 waypoints, the path and the arc-supervision points.
         su, sv = bezier.arc_lengths(
             ctrl,
-            np.concatenate([np.clip(u_q, 0, 1), np.clip(u_w, 0, 1), arc_uv[:, 0]]),
-            np.concatenate([np.clip(v_q, 0, 1), np.clip(v_w, 0, 1), arc_uv[:, 1]]),
+            np.concatenate(
+                [np.clip(u_q, 0, 1), np.clip(u_w, 0, 1), np.clip(u_p, 0, 1), arc_uv[:, 0]]
+            ),
+            np.concatenate(
+                [np.clip(v_q, 0, 1), np.clip(v_w, 0, 1), np.clip(v_p, 0, 1), arc_uv[:, 1]]
+            ),
         )
         nq, nw = len(u_q), len(u_w)
         su_q, sv_q = su[:nq], sv[:nq]
         tw = nq + np.clip(t - 1, 0, None)  # each query's waypoint
         su_w, sv_w = su[tw], sv[tw]
-        arc_s = np.stack([su[nq + nw :], sv[nq + nw :]], -1)
+        arc_s = np.stack([su[nq + nw + n_path :], sv[nq + nw + n_path :]], -1)
+        extra = {}
+        if cfg.path_head:
+            slots = slice(nq - n_path, nq)
+            sp = slice(nq + nw, nq + nw + n_path)
+            nmr_path = np.zeros((nq, 2))
+            nmr_path[slots] = np.stack([su[sp] - su_q[slots], sv[sp] - sv_q[slots]], -1)
+            planar_path = np.zeros((nq, 2))
+            planar_path[slots] = path[:, :2] - points[slots, :2]
+            path_mask = np.zeros(nq, bool)
+            path_mask[slots] = bool(np.abs(path).max() > 0)  # recordings before it: zeros
+            extra = {
+                "path_target_nmr": torch.from_numpy(nmr_path.astype(np.float32)),
+                "path_target_planar": torch.from_numpy(planar_path.astype(np.float32)),
+                "path_mask": torch.from_numpy(path_mask),
+            }
         decision = {}
         if cfg.decision_heads:
             decision = {
@@ -146,6 +183,7 @@ class TrainingFrames(torch.utils.data.Dataset):
             }
         return {
             **decision,
+            **extra,
             "images": cfg.views(torch.from_numpy(f["images"])),
             "speed": torch.from_numpy(f["speed"]),
             "target_point": torch.from_numpy(
@@ -155,7 +193,7 @@ class TrainingFrames(torch.utils.data.Dataset):
             "waypoints": torch.from_numpy(f["waypoints"]),
             "query_points": torch.from_numpy(points.astype(np.float32)),
             "query_t": torch.from_numpy(t.astype(np.int64)),
-            "query_class": torch.from_numpy(f["semantics"][t, ix, iy].astype(np.int64)),
+            "query_class": torch.from_numpy(query_class),
             "offset_mask": torch.from_numpy(mask),
             "offset_target_nmr": torch.from_numpy(
                 np.stack([su_w - su_q, sv_w - sv_q], -1).astype(np.float32)

@@ -5,6 +5,8 @@ arc-length supervision ``η_arc·L1(MLP(u, v | P*), quadrature on P*)`` on the t
 With ``decision_heads``: ``η_light·CE(light state, class-weighted)``
 ``+ η_light_distance·L1(stop-line distance)`` (frames a light governs)
 ``+ η_brake·CE(brake cause)``.
+With ``path_head``: ``+ η_path·L1(path offsets)`` at the path priors of frames with a ``path``
+label, averaged over the iterations.
 Offsets count only for queries whose label time has a waypoint (t ≥ 1, inside the episode, and
 no perturbation acting on it).
 """
@@ -27,6 +29,12 @@ def compute_losses(model, out: dict, batch: dict, cfg: ModelConfig) -> dict[str,
     denom = mask.sum().clamp_min(1.0) * 2
     off = torch.stack([((o - target).abs() * mask).sum() / denom for o in out["offsets"]]).mean()
     terms = {"ce": cfg.eta_ce * ce, "off": cfg.eta_off * off}
+    if cfg.path_head:
+        target = batch["path_target_" + model.kind]
+        mask = batch["path_mask"].float()[..., None]
+        denom = mask.sum().clamp_min(1.0) * 2
+        path = [((o - target).abs() * mask).sum() / denom for o in out["path_offsets"]]
+        terms["path"] = cfg.eta_path * torch.stack(path).mean()
     if model.kind == "nmr":
         terms["pc"] = cfg.eta_pc * (out["ctrl"] - batch["surface_ctrl"]).abs().mean()
         s_pred = model.arc_length(batch["arc_uv"], batch["surface_ctrl"])

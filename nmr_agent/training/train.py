@@ -23,7 +23,7 @@ import torch
 import torch.distributed as dist
 
 from nmr_agent.model.checkpoint import load_checkpoint, save_checkpoint
-from nmr_agent.model.config import ADDED, INPUT_FIELDS
+from nmr_agent.model.config import ADDED, HEAD_FIELDS, INPUT_FIELDS
 from nmr_agent.model.networks import build_model
 from nmr_agent.training.config import TrainConfig
 from nmr_agent.training.data import TrainingFrames, model_inputs
@@ -119,15 +119,24 @@ class _Run:
         """Start from the weights of checkpoint ``path`` (fine-tuning): same model and config.
 
         The configs may differ in :data:`~nmr_agent.model.config.INPUT_FIELDS` (what the model
-        is fed, not its weights).
+        is fed, not its weights) and in :data:`~nmr_agent.model.config.HEAD_FIELDS`, where the
+        model adds a head the checkpoint lacks: only that head's weights may be missing.
         """
         ckpt = load_checkpoint(path, self.cfg.model)
         theirs = {**ADDED, **(ckpt.get("config") or {})}
         ours = self.mcfg.to_dict()
-        diff = sorted(k for k, v in ours.items() if k not in INPUT_FIELDS and theirs.get(k) != v)
+        free = INPUT_FIELDS + HEAD_FIELDS
+        diff = sorted(k for k, v in ours.items() if k not in free and theirs.get(k) != v)
         if diff:
             raise ValueError(f"{path}: --init checkpoint has another model config ({diff})")
-        self.model.load_state_dict(ckpt["state_dict"])
+        result = self.model.load_state_dict(ckpt["state_dict"], strict=False)
+        new_head = ("path_head.",) if self.mcfg.path_head and not theirs.get("path_head") else ()
+        missing = [k for k in result.missing_keys if not k.startswith(new_head or ("\0",))]
+        if missing or result.unexpected_keys:
+            raise ValueError(
+                f"{path}: --init checkpoint's weights do not fit the model "
+                f"(missing {missing}, unexpected {result.unexpected_keys})"
+            )
 
     def restore(self) -> None:
         """Continue from ``last.pt``: the same options and dataset, or ``ValueError``."""

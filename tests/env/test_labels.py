@@ -123,3 +123,24 @@ def _driven(env_id: str, seed: int, steps: int, **options):
         yield env
     finally:
         env.close()
+
+
+def test_route_path_lies_on_the_route_one_metre_apart_from_the_progress(state_env):
+    from nmr_env.labels import PATH_POINTS, route_path
+
+    state_env.reset(seed=4)
+    for _ in range(30):  # drive off the start, slightly across the lane
+        state_env.step(np.array([0.1, 0.5, 0.0]))
+    snap = state_env.unwrapped.snapshot()
+    path = route_path(snap).astype(np.float64)
+    assert path.shape == (PATH_POINTS, 3)
+    world = path @ snap.ego.rotation.T + snap.ego.position  # back to the world frame
+    r = snap.route
+    s = snap.route_progress + np.arange(1, PATH_POINTS + 1)
+    expected = np.stack([np.interp(s, r.s, r.points[:, 0]), np.interp(s, r.s, r.points[:, 1])], 1)
+    np.testing.assert_allclose(world[:, :2], expected, atol=1e-4)
+    np.testing.assert_allclose(
+        world[:, 2], snap.terrain.height(world[:, 0], world[:, 1]), atol=1e-4
+    )
+    chords = np.linalg.norm(np.diff(world[:, :2], axis=0), axis=1)
+    assert np.all(chords <= 1.0 + 1e-6) and np.all(chords > 0.9)  # 1 m of arc apart

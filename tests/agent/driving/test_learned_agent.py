@@ -286,3 +286,23 @@ def test_a_route_target_about_to_be_reached_gives_way_to_the_next():
     assert np.array_equal(
         agent.route_target({"target_point": near, "next_target_point": beyond}), beyond
     )
+
+
+def test_pure_pursuit_on_a_circular_path_steers_for_its_curvature():
+    from expert.controllers import lookahead_distance
+    from nmr_agent.driving.controller import VEHICLE, path_aim
+
+    radius = 15.0
+    theta = np.arange(1, 11) / radius  # points 1..10 m along a left circle tangent at the ego
+    path = np.stack([radius * np.sin(theta), radius * (1 - np.cos(theta)), 0 * theta], 1)
+    assert lookahead_distance(3.0) == 4.0  # the expert's minimum look-ahead: path point 4
+    np.testing.assert_allclose(path_aim(path, 3.0), path[3, :2])
+    np.testing.assert_allclose(path_aim(path, 50.0), path[-1, :2])  # capped at the path's end
+    mid = path_aim(path, 5.0)  # 4.5 m: halfway along the chord between points 4 and 5
+    np.testing.assert_allclose(mid, path[3:5, :2].mean(0))
+    ctl = WaypointController(dt=0.1)
+    wp = np.array([[1.0, 0, 0], [2.0, 0, 0], [3.0, 0, 0], [4.0, 0, 0]])  # straight: ignored
+    steer = ctl.control(wp, 3.0, path=path)[0]
+    expected = np.arctan(VEHICLE.wheelbase / radius) / VEHICLE.max_steer  # on the circle: exact
+    assert steer == pytest.approx(expected, rel=1e-5)
+    assert ctl.control(wp, 3.0)[0] == pytest.approx(0.0, abs=1e-6)  # no path: the waypoints

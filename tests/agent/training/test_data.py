@@ -47,3 +47,38 @@ def test_sample_targets_match_the_labels(tiny_dataset, sampler):
     assert uv.shape == (ARC_POINTS, 2)
     direct = np.stack(bezier.arc_lengths(ctrl, uv[:, 0], uv[:, 1]), -1)
     np.testing.assert_allclose(s["arc_s"].numpy(), direct, atol=1e-4)
+
+
+def test_path_priors_follow_the_queries_with_their_offsets_to_the_path_label(tiny_dataset):
+    import dataclasses
+
+    from nmr_agent.driving.queries import path_queries
+    from nmr_env.labels import PATH_POINTS
+
+    cfg = dataclasses.replace(preset("cpu"), path_head=True)
+    frames = TrainingFrames(tiny_dataset, cfg, seed=5)
+    s, f = frames[17], frames.reader[17]
+    slots = slice(-PATH_POINTS, None)
+    pts = s["query_points"].numpy().astype(np.float64)
+    ctrl = f["surface_ctrl"].astype(np.float64)
+    prior = path_queries()[0].numpy()
+    u, v = bezier.xy_to_uv(prior[:, 0].astype(np.float64), prior[:, 1].astype(np.float64))
+    np.testing.assert_allclose(pts[slots, :2], prior[:, :2])
+    np.testing.assert_allclose(pts[slots, 2], bezier.evaluate(ctrl, u, v)[:, 2], atol=1e-5)
+    assert (s["query_t"].numpy()[slots] == 0).all() and (
+        s["query_class"].numpy()[slots] == -100
+    ).all()
+    assert not s["offset_mask"].numpy()[slots].any()
+    mask = s["path_mask"].numpy()
+    assert mask[slots].all() and not mask[:-PATH_POINTS].any()
+    path = f["path"].astype(np.float64)
+    np.testing.assert_allclose(
+        s["path_target_planar"].numpy()[slots], path[:, :2] - prior[:, :2], atol=1e-5
+    )
+
+    def arc(x, y):
+        u, v = bezier.xy_to_uv(x, y)
+        return np.stack(bezier.arc_lengths(ctrl, np.clip(u, 0, 1), np.clip(v, 0, 1)), -1)
+
+    expected = arc(path[:, 0], path[:, 1]) - arc(pts[slots, 0], pts[slots, 1])
+    np.testing.assert_allclose(s["path_target_nmr"].numpy()[slots], expected, atol=1e-4)

@@ -202,3 +202,30 @@ def test_decision_heads_train_and_their_losses_fall(tiny_dataset, tmp_path):
     metrics = evaluate(tmp_path / "long" / "model.pt", tiny_dataset, frames=4, progress=False)
     assert metrics["decision_frames"] == 4 and 0 <= metrics["light_state_accuracy"] <= 1
     assert "brake_precision" in metrics and "brake_recall" in metrics
+
+
+def test_a_path_head_fine_tunes_from_a_file_without_one_and_learns_the_path(tiny_dataset, tmp_path):
+    small = ("tokens_per_image=4", "hidden=64")
+    path = (*small, "path_head=true")
+    train(_cfg(tiny_dataset, tmp_path, overrides=small, max_steps=2, run_name="base"))
+    base = str(tmp_path / "base" / "model.pt")
+    short = train(
+        _cfg(tiny_dataset, tmp_path, overrides=path, epochs=1, run_name="short", init=base)
+    )
+    long = train(_cfg(tiny_dataset, tmp_path, overrides=path, epochs=8, run_name="long", init=base))
+    assert 0 < long["val/path"] < short["val/path"]
+    with pytest.raises(ValueError, match="do not fit.*path_head"):  # the head cannot be dropped
+        train(_cfg(tiny_dataset, tmp_path, overrides=small, run_name="x",
+                   init=str(tmp_path / "long" / "model.pt")))  # fmt: skip
+    from nmr_agent.driving.planner import plan
+
+    model, _ = model_from_checkpoint(tmp_path / "long" / "model.pt", "nmr")
+    model.eval()
+    images = torch.zeros(1, model.cfg.cameras, 96, 128, 3, dtype=torch.uint8)
+    enc = model.encode(images, torch.full((1, 1), 5.0))
+    out = plan(model, enc, torch.tensor([[30.0, 0.0, 0.0]]), 5.0)
+    assert out["path"].shape == (1, 10, 3) and out["waypoints"].shape == (1, 4, 3)
+    from nmr_agent.evaluation.offline import evaluate
+
+    metrics = evaluate(tmp_path / "long" / "model.pt", tiny_dataset, frames=3, progress=False)
+    assert metrics["path_frames"] == 3 and 0 < metrics["path_err_xy_m"] < 10
