@@ -264,6 +264,22 @@ class ModelConfig:
             changes[name] = value
         return dataclasses.replace(self, **changes)
 
+    def overrides_from(self, base: ModelConfig) -> tuple[str, ...]:
+        """The ``FIELD=VALUE`` items that turn ``base`` into this config (``with_overrides``)."""
+
+        def text(value) -> str:
+            if isinstance(value, bool):
+                return str(value).lower()
+            if isinstance(value, tuple):
+                return ",".join(map(repr, value))
+            return repr(value) if isinstance(value, float) else str(value)
+
+        return tuple(
+            f"{f.name}={text(getattr(self, f.name))}"
+            for f in dataclasses.fields(self)
+            if f.name != "name" and getattr(self, f.name) != getattr(base, f.name)
+        )
+
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:
         """Inverse of :meth:`to_dict`; ``ValueError`` names an unknown, missing or retired option.

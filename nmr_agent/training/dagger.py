@@ -156,13 +156,21 @@ def _collect(cfg: DaggerConfig, k: int) -> None:
 
 
 def _train(cfg: DaggerConfig, k: int) -> Path:
-    """Fine-tune round ``k − 1``'s weights on the aggregate; the run's ``model.pt``."""
+    """Fine-tune round ``k − 1``'s weights on the aggregate; the run's ``model.pt``.
+
+    The run keeps that file's model config (its preset and every field it changed).
+    """
+    from nmr_agent.model.checkpoint import load_checkpoint
+    from nmr_agent.model.config import ModelConfig, preset
     from nmr_agent.training.config import TrainConfig
     from nmr_agent.training.train import train
 
     data = tuple(map(str, cfg.aggregate(k)))
+    stored = ModelConfig.from_dict(load_checkpoint(cfg.checkpoint(k - 1), cfg.model)["config"])
     tcfg = TrainConfig(
         model=cfg.model,
+        preset=stored.name,
+        overrides=stored.overrides_from(preset(stored.name)),
         data=data,
         val=cfg.val,
         out=TRAIN_RUNS,

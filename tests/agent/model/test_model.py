@@ -336,3 +336,15 @@ def test_views_select_the_surround_images_of_the_full_rig_and_refuse_others():
     assert model_rig(full).names == ("front", "left", "right", "rear", "narrow")
     old = {k: v for k, v in surround.to_dict().items() if k != "narrow_camera"}
     assert ModelConfig.from_dict(old) == surround  # files stored before the field: no narrow
+
+
+def test_overrides_from_a_base_rebuild_the_config():
+    import dataclasses
+
+    cpu, paper = preset("cpu"), preset("paper")
+    changed = dataclasses.replace(cpu, path_head=True, target_switch=7.5, projected_stages=())
+    items = changed.overrides_from(cpu)
+    assert set(items) == {"path_head=true", "target_switch=7.5", "projected_stages="}
+    assert cpu.with_overrides(items) == changed
+    assert cpu.with_overrides(paper.overrides_from(cpu)) == dataclasses.replace(paper, name="cpu")
+    assert cpu.overrides_from(cpu) == ()
