@@ -109,6 +109,14 @@ def _agent_option(default: str):
     )
 
 
+def _suite_option():
+    return typer.Option("graded", help="graded | flat | steep | crest")
+
+
+def _suite_seed_option():
+    return typer.Option(0, help="draws the suite's towns and episode seeds")
+
+
 def _agent_set_option():
     return typer.Option(
         [], "--agent-set", help="NAME=VALUE change to a learned agent's decision rule (repeatable)"
@@ -479,9 +487,9 @@ def _check_suite(suite: str) -> None:
 def bench(
     agent: str = _agent_option("expert"),
     ckpt: Path = typer.Option(None, help="checkpoint of a learned agent"),
-    suite: str = typer.Option("graded", help="graded | flat | steep | crest"),
+    suite: str = _suite_option(),
     routes: int = typer.Option(20, min=1, help="routes in the suite"),
-    seed: int = typer.Option(0, help="draws the suite's towns and episode seeds"),
+    seed: int = _suite_seed_option(),
     max_grade: float = typer.Option(None, help="override the suite's max_grade [m/m]"),
     route_length: float = typer.Option(300.0, min=20.0, help="route length [m]"),
     workers: int = typer.Option(0, min=0, help="worker processes (0: all cores)"),
@@ -518,10 +526,10 @@ def bench(
 def trace(
     agent: str = _agent_option("nmr"),
     ckpt: Path = typer.Option(None, help="checkpoint of a learned agent"),
-    suite: str = typer.Option("graded", help="graded | flat | steep | crest"),
+    suite: str = _suite_option(),
     route: int = typer.Option(0, min=0, help="the route's index in the suite"),
     routes: int = typer.Option(20, min=1, help="routes in the suite (as drawn by nmr bench)"),
-    seed: int = typer.Option(0, help="draws the suite's towns and episode seeds"),
+    seed: int = _suite_seed_option(),
     every: int = typer.Option(3, min=1, help="steps between printed rows (0.1 s each)"),
     start: float = typer.Option(0.0, help="first simulation time printed [s]"),
     stop: float = typer.Option(1e9, help="last simulation time printed [s]"),

@@ -116,6 +116,22 @@ def route_agent_and_env(
     return agent, env
 
 
+def drive_route(spec: RouteSpec, env, agent, max_steps: int = 0, on_step=None):
+    """Drive route ``spec`` in ``env`` (from :func:`route_agent_and_env`) with ``agent``.
+
+    The env is reset with the spec's episode seed and town seed; ``max_steps`` > 0 stops early;
+    ``on_step`` sees every transition. Returns :func:`nmr_env.rollout.rollout`'s result.
+    """
+    return rollout(
+        env,
+        agent,
+        seed=spec.seed,
+        options={"town_seed": spec.town_seed},
+        max_steps=max_steps,
+        on_step=on_step,
+    )
+
+
 def run_route(
     spec: RouteSpec,
     agent_name: str,
@@ -151,14 +167,7 @@ def run_route(
         bar.set_postfix(progress=f"{info['route_progress']:.0f}/{info['route_length']:.0f} m")
 
     try:
-        run = rollout(
-            env,
-            agent,
-            seed=spec.seed,
-            options={"town_seed": spec.town_seed},
-            max_steps=max_steps,
-            on_step=on_step,
-        )
+        run = drive_route(spec, env, agent, max_steps, on_step)
         bar.close()
         score: RouteScore = env.unwrapped.score
         profile = profile_stats(env.unwrapped.town.terrain, env.unwrapped.route.points)

@@ -79,8 +79,7 @@ def trace_route(
     ``infractions``, ``end_reason``, ``time``).
     """
     from nmr_agent.evaluation.attribution import route_heading_error, route_offset
-    from nmr_agent.evaluation.bench import route_agent_and_env
-    from nmr_env.rollout import rollout
+    from nmr_agent.evaluation.bench import drive_route, route_agent_and_env
 
     if every < 1:
         raise ValueError(f"every must be >= 1, got {every}")
@@ -116,14 +115,7 @@ def trace_route(
         )
 
     try:
-        run = rollout(
-            env,
-            agent,
-            seed=spec.seed,
-            options={"town_seed": spec.town_seed},
-            max_steps=max_steps,
-            on_step=on_step,
-        )
+        run = drive_route(spec, env, agent, max_steps, on_step)
         score = env.unwrapped.score
     finally:
         env.close()

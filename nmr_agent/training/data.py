@@ -130,8 +130,8 @@ class TrainingFrames(torch.utils.data.Dataset):
         n_path = 0
         if cfg.path_head:  # the path priors after the sampled queries, on the true surface
             prior = path_queries()[0].numpy().astype(np.float64)
-            u_p, v_p = bezier.xy_to_uv(prior[:, 0], prior[:, 1])
-            prior[:, 2] = bezier.evaluate(ctrl, u_p, v_p)[:, 2]
+            u_0, v_0 = bezier.xy_to_uv(prior[:, 0], prior[:, 1])
+            prior[:, 2] = bezier.evaluate(ctrl, u_0, v_0)[:, 2]
             n_path = len(prior)
             points = np.concatenate([points, prior])
             t = np.concatenate([t, np.zeros(n_path, t.dtype)])

@@ -24,17 +24,13 @@ def compute_losses(model, out: dict, batch: dict, cfg: ModelConfig) -> dict[str,
     m = cfg.classes
     cls = batch["query_class"].reshape(-1)
     ce = torch.stack([F.cross_entropy(lg.reshape(-1, m), cls) for lg in out["logits"]]).mean()
-    target = batch["offset_target_" + model.kind]
-    mask = batch["offset_mask"].float()[..., None]
-    denom = mask.sum().clamp_min(1.0) * 2
-    off = torch.stack([((o - target).abs() * mask).sum() / denom for o in out["offsets"]]).mean()
+    off = _masked_l1(out["offsets"], batch["offset_target_" + model.kind], batch["offset_mask"])
     terms = {"ce": cfg.eta_ce * ce, "off": cfg.eta_off * off}
     if cfg.path_head:
-        target = batch["path_target_" + model.kind]
-        mask = batch["path_mask"].float()[..., None]
-        denom = mask.sum().clamp_min(1.0) * 2
-        path = [((o - target).abs() * mask).sum() / denom for o in out["path_offsets"]]
-        terms["path"] = cfg.eta_path * torch.stack(path).mean()
+        path = _masked_l1(
+            out["path_offsets"], batch["path_target_" + model.kind], batch["path_mask"]
+        )
+        terms["path"] = cfg.eta_path * path
     if model.kind == "nmr":
         terms["pc"] = cfg.eta_pc * (out["ctrl"] - batch["surface_ctrl"]).abs().mean()
         s_pred = model.arc_length(batch["arc_uv"], batch["surface_ctrl"])
@@ -51,3 +47,14 @@ def compute_losses(model, out: dict, batch: dict, cfg: ModelConfig) -> dict[str,
         terms["brake"] = cfg.eta_brake * F.cross_entropy(out["brake_logits"], batch["brake_cause"])
     terms["total"] = sum(terms.values())
     return terms
+
+
+def _masked_l1(per_iteration: torch.Tensor, target: torch.Tensor, mask: torch.Tensor):
+    """Mean L1 [m] of per-iteration 2-D offsets ``(N, B, Q, 2)`` against ``target``.
+
+    Over the queries ``mask`` ``(B, Q)`` selects (``target`` ``(B, Q, 2)``), averaged over the N
+    iterations.
+    """
+    m = mask.float()[..., None]
+    denom = m.sum().clamp_min(1.0) * 2
+    return torch.stack([((o - target).abs() * m).sum() / denom for o in per_iteration]).mean()

@@ -130,8 +130,8 @@ class _Run:
         if diff:
             raise ValueError(f"{path}: --init checkpoint has another model config ({diff})")
         result = self.model.load_state_dict(ckpt["state_dict"], strict=False)
-        new_head = ("path_head.",) if self.mcfg.path_head and not theirs.get("path_head") else ()
-        missing = [k for k in result.missing_keys if not k.startswith(new_head or ("\0",))]
+        adds_head = self.mcfg.path_head and not theirs.get("path_head")
+        missing = [k for k in result.missing_keys if not (adds_head and k.startswith("path_head."))]
         if missing or result.unexpected_keys:
             raise ValueError(
                 f"{path}: --init checkpoint's weights do not fit the model "
