@@ -19,7 +19,8 @@ case "$1" in
          echo "end $(arg --model "$@")" >> spans.log ;;
   calibrate) mkdir -p runs/ckpt; touch "$(arg --out "$@")" ;;
   dagger) m=$(arg --model "$@"); [ "$m" = "${FAIL:-}" ] && exit 3
-          mkdir -p runs/dagger; echo "$m" > "runs/dagger/$m-r1.pt" ;;
+          out=runs/dagger; case " $* " in *" --out "*) out=$(arg --out "$@");; esac
+          mkdir -p "$out"; echo "$m $out" > "$out/$m-r1.pt" ;;
 esac
 """
 
@@ -44,19 +45,25 @@ def test_both_chains_run_side_by_side_with_one_thread_each(tmp_path):
     calls = (tmp_path / "calls.log").read_text().splitlines()
     assert calls[0].startswith("collect --out data/nmr-train-v3") and calls[0].endswith("unset")
     assert calls[1].startswith("collect --out data/nmr-val-v2")
+    assert calls[2].startswith("collect --out data/nmr-ft-path")
     for model in ("nmr", "planar"):
-        mine = [c for c in calls[2:] if f"{model}-v4" in c or f"--model {model} " in c]
-        assert [c.split()[0] for c in mine] == ["train", "calibrate", "dagger"]
+        mine = [c for c in calls[3:] if f"--model {model} " in c or f"train/{model}-" in c]
+        steps = ["train", "calibrate", "dagger", "train", "calibrate", "dagger"]
+        assert [c.split()[0] for c in mine] == steps
         assert all(c.endswith("OMP=1") for c in mine)
         assert "--threads 1" in mine[0] and "--workers 1 --threads 1" in mine[2]
+        # The path head is fine-tuned into the first round's file; the second round ships.
+        assert f"--init runs/dagger/{model}-r1.pt" in mine[3] and "--set path_head=true" in mine[3]
+        assert f"--init runs/ckpt/{model}-ft-path.pt" in mine[5]
+        assert "--out runs/dagger-path" in mine[5] and "--workers 1 --threads 1" in mine[5]
         shipped = tmp_path / "nmr_agent" / "checkpoints" / f"{model}.pt"
-        assert shipped.read_text().strip() == model
+        assert shipped.read_text().split() == [model, "runs/dagger-path"]
     spans = [line.split()[0] for line in (tmp_path / "spans.log").read_text().splitlines()]
-    assert spans == ["start", "start", "end", "end"]  # the two trainings overlap
-    # A rerun skips the finished training and calibration (the stages resume).
+    assert spans[:2] == ["start", "start"]  # the two chains' trainings overlap
+    # A rerun skips the finished trainings and calibrations (the stages resume).
     _run(tmp_path)
     again = (tmp_path / "calls.log").read_text().splitlines()[len(calls) :]
-    assert sorted(c.split()[0] for c in again) == ["collect", "collect", "dagger", "dagger"]
+    assert sorted(c.split()[0] for c in again) == ["collect"] * 3 + ["dagger"] * 4
 
 
 def test_a_failing_chain_fails_the_script_and_is_named(tmp_path):

@@ -8,7 +8,8 @@ expert as the teacher. Round ``k`` = 1..N:
    with its counterfactual future (``nmr collect --driver``; a spell executes the expert's action
    with probability ``beta``) into ``{data_root}/{model}-dagger-r{k}``;
 2. **train**: fine-tune the round ``k − 1`` weights on the aggregate: the expert's dataset and
-   every round's on-policy data so far (the replay keeps the first rounds' states);
+   every round's on-policy data so far (the replay keeps the first rounds' states), in the run
+   ``{out}/train/{model}-dagger-r{k}``;
 3. **calibrate** the new weights on that aggregate (:mod:`nmr_agent.training.calibration`);
 4. **bench**: the round's driver on ``routes`` routes of ``suite`` (test towns); round 0's DS
    is measured too, so the curve DS-vs-round starts at the starting checkpoint.
@@ -25,7 +26,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from nmr_agent.training.paths import TRAIN_DATA, TRAIN_RUNS, VAL_DATA
+from nmr_agent.training.paths import TRAIN_DATA, VAL_DATA
 
 
 @dataclass(frozen=True)
@@ -158,7 +159,9 @@ def _collect(cfg: DaggerConfig, k: int) -> None:
 def _train(cfg: DaggerConfig, k: int) -> Path:
     """Fine-tune round ``k − 1``'s weights on the aggregate; the run's ``model.pt``.
 
-    The run keeps that file's model config (its preset and every field it changed).
+    The run keeps that file's model config (its preset and every field it changed). It lives
+    under ``out``, so two chains of rounds (another ``init`` or ``expert_data``) never share a
+    run directory and never reuse each other's weights.
     """
     from nmr_agent.model.checkpoint import load_checkpoint
     from nmr_agent.model.config import ModelConfig, preset
@@ -173,7 +176,7 @@ def _train(cfg: DaggerConfig, k: int) -> Path:
         overrides=stored.overrides_from(preset(stored.name)),
         data=data,
         val=cfg.val,
-        out=TRAIN_RUNS,
+        out=str(Path(cfg.out) / "train"),
         run_name=f"{cfg.model}-dagger-r{k}",
         max_steps=cfg.train_steps,
         lr=cfg.lr,

@@ -12,7 +12,7 @@ runner = CliRunner()
 
 
 def test_one_tiny_round_then_a_rerun_reuses_every_stage(tiny_dataset, tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)  # the fine-tuning run goes to runs/train here
+    monkeypatch.chdir(tmp_path)
     args = ["dagger", "--model", "planar", "--rounds", "1", "--episodes", "1"]
     args += ["--episode-steps", "8", "--route-length", "40", "--train-steps", "2"]
     args += ["--routes", "1", "--workers", "1", "--calibrate-frames", "2", "--threads", "1"]
@@ -33,6 +33,7 @@ def test_one_tiny_round_then_a_rerun_reuses_every_stage(tiny_dataset, tmp_path, 
     assert list(ckpt["train"]["data"]) == [str(tiny_dataset), str(onpolicy)]
     assert ckpt["train"]["init"].endswith("planar.pt") and "calibration" in ckpt
     assert ckpt["train"]["threads"] == 1  # --threads reaches the fine-tuning
+    assert (tmp_path / "dagger" / "train" / "planar-dagger-r1" / "model.pt").is_file()
     again = runner.invoke(app, args)
     assert again.exit_code == 0 and "0 new frames" in again.output
     assert "fine-tune" not in again.output and "bench" not in again.output
@@ -42,5 +43,6 @@ def test_one_tiny_round_then_a_rerun_reuses_every_stage(tiny_dataset, tmp_path, 
     result = runner.invoke(app, [*files_only, "--no-bench"])
     assert result.exit_code == 0, result.output
     assert "round 1: not benched" in result.output
+    assert "fine-tune" in result.output  # another --out: its own run, not the first one's weights
     assert (tmp_path / "files" / "planar-r1.pt").is_file()
     assert not list((tmp_path / "files").glob("*-graded.json"))
