@@ -160,8 +160,9 @@ def _train(cfg: DaggerConfig, k: int) -> Path:
     """Fine-tune round ``k − 1``'s weights on the aggregate; the run's ``model.pt``.
 
     The run keeps that file's model config (its preset and every field it changed). It lives
-    under ``out``, so two chains of rounds (another ``init`` or ``expert_data``) never share a
-    run directory and never reuse each other's weights.
+    under ``out``, so two chains of rounds with different ``out``s never share a run directory
+    and never reuse each other's weights; a finished run under the same ``out`` is reused as
+    it is.
     """
     from nmr_agent.model.checkpoint import load_checkpoint
     from nmr_agent.model.config import ModelConfig, preset
