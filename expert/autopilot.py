@@ -21,11 +21,11 @@ import numpy as np
 
 from expert.controllers import SpeedController, lookahead_distance, pure_pursuit_steer
 from expert.hazards import Hazard, RouteWindow, actor_hazards, light_hazard
+from nmr_env.agent import Explanation
 from nmr_env.dynamics import VehicleParams, pitch_on
 from nmr_env.snapshot import WorldSnapshot
-from nmr_env.town import SPEED_LIMIT
+from nmr_env.town import CRUISE_SPEED, SPEED_LIMIT
 
-CRUISE_SPEED = 9.0  # [m/s], under SPEED_LIMIT
 LATERAL_ACCEL = 2.0  # comfortable lateral acceleration in curves [m/s²]
 CURVE_DECEL = 2.0  # deceleration used to slow down ahead of a curve [m/s²]
 GRADE_PREVIEW = 0.6  # [s] of look-ahead for the grade feed-forward
@@ -35,7 +35,9 @@ IDM_HEADWAY = 1.2  # IDM time headway T [s]
 STANDSTILL_GAP = {"vehicle": 3.0, "pedestrian": 4.0, "red_light": 1.5}  # IDM s0 per hazard [m]
 MAX_DECEL = 7.5  # hardest braking the expert commands [m/s²]
 BRAKE_ACCEL = -0.5  # [m/s²] a hazard-limited command below this is a decision to brake
-HOLD_SPEED = 0.5  # [m/s] below this, a hazard holding the car back is a decision to stay stopped
+#: [m/s] below this, a hazard holding the car back is a decision to stay stopped (a brake
+#: cause); not the speed loop's hold (:data:`expert.controllers.HOLD_SPEED`).
+STAY_STOPPED_SPEED = 0.5
 #: [m/s²] by which a hazard must lower the command below the free road's to hold the car: at its
 #: standstill gap the IDM leaves a small positive command (it creeps to the gap), so a sign
 #: test would miss every car standing at its line or in a queue.
@@ -94,13 +96,24 @@ class Autopilot:
             raise ValueError("the expert is privileged: act() needs the world snapshot")
         return self.control(snapshot)
 
+    def explain(self) -> Explanation:
+        """The last :meth:`control`'s hazard and brake cause (the agent interface)."""
+        h = self.last_hazard
+        if h is None:
+            return Explanation(agent="expert", stop_cause=self.brake_cause)
+        kind = "red_light" if h.kind == "red_light" else "obstacle"
+        return Explanation(
+            agent="expert", hazard=kind, hazard_distance=float(h.distance),
+            stop_cause=self.brake_cause, brake_cause=self.brake_cause or "none",
+        )  # fmt: skip
+
     def control(self, snap: WorldSnapshot) -> np.ndarray:
         """``(steer, throttle, brake)`` for the state ``snap``.
 
         Sets :attr:`last_hazard` (the hazard that limits the acceleration, if any) and
         :attr:`brake_cause` (its kind when the expert decides to brake, a command below
-        :data:`BRAKE_ACCEL`, or to stay stopped for it, below :data:`HOLD_SPEED` with the hazard
-        holding the command :data:`HOLD_MARGIN` under the free road's; else ``""``).
+        :data:`BRAKE_ACCEL`, or to stay stopped for it, below :data:`STAY_STOPPED_SPEED` with the
+        hazard holding the command :data:`HOLD_MARGIN` under the free road's; else ``""``).
         """
         ego = snap.ego
         steer = self._steer(snap)
@@ -119,7 +132,7 @@ class Autopilot:
                 accel, self.last_hazard = a, h
         accel = max(accel, -MAX_DECEL)
         h = self.last_hazard
-        held = ego.speed < HOLD_SPEED and accel < free - HOLD_MARGIN
+        held = ego.speed < STAY_STOPPED_SPEED and accel < free - HOLD_MARGIN
         self.brake_cause = h.kind if h is not None and (accel < BRAKE_ACCEL or held) else ""
         throttle, brake = self.speed.command(ego.speed, accel, self._preview_pitch(snap))
         return np.array([steer, throttle, brake], np.float32)

@@ -94,19 +94,24 @@ class CollectConfig:
     def town_seed_list(self) -> list[int]:
         """The town seeds episodes are drawn from."""
         spec = self.town_seeds.strip()
-        try:
-            if spec.isalpha():
-                return list(split_seeds(spec))
-            if "-" in spec and "," not in spec:
+        if spec.isalpha():
+            return list(split_seeds(spec))
+        bad = f"town_seeds must be a split (train, val, test), a range A-B or a list: {spec!r}"
+        if "-" in spec and "," not in spec:
+            try:
                 a, b = (int(v) for v in spec.split("-"))
-                if b <= a:
-                    raise ValueError
-                return list(range(a, b))
+            except ValueError:
+                raise ValueError(bad) from None
+            if b <= a:
+                raise ValueError(
+                    f"town_seeds range {spec!r} names no town: A-B is half-open (B exclusive), "
+                    f"so B must exceed A; for town {a} alone write '{a}' or '{a}-{a + 1}'"
+                )
+            return list(range(a, b))
+        try:
             seeds = [int(v) for v in spec.split(",") if v.strip()]
         except ValueError:
-            raise ValueError(
-                f"town_seeds must be a split (train, val, test), a range A-B or a list: {spec!r}"
-            ) from None
+            raise ValueError(bad) from None
         if not seeds or min(seeds) < 0:
             raise ValueError(f"town_seeds must name non-negative seeds, got {spec!r}")
         return seeds

@@ -495,21 +495,6 @@ class FrameReader:
             out[name] = np.array(arr[row])
         return out
 
-    def images(self, index: int, lags: tuple[int, ...] = (0,)) -> np.ndarray:
-        """Surround images of frame ``index`` and of the frames ``lags`` steps before it.
-
-        Returns ``(len(lags)·S, H, W, 3)`` uint8 RGB, frame-major in the order of ``lags``. A
-        lag that reaches before its episode's first frame takes that first frame (what an
-        agent has seen at the start of a route).
-        """
-        episode_id, row = self.locate(index)
-        ep = self._episode(episode_id)
-        if not ep.cameras:
-            raise DatasetError(f"{self.data_dir / str(episode_id)}: the episode has no images")
-        if any(lag < 0 for lag in lags):
-            raise ValueError(f"lags must be >= 0, got {lags}")
-        return self._stack(ep, episode_id, [max(row - lag, 0) for lag in lags])
-
     def _stack(self, ep: _Episode, episode_id: int, rows: list[int]) -> np.ndarray:
         """Every camera's image of each of ``rows``, ``(len(rows)·S, H, W, 3)``, row-major."""
         cams = range(len(ep.cameras))

@@ -14,6 +14,7 @@ import numpy as np
 
 from nmr_env.lights import governing_light
 from nmr_env.snapshot import ActorSnapshot, WorldSnapshot
+from nmr_env.town import CRUISE_SPEED
 
 HORIZON = 70.0  # route distance ahead that is searched [m]
 PREDICTION_TIMES = tuple(0.5 * k for k in range(11))  # constant-velocity look-ahead [s]
@@ -25,7 +26,7 @@ CROSSING_ANGLE = np.radians(30.0)  # a vehicle this far off the route heading is
 PASS_MARGIN = 1.0  # pass ahead of an actor entering the path only with this much time [s]
 COMMIT_MARGIN = 0.5  # pass a changing light only with this much time to spare [s]
 REACH_ACCEL = 1.5  # acceleration assumed when timing the way to a stop line [m/s²]
-REACH_SPEED = 9.0  # top speed assumed when timing it [m/s]
+REACH_SPEED = CRUISE_SPEED  # top speed assumed when timing it [m/s]
 COMFORT_STOP = 3.5  # deceleration the expert accepts to stop for a changing light [m/s²]
 
 

@@ -119,7 +119,10 @@ def _suite_seed_option():
 
 def _agent_set_option():
     return typer.Option(
-        [], "--agent-set", help="NAME=VALUE change to a learned agent's decision rule (repeatable)"
+        [],
+        "--agent-set",
+        help="NAME=VALUE change to a learned agent's driving stack, any field of "
+        "nmr_agent.driving.config.DrivingConfig (repeatable)",
     )
 
 
@@ -346,6 +349,9 @@ def results(
     nmr_ckpt: Path = typer.Option(None, help="NMR checkpoint (default: shipped)"),
     planar_ckpt: Path = typer.Option(None, help="planar checkpoint (default: shipped)"),
     max_steps: int = typer.Option(0, min=0, help="cap on steps per route (0: none; smoke runs)"),
+    across_machines: bool = typer.Option(
+        False, help="pair earlier runs in --out from another machine (not bit-exact)"
+    ),
 ) -> None:
     """Expert, NMR and planar on the Graded, Flat, Steep and Crest suites: table, JSON, plot."""
     from nmr_agent.driving.registry import AGENTS
@@ -355,9 +361,13 @@ def results(
     chosen = _names(agents, AGENTS, "agent", "--agents")
     names = _names(suites, SUITES, "suite", "--suites")
     ckpts = {k: str(v) for k, v in (("nmr", nmr_ckpt), ("planar", planar_ckpt)) if v}
-    payload = run_results(
-        out, routes, seed, route_length, workers or None, chosen, names, ckpts, max_steps
-    )
+    try:
+        payload = run_results(
+            out, routes, seed, route_length, workers or None, chosen, names, ckpts, max_steps,
+            across_machines,
+        )  # fmt: skip
+    except ValueError as err:
+        raise typer.BadParameter(str(err), param_hint="--out") from None
     typer.echo(report(payload["runs"]))
     typer.echo(f"written: {out / 'results.json'}, {out / 'results.md'}, {out / 'results.png'}")
 
@@ -436,31 +446,25 @@ def drive(
     _write_json(json_path, {"agent": agent, **r})
 
 
-def _agent_settings(agent: str, pairs: list[str]) -> dict[str, float]:
-    """``--agent-set NAME=VALUE`` pairs as a checked settings dict (``BadParameter`` if bad)."""
-    from nmr_agent.driving.learned import decision_settings
+def _agent_settings(agent: str, pairs: list[str]) -> dict[str, object]:
+    """``--agent-set NAME=VALUE`` pairs as checked driving-stack changes (``BadParameter``)."""
+    from nmr_agent.driving.config import DrivingConfig
     from nmr_agent.driving.registry import learned_kind
 
     if pairs and learned_kind(agent) is None:
         raise typer.BadParameter(
             f"applies to learned agents, not to {agent!r}", param_hint="--agent-set"
         )
-    out: dict[str, float] = {}
+    out: dict[str, str] = {}
     for pair in pairs:
         name, sep, value = pair.partition("=")
-        try:
-            if not sep:
-                raise ValueError(pair)
-            out[name.strip()] = float(value)
-        except ValueError:
-            raise typer.BadParameter(
-                f"expected NAME=NUMBER, got {pair!r}", param_hint="--agent-set"
-            ) from None
+        if not sep:
+            raise typer.BadParameter(f"expected NAME=VALUE, got {pair!r}", param_hint="--agent-set")
+        out[name.strip()] = value.strip()
     try:
-        decision_settings(out)
+        return DrivingConfig().with_changes(out).changes()
     except ValueError as err:
         raise typer.BadParameter(str(err), param_hint="--agent-set") from None
-    return out
 
 
 def _check_agent(agent: str, ckpt: Path | None) -> None:

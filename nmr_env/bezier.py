@@ -142,15 +142,6 @@ def partials(ctrl: Any, u: Any, v: Any) -> tuple[Any, Any]:
     return _contract(du, bv, ctrl), _contract(bu, dv, ctrl)
 
 
-def second_partials(ctrl: Any, u: Any, v: Any) -> tuple[Any, Any, Any]:
-    """``(∂²S/∂u², ∂²S/∂u∂v, ∂²S/∂v²)`` at ``(u, v)``, each ``(..., N, 3)``."""
-    e, f = ctrl.shape[-3], ctrl.shape[-2]
-    bu, bv = bernstein(e - 1, u), bernstein(f - 1, v)
-    du, dv = bernstein_derivative(e - 1, u), bernstein_derivative(f - 1, v)
-    ddu, ddv = bernstein_second_derivative(e - 1, u), bernstein_second_derivative(f - 1, v)
-    return _contract(ddu, bv, ctrl), _contract(du, dv, ctrl), _contract(bu, ddv, ctrl)
-
-
 def xy_to_uv(x: Any, y: Any) -> tuple[Any, Any]:
     """Patch parameters of ego-frame plan coordinates [m] on a regular net (linear map)."""
     return (y - Y_MIN) / (Y_MAX - Y_MIN), (x - X_MIN) / (X_MAX - X_MIN)

@@ -419,7 +419,6 @@ class NMRDrivingEnv(gym.Env):
         pyaw = np.array([q.heading() for q in self.crowd.people])
         xy = np.concatenate([vxy, pxy]) if len(pxy) else vxy
         yaw = np.concatenate([vyaw, pyaw]) if len(pxy) else vyaw
-        self._moving_xy, self._moving_yaw = xy, yaw
         if len(xy):
             origins, rots = surface_frames(self.town.terrain, xy, yaw)
             self._moving_origin, self._moving_rot = origins, rots

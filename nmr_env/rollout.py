@@ -1,8 +1,9 @@
 """The drive loop: an agent drives an NMR environment for one episode (collect, bench, drive, perf).
 
-An :class:`Agent` maps an observation (and, if it is privileged, the world snapshot) to an
-action and is reset at the start of every episode; :func:`rollout` is the one loop that runs it,
-with a per-step hook for what a caller records (dataset rows, video frames, a progress bar).
+An :class:`~nmr_env.agent.Agent` maps an observation (and, if it is privileged, the world
+snapshot) to an action and is reset at the start of every episode; :func:`rollout` is the one
+loop that runs it, with a per-step hook for what a caller records (dataset rows, video frames,
+a progress bar).
 Only the time inside ``env.step`` counts as :attr:`Rollout.step_s`.
 """
 
@@ -11,32 +12,17 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 
+from nmr_env.agent import Agent
+
+__all__ = ["Agent", "Rollout", "Transition", "grade_stats", "rollout"]
+
 if TYPE_CHECKING:
     from nmr_env.snapshot import WorldSnapshot
-
-
-class Agent(Protocol):
-    """A driver.
-
-    Attributes:
-        privileged: whether :meth:`act` needs the world snapshot (the expert); learned agents
-            see only the observation.
-        needs_images: whether the observation must carry the camera images.
-    """
-
-    privileged: bool
-    needs_images: bool
-
-    def reset(self) -> None:
-        """Forget per-episode state (integrators, memory)."""
-
-    def act(self, obs: dict, snapshot: WorldSnapshot | None) -> np.ndarray:
-        """``(steer, throttle, brake)`` for the observation ``obs``."""
 
 
 @dataclass

@@ -20,8 +20,3 @@ def split_seeds(name: str) -> range:
         return SPLITS[name]
     except KeyError:
         raise ValueError(f"unknown split {name!r}; valid: {', '.join(SPLITS)}") from None
-
-
-def split_of(town_seed: int) -> str | None:
-    """The split a town seed belongs to, if any."""
-    return next((k for k, r in SPLITS.items() if town_seed in r), None)

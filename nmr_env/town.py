@@ -34,6 +34,9 @@ RASTER_RESOLUTION = 0.25  # [m/px] of the semantic map of the town
 TEXTURE_RESOLUTION = 0.15  # [m/px] of the rendered ground texture
 MARGIN = 45.0  # [m] of countryside around the outermost junctions
 SPEED_LIMIT = 13.9  # [m/s], 50 km/h, urban
+#: [m/s] the speed the towns' drivers keep on a free, straight road, under :data:`SPEED_LIMIT`
+#: (the expert's cruise speed and the learned agents' cap).
+CRUISE_SPEED = 9.0
 LIGHT_POLE_SIZE = (0.24, 0.24, 4.2)  # (length, width, height) of a traffic-light pole [m]
 
 # Raster classes of the town map (ground only; actors are added by the labeller).

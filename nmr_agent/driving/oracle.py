@@ -53,8 +53,8 @@ class OracleAgent(LearnedAgent):
         ckpt: checkpoint (default: the shipped one).
         dt: control period [s].
         parts: which outputs are replaced by the truth (a subset of :data:`ORACLE_PARTS`).
-        settings: changes to the decision rule
-            (:data:`~nmr_agent.driving.learned.SETTINGS`).
+        settings: changes to the driving stack
+            (:class:`~nmr_agent.driving.config.DrivingConfig`).
     """
 
     privileged = True
@@ -65,7 +65,7 @@ class OracleAgent(LearnedAgent):
         ckpt: Path | None = None,
         dt: float = 0.1,
         parts: tuple[str, ...] = ORACLE_PARTS,
-        settings: dict[str, float] | None = None,
+        settings: dict[str, object] | None = None,
     ) -> None:
         unknown = sorted(set(parts) - set(ORACLE_PARTS))
         if unknown or not parts:

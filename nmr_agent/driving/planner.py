@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import torch
 
+from nmr_agent.driving.config import DrivingConfig
 from nmr_agent.driving.queries import (
+    DEFAULT,
     lift_to_surface,
     path_checks,
     path_queries,
@@ -41,7 +43,9 @@ def arc_to_uv(ctrl: torch.Tensor, s: torch.Tensor, iterations: int = ARC_NEWTON)
 
 
 @torch.no_grad()
-def plan(model, enc: dict, target: torch.Tensor, speed: float) -> dict:
+def plan(
+    model, enc: dict, target: torch.Tensor, speed: float, cfg: DrivingConfig = DEFAULT
+) -> dict:
     """Waypoints ``(B, H_z, 3)`` [m] and the path checks' classes for one encoded frame.
 
     Two queries: the waypoint priors give the waypoints; the path checks
@@ -53,10 +57,10 @@ def plan(model, enc: dict, target: torch.Tensor, speed: float) -> dict:
     ``path`` ``(B, P, 3)`` [m] (the path priors moved by their path offsets; on the predicted
     surface for NMR).
     """
-    cfg = model.cfg
-    points, t = waypoint_queries(speed, cfg.horizon)
+    mc = model.cfg
+    points, t = waypoint_queries(speed, mc.horizon)
     nw = len(points)
-    if cfg.path_head:  # the path priors ride along with the waypoint priors
+    if mc.path_head:  # the path priors ride along with the waypoint priors
         p_points, p_t = path_queries()
         points, t = torch.cat([points, p_points]), torch.cat([t, p_t])
     b = target.shape[0]
@@ -65,24 +69,24 @@ def plan(model, enc: dict, target: torch.Tensor, speed: float) -> dict:
     if model.kind == "nmr":
         points = lift_to_surface(points, enc["ctrl"])
     out = model.query(enc, target, points, t)
-    offsets = out["offsets"][-1][:, :nw].reshape(b, cfg.horizon, 9, 2)
-    path_off = out["path_offsets"][-1][:, nw:] if cfg.path_head else None
+    offsets = out["offsets"][-1][:, :nw].reshape(b, mc.horizon, 9, 2)
+    path_off = out["path_offsets"][-1][:, nw:] if mc.path_head else None
     if model.kind == "nmr":
         ctrl = enc["ctrl"]
         uv = out["uv"]
         s_prior = torch.stack(bezier.arc_lengths(ctrl, uv[..., 0], uv[..., 1]), -1)
-        s_goal = (s_prior[:, :nw].reshape(b, cfg.horizon, 9, 2) + offsets).mean(2)
+        s_goal = (s_prior[:, :nw].reshape(b, mc.horizon, 9, 2) + offsets).mean(2)
         if path_off is not None:
             s_goal = torch.cat([s_goal, s_prior[:, nw:] + path_off], 1)
         uv_goal = arc_to_uv(ctrl, s_goal)
         goals = bezier.evaluate(ctrl, uv_goal[..., 0], uv_goal[..., 1])
     else:
-        xy = (points[:, :nw].reshape(b, cfg.horizon, 9, 3)[..., :2] + offsets).mean(2)
+        xy = (points[:, :nw].reshape(b, mc.horizon, 9, 3)[..., :2] + offsets).mean(2)
         if path_off is not None:
             xy = torch.cat([xy, points[:, nw:, :2] + path_off], 1)
         goals = torch.cat([xy, torch.zeros_like(xy[..., :1])], -1)
-    waypoints = goals[:, : cfg.horizon]
-    checks = path_checks(waypoints[0].numpy(), speed, cfg.horizon, not cfg.decision_heads)
+    waypoints = goals[:, : mc.horizon]
+    checks = path_checks(waypoints[0].numpy(), speed, mc.horizon, not mc.decision_heads, cfg)
     c_pts = torch.from_numpy(checks["points"]).to(points.dtype)[None].expand(b, -1, -1)
     c_t = torch.from_numpy(checks["t"])[None].expand(b, -1)
     if model.kind == "nmr":
@@ -98,6 +102,6 @@ def plan(model, enc: dict, target: torch.Tensor, speed: float) -> dict:
     }
     if model.kind == "nmr":
         result["ctrl"] = enc["ctrl"]
-    if cfg.path_head:
-        result["path"] = goals[:, cfg.horizon :]
+    if mc.path_head:
+        result["path"] = goals[:, mc.horizon :]
     return result

@@ -20,32 +20,22 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from nmr_agent.driving.config import DrivingConfig
 from nmr_env import bezier
 from nmr_env.labels import LABEL_DT, PATH_POINTS, PATH_SPACING
 
+#: The waypoint priors' grid (the model's query contract, fixed by training).
 PRIOR_SPACING = 2.0  # [m]
 MIN_PRIOR_SPEED = 2.0  # priors assume at least this speed [m/s]
-#: [m] of arc length between samples, and offsets across the body at each (it is 1.9 m wide):
-#: stop zones are large and static; obstacles (a pedestrian is 0.5 × 0.6 m) need a finer step,
-#: and a margin beyond the body (0.25 m past its sides, as a walker's half width) for a walker
-#: crossing towards the path while the plan gets there (label times are 0.5 s apart: 0.75 m of
-#: walking at 1.5 m/s).
-LIGHT_STEP, LIGHT_ACROSS = 1.0, (-0.9, 0.0, 0.9)
-OBSTACLE_STEP, OBSTACLE_ACROSS = 0.5, (-1.2, -0.6, 0.0, 0.6, 1.2)
-#: [m] from the contact point to the front bumper (the ego's half length).
-FRONT = 2.3
-STOP_DECEL = 2.5  # [m/s²] deceleration the checked reach allows for
-RED_MARGIN = 3.0  # [m] beyond the bumper's stopping distance that a red stop zone is heeded
-OBSTACLE_MARGIN = 5.0  # [m] beyond it that obstacles are checked (the IDM's 3 m gap + 2 m)
-CHECK_MIN_REACH = 12.0  # [m] the obstacle rows reach at least this far from the contact point
+DEFAULT = DrivingConfig()
 
 
-def stopping_reach(speed: float, margin: float) -> float:
+def stopping_reach(speed: float, margin: float, cfg: DrivingConfig = DEFAULT) -> float:
     """Arc length [m] from the contact point within which a hazard must be seen at ``speed``.
 
-    The front bumper's distance to stop at :data:`STOP_DECEL`, plus ``margin`` [m].
+    The front bumper's distance to stop at ``cfg.stop_decel``, plus ``margin`` [m].
     """
-    return FRONT + speed * speed / (2 * STOP_DECEL) + margin
+    return cfg.front + speed * speed / (2 * cfg.stop_decel) + margin
 
 
 def waypoint_queries(speed: float, horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -77,7 +67,11 @@ def path_queries() -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def path_checks(
-    waypoints: np.ndarray, speed: float, horizon: int, lights: bool = True
+    waypoints: np.ndarray,
+    speed: float,
+    horizon: int,
+    lights: bool = True,
+    cfg: DrivingConfig = DEFAULT,
 ) -> dict[str, np.ndarray]:
     """Path-check points along the planned trajectory ``waypoints`` ``(H, 2+)`` [m].
 
@@ -100,8 +94,8 @@ def path_checks(
     direction = poly[-1] - poly[-2] if len(poly) > 1 else np.array([1.0, 0.0])
     direction = direction / max(np.linalg.norm(direction), 1e-9)
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
-    light_reach = stopping_reach(speed, RED_MARGIN)
-    obstacle_reach = max(CHECK_MIN_REACH, stopping_reach(speed, OBSTACLE_MARGIN))
+    light_reach = stopping_reach(speed, cfg.red_margin, cfg)
+    obstacle_reach = max(cfg.check_min_reach, stopping_reach(speed, cfg.obstacle_margin, cfg))
     reach = max(light_reach, obstacle_reach)
     if arc[-1] < reach:
         poly = np.vstack([poly, poly[-1] + direction * (reach - arc[-1])])
@@ -109,8 +103,8 @@ def path_checks(
         times = np.append(times, times[-1])  # past the plan: its last label time
     rows = []
     sets = (
-        (True, LIGHT_STEP, LIGHT_ACROSS, light_reach),
-        (False, OBSTACLE_STEP, OBSTACLE_ACROSS, obstacle_reach),
+        (True, cfg.light_step, cfg.light_across, light_reach),
+        (False, cfg.obstacle_step, cfg.obstacle_across, obstacle_reach),
     )
     for light, step, across, upto in sets if lights else sets[1:]:
         s = np.arange(step, upto + 1e-6, step)

@@ -1,7 +1,8 @@
 """The registry of drivers ``nmr bench`` / ``nmr drive`` / ``nmr perf env`` build by name.
 
-Every driver implements :class:`nmr_env.rollout.Agent` (the interface the drive loop runs);
-the benchmark never looks inside an agent.
+Every driver implements :class:`nmr_env.agent.Agent` (the interface the drive loop runs, with
+the typed :class:`~nmr_env.agent.Explanation` of each step); the benchmark never looks inside an
+agent.
 """
 
 from __future__ import annotations
@@ -10,8 +11,8 @@ import functools
 from collections.abc import Callable
 from pathlib import Path
 
+from nmr_env.agent import Agent
 from nmr_env.dynamics import VehicleParams
-from nmr_env.rollout import Agent
 
 LEARNED = ("nmr", "planar")
 #: Truth an oracle agent can be given, one part or all (:mod:`nmr_agent.driving.oracle`).
@@ -42,12 +43,12 @@ def make_agent(
     ckpt: Path | None = None,
     dt: float = 0.1,
     params: VehicleParams | None = None,
-    settings: dict[str, float] | None = None,
+    settings: dict[str, object] | None = None,
 ) -> Agent:
     """Build the agent called ``name`` (one of :data:`AGENTS`) for control period ``dt`` [s].
 
-    ``settings`` change a learned agent's decision rule
-    (:data:`nmr_agent.driving.learned.SETTINGS`).
+    ``settings`` change a learned agent's driving stack: field name → value of its
+    :class:`~nmr_agent.driving.config.DrivingConfig` (``ValueError`` names a bad one).
     """
     if name == "expert":
         from expert.autopilot import Autopilot

@@ -12,10 +12,11 @@ from the records of the seconds before it.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
+from nmr_env.agent import Explanation
 from nmr_env.lights import governing_light
 from nmr_env.snapshot import WorldSnapshot
 
@@ -65,7 +66,7 @@ class StepRecord:
         expert_brake: what the expert would brake for here (``"red_light"``, ``"pedestrian"``,
             ``"vehicle"`` or ``""``).
         committed: the agent had committed to pass a yellow it judged too close to stop for
-            (:attr:`nmr_agent.driving.learned.LearnedAgent.light_commit`).
+            (:attr:`nmr_env.agent.Explanation.committed`).
     """
 
     time: float
@@ -90,38 +91,26 @@ class Tracer:
         self.shadow = Autopilot()
         self.records: list[StepRecord] = []
 
-    def add(self, snap: WorldSnapshot, agent) -> None:
-        """Record the state ``snap`` with what ``agent`` decided last."""
+    def add(self, snap: WorldSnapshot, explanation: Explanation) -> None:
+        """Record the state ``snap`` with the agent's ``explanation`` of its last action."""
         self.shadow.control(snap)
         light = governing_light(snap, 60.0)
-        belief, creeping, override, target = _belief(agent)
+        e = explanation
         self.records.append(
             StepRecord(
                 time=float(snap.time),
                 speed=float(snap.ego.speed),
                 lateral=route_offset(snap),
-                belief=belief,
-                creeping=creeping,
-                red_override=override,
-                target_speed=target,
+                belief=e.hazard,
+                creeping=e.creeping,
+                red_override=e.red_override,
+                target_speed=float(e.control.target_speed),
                 light=light.light.state if light else "",
                 light_distance=float(light.distance) if light else float("inf"),
                 expert_brake=self.shadow.brake_cause,
-                committed=getattr(agent, "light_commit", None) is not None,
+                committed=e.committed,
             )
         )
-
-
-def _belief(agent) -> tuple[str, bool, bool, float]:
-    """``(hazard, creeping, red_override, target_speed)`` of the agent's last decision."""
-    controller = getattr(agent, "controller", None)
-    if controller is not None:  # a learned agent (or an oracle)
-        d = controller.decision
-        override = bool(d.creeping and controller.creep_through_red)
-        return d.hazard, bool(d.creeping), override, float(d.target_speed)
-    hazard = getattr(agent, "last_hazard", None)  # the expert
-    kind = "" if hazard is None else ("red_light" if hazard.kind == "red_light" else "obstacle")
-    return kind, False, False, float("nan")
 
 
 def _nearest_segment(snap: WorldSnapshot) -> tuple[np.ndarray, np.ndarray]:
@@ -239,8 +228,3 @@ def cause_counts(routes: list[dict]) -> dict[str, int]:
         for e in r.get("attribution", []):
             counts[e["cause"]] += 1
     return counts
-
-
-def records_as_dicts(records: list[StepRecord]) -> list[dict]:
-    """Plain dicts of ``records`` (for a trace file)."""
-    return [asdict(r) for r in records]

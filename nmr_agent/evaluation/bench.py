@@ -19,6 +19,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from nmr_env.records import machine
 from nmr_env.rollout import Transition, rollout
 from nmr_env.scoring import PENALTIES, RouteScore, suite_summary
 from nmr_env.splits import split_seeds
@@ -161,7 +162,7 @@ def run_route(
     def on_step(step: Transition) -> None:
         if recorder is not None:
             recorder.add(step)
-        tracer.add(env.unwrapped.snapshot(), agent)
+        tracer.add(env.unwrapped.snapshot(), agent.explain())
         bar.update()
         info = step.info
         bar.set_postfix(progress=f"{info['route_progress']:.0f}/{info['route_length']:.0f} m")
@@ -211,7 +212,8 @@ class _Recorder:
         import cv2
 
         frame = self.env.render()
-        if getattr(self.agent, "last", None):
+        explanation = self.agent.explain()
+        if explanation.belief is not None:
             from nmr_agent.evaluation.video import (
                 MAP_PERIOD,
                 prediction_map,
@@ -220,9 +222,9 @@ class _Recorder:
             )
 
             if self.map is None or self.frames % MAP_PERIOD == 0:
-                self.map = prediction_map(self.agent)
+                self.map = prediction_map(explanation)
             speed = float(step.obs["speed"][0])
-            panel = prediction_panel(self.agent, step.action, speed, self.map)
+            panel = prediction_panel(explanation, step.action, speed, self.map)
             frame = side_by_side(frame, panel)
         self.frames += 1
         if self.writer is None:
@@ -301,6 +303,7 @@ def run_suite(
         "summary": summarise(results),
         "wall_s": time.perf_counter() - t0,
         "workers": workers,
+        "machine": machine(),  # bit-exact only on one machine (docs/design.md)
     }
 
 

@@ -120,13 +120,9 @@ def _frame_rows(snap, images, obs, cam, half_fov, agent) -> list[dict]:
     pts = np.array(pts)
     flat = ray_plane(cam, pts)
     nmr = None
-    if agent is not None:
-        with torch.inference_mode():
-            enc = agent.model.encode(
-                agent.model.cfg.views(torch.from_numpy(images)[None]),
-                torch.tensor([[float(obs["speed"][0])]]),
-            )
-        nmr = ray_surface(cam, pts, enc["ctrl"])
+    if agent is not None:  # the surface NMR predicts from this frame, as the agent reads it
+        agent.act(obs, None)
+        nmr = ray_surface(cam, pts, torch.from_numpy(agent.explain().surface)[None])
     out = []
     for i, p in enumerate(pts):
         d = float(np.linalg.norm(p[:2]))

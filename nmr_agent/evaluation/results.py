@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from nmr_agent.evaluation.bench import Suite, run_suite
-from nmr_env.records import write_json_atomic
+from nmr_env.records import machine, same_rounding, write_json_atomic
 
 AGENTS = ("expert", "nmr", "planar")
 SUITE_NAMES = ("graded", "flat", "steep", "crest")
@@ -37,12 +37,20 @@ def run_results(
     suites: tuple[str, ...] = SUITE_NAMES,
     ckpts: dict[str, str] | None = None,
     max_steps: int = 0,
+    across_machines: bool = False,
 ) -> dict:
-    """Run every agent on every suite; write the JSON, the Markdown table and the plot."""
+    """Run every agent on every suite; write the JSON, the Markdown table and the plot.
+
+    Runs are paired by route, which is exact only on one machine (closed-loop trajectories
+    move with another CPU's float rounding): earlier runs in ``out`` from another machine are
+    refused with a ``ValueError`` unless ``across_machines``.
+    """
     out.mkdir(parents=True, exist_ok=True)
     ckpts = ckpts or {}
     params = {"routes": routes, "seed": seed, "route_length": route_length, "max_steps": max_steps}
     done = _previous_runs(out / "results.json", params)
+    if not across_machines:
+        check_one_machine(done, machine())
     runs = {}
     from nmr_agent.driving.registry import learned_kind
 
@@ -62,6 +70,22 @@ def run_results(
     (out / "results.md").write_text(report(runs))
     plot(runs, out / "results.png")
     return payload
+
+
+def check_one_machine(runs: dict, here: dict) -> None:
+    """``ValueError`` naming the ``runs`` that were not driven on a machine rounding as ``here``.
+
+    A run without a machine record (written before runs recorded one) counts as another
+    machine's.
+    """
+    other = [k for k, r in runs.items() if not same_rounding(r.get("machine"), here)]
+    if other:
+        theirs = {json.dumps(runs[k].get("machine"), sort_keys=True) for k in other}
+        raise ValueError(
+            f"runs {', '.join(other)} were driven on another machine ({'; '.join(theirs)}), "
+            f"this one is {json.dumps(here, sort_keys=True)}: paired differences hold only on "
+            "one machine; use another --out, or --across-machines to pair them anyway"
+        )
 
 
 def agent_identity(agent: str, ckpt: str | None) -> str:

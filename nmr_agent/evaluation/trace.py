@@ -92,11 +92,9 @@ def trace_route(
         snap = env.unwrapped.snapshot()
         if steps[0] % every or not start <= snap.time <= stop:
             return
-        last = getattr(agent, "last", None) or {}
-        decision = last.get("decision")
-        target = last.get("target")
-        target = step.obs["target_point"] if target is None else target.numpy()[0]
-        waypoints = last.get("waypoints")
+        e = agent.explain()
+        target = step.obs["target_point"] if e.target is None else e.target
+        waypoints = e.waypoints
         rows.append(
             TraceRow(
                 time=float(snap.time),
@@ -105,8 +103,8 @@ def trace_route(
                 heading_error=math.degrees(route_heading_error(snap)),
                 speed=float(snap.ego.speed),
                 action=tuple(float(a) for a in step.action),
-                hazard=str(last.get("hazard", "")),
-                aim=math.degrees(decision.aim_angle) if decision is not None else math.nan,
+                hazard=e.hazard,
+                aim=math.degrees(e.control.aim_angle),
                 target=(float(target[0]), float(target[1])),
                 waypoints=[]
                 if waypoints is None

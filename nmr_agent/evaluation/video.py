@@ -15,10 +15,9 @@ import math
 
 import cv2
 import numpy as np
-import torch
 
-from nmr_agent.driving.queries import cell_points, lift_to_surface
 from nmr_env import bezier
+from nmr_env.agent import Explanation
 from nmr_env.render import HEIGHT_RANGE, MAP_SCALE, _to_map
 
 CLASS_BGR = np.array(
@@ -28,25 +27,17 @@ STRIDE = 3  # cells of the 0.5 m grid per panel cell (1.5 m)
 MAP_PERIOD = 2  # video frames per refresh of the occupancy map (5 Hz at the env's 10 fps)
 
 
-@torch.inference_mode()
-def prediction_map(agent) -> np.ndarray:
-    """BGR map ``(384, 384, 3)`` of the agent's last prediction: occupancy at t = 0, waypoints."""
-    last = agent.last
-    shape = (-(-bezier.GRID_X // STRIDE), -(-bezier.GRID_Y // STRIDE))  # the strided grid
-    pts = cell_points(STRIDE)
-    enc = last["enc"]
-    if agent.kind == "nmr":
-        pts = lift_to_surface(pts, enc["ctrl"])
-    out = agent.model.query(enc, last["target"], pts, torch.zeros(pts.shape[:2], dtype=torch.long))
-    cls = out["logits"][-1][0].argmax(-1).numpy().reshape(shape)
-    img = CLASS_BGR[cls].astype(np.float32)
-    if agent.kind == "nmr":
-        z = pts[0, :, 2].numpy().reshape(shape)
+def prediction_map(explanation: Explanation) -> np.ndarray:
+    """BGR map ``(384, 384, 3)`` of an agent's last belief: occupancy at t = 0, waypoints."""
+    belief = explanation.belief(STRIDE)
+    img = CLASS_BGR[belief.classes].astype(np.float32)
+    if belief.height is not None:
+        z = belief.height
         img *= np.clip(0.6 + 0.4 * z[..., None] / (HEIGHT_RANGE / 2), 0.3, 1.2)
     img = np.clip(img, 0, 255).astype(np.uint8)[::-1, ::-1]
     size = MAP_SCALE * bezier.GRID_X
     img = cv2.resize(img, (size, size), interpolation=cv2.INTER_NEAREST)
-    for w in last["waypoints"]:
+    for w in explanation.waypoints if explanation.waypoints is not None else ():
         c = _to_map(w[None, :2])[0]
         cv2.circle(img, tuple(int(v) for v in c), 4 * 4, (0, 255, 255), -1, cv2.LINE_AA, shift=2)
     ego = _to_map(np.array([[0.0, 0.0]]))[0]
@@ -54,37 +45,31 @@ def prediction_map(agent) -> np.ndarray:
     return img
 
 
-@torch.inference_mode()
 def prediction_panel(
-    agent, action: np.ndarray, speed: float, map_image: np.ndarray | None = None
+    explanation: Explanation,
+    action: np.ndarray,
+    speed: float,
+    map_image: np.ndarray | None = None,
 ) -> np.ndarray:
-    """RGB panel ``(384, 384 + text, 3)`` of the agent's last prediction.
+    """RGB panel ``(384, 384 + text, 3)`` of an agent's last belief and decision.
 
     ``map_image`` (BGR, from :func:`prediction_map`) is drawn instead of a fresh map.
     """
-    last = agent.last
-    img = prediction_map(agent) if map_image is None else map_image
+    e = explanation
+    img = prediction_map(e) if map_image is None else map_image
     size = img.shape[1]
-    d = last["decision"]
-    dist = last.get("hazard_distance")
-    hazard = (d.hazard or "-") + (f" at {dist:.1f} m" if d.hazard and dist is not None else "")
+    dist = e.hazard_distance
+    hazard = (e.hazard or "-") + (f" at {dist:.1f} m" if e.hazard and dist is not None else "")
     lines = [
-        f"{agent.kind.upper()} prediction (t = 0)",
-        f"v {speed:4.1f} m/s  target {d.target_speed:4.1f} m/s",
+        f"{e.agent.upper()} prediction (t = 0)",
+        f"v {speed:4.1f} m/s  target {e.control.target_speed:4.1f} m/s",
         f"steer {action[0]:+.2f} thr {action[1]:.2f} brk {action[2]:.2f}",
-        f"hazard {hazard}  grade {math.degrees(last['grade']):+.1f} deg"
-        + ("  creep" if d.creeping else ""),
+        f"hazard {hazard}  grade {math.degrees(e.grade):+.1f} deg"
+        + ("  creep" if e.creeping else ""),
     ]
-    heads = last["enc"].get("decision")
-    if heads is not None:
-        from nmr_env.labels import BRAKE_CAUSES, LIGHT_CLASSES
-
-        pl = torch.softmax(heads["light_logits"][0], -1)
-        pb = torch.softmax(heads["brake_logits"][0], -1)
-        light = LIGHT_CLASSES[int(pl.argmax())]
-        cause = BRAKE_CAUSES[int(pb.argmax())]
-        lines.append(f"light {light} {float(heads['light_distance'][0]):4.1f} m  "
-                     f"brake p {1 - float(pb[0]):.2f} ({cause})")  # fmt: skip
+    if e.light:
+        lines.append(f"light {e.light} {e.light_distance:4.1f} m  "
+                     f"brake p {e.brake_p:.2f} ({e.brake_cause})")  # fmt: skip
     text = np.zeros((18 * len(lines) + 8, size, 3), np.uint8)
     for k, line in enumerate(lines):
         cv2.putText(text, line, (6, 18 * (k + 1)), cv2.FONT_HERSHEY_SIMPLEX, 0.45,

@@ -171,6 +171,10 @@ def test_plan_is_deterministic_and_splits_are_disjoint():
     assert all(800 <= p.town_seed < 900 for p in val)
     with pytest.raises(ValueError, match="town_seeds"):
         CollectConfig(town_seeds="nope!")
+    with pytest.raises(ValueError, match="half-open.*'5' or '5-6'"):  # a one-town range
+        CollectConfig(town_seeds="5-5")
+    assert CollectConfig(town_seeds="5").town_seed_list() == [5]
+    assert CollectConfig(town_seeds="5-6").town_seed_list() == [5]
     with pytest.raises(ValueError, match="flat_fraction"):
         CollectConfig(flat_fraction=2.0)
 

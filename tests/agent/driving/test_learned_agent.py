@@ -1,8 +1,36 @@
 import numpy as np
 import pytest
 
-from nmr_agent.driving.controller import CREEP_AFTER, PID, RED_PATIENCE, WaypointController
+from nmr_agent.driving.config import DrivingConfig
+from nmr_agent.driving.controller import PID, WaypointController
+from nmr_agent.driving.rules import Creep, HeadReading, StopRules, path_hazard
 from nmr_env.dynamics import VehicleParams, longitudinal_accel
+
+CFG = DrivingConfig()
+FRONT = CFG.front
+
+
+class _Driven:
+    """A controller driven with the agent's creep rule, as :class:`LearnedAgent` composes them."""
+
+    def __init__(self, dt=0.1):
+        self.controller, self.creep = WaypointController(dt), Creep(CFG, dt)
+        self.terms = None
+
+    def reset(self):
+        self.controller.reset()
+        self.creep.reset()
+
+    def control(self, waypoints, speed, hazard="", **kw):
+        hazard, creeping = self.creep.update(hazard, speed)
+        action, self.terms = self.controller.control(
+            waypoints, speed, hazard, creeping=creeping, **kw
+        )
+        return action
+
+
+def _hazard(arc, light, classes, speed):
+    return path_hazard(arc, light, classes, speed, CFG)
 
 
 def _straight(speed, lateral=0.0):
@@ -11,12 +39,12 @@ def _straight(speed, lateral=0.0):
 
 
 def test_straight_waypoints_give_zero_steer():
-    c = WaypointController(0.1)
+    c = _Driven()
     assert c.control(_straight(5.0), 5.0)[0] == pytest.approx(0.0)
 
 
 def test_waypoints_to_the_left_steer_left():
-    c = WaypointController(0.1)
+    c = _Driven()
     assert c.control(_straight(5.0, 2.0), 5.0)[0] > 0.05
     c.reset()
     assert c.control(_straight(5.0, -2.0), 5.0)[0] < -0.05
@@ -24,7 +52,7 @@ def test_waypoints_to_the_left_steer_left():
 
 def test_target_speed_from_waypoint_spacing_is_reached():
     params, dt = VehicleParams(), 0.1
-    c = WaypointController(dt)
+    c = _Driven(dt)
     v = 0.0
     for _ in range(300):
         _, throttle, brake = c.control(_straight(6.0), v)
@@ -33,35 +61,34 @@ def test_target_speed_from_waypoint_spacing_is_reached():
 
 
 def test_hazard_brakes_and_stopped_waypoints_hold():
-    c = WaypointController(0.1)
+    c = _Driven()
     assert c.control(_straight(6.0), 6.0, hazard="red_light")[2] == 1.0
     assert c.control(_straight(0.05), 0.0)[2] == 1.0
 
 
 def test_creep_after_being_stuck_behind_nothing():
-    c = WaypointController(0.1)
+    c = _Driven()
     actions = [c.control(_straight(0.05), 0.0) for _ in range(200)]
     assert any(a[1] > 0 for a in actions)  # it creeps eventually
-    assert not any(a[1] > 0 for a in actions[: int(CREEP_AFTER / 0.1) - 1])  # not before
+    assert not any(a[1] > 0 for a in actions[: int(CFG.creep_after / 0.1) - 1])  # not before
     c.reset()
     held = [c.control(_straight(0.05), 0.0, hazard="obstacle") for _ in range(800)]
     assert all(a[1] == 0 for a in held)  # never into a flagged obstacle
 
 
 def test_a_red_held_past_any_real_red_phase_is_overridden_by_a_creep():
-    c = WaypointController(0.1)
-    n = int(RED_PATIENCE / 0.1)
+    c = _Driven()
+    n = int(CFG.red_patience / 0.1)
     actions = [c.control(_straight(0.05), 0.0, hazard="red_light") for _ in range(n + 10)]
     assert all(a[1] == 0 and a[2] == 1.0 for a in actions[: n - 1])
-    assert any(a[1] > 0 for a in actions[n:]) and c.decision.creeping
+    assert any(a[1] > 0 for a in actions[n:]) and c.creep.through_red
 
 
 def test_target_speed_follows_the_plan_accelerating_from_a_stop():
     t = np.arange(1, 5) * 0.5
     accelerating = np.stack([t**2, np.zeros(4), np.zeros(4)], -1)  # 2 m/s² from rest
-    c = WaypointController(0.1)
-    c.control(accelerating, 0.0)
-    assert c.decision.target_speed == pytest.approx(3.0)  # speed over the last second
+    _, terms = WaypointController(0.1).control(accelerating, 0.0)
+    assert terms.target_speed == pytest.approx(3.0)  # speed over the last second
 
 
 def test_pid_integrates_and_takes_dt():
@@ -82,26 +109,24 @@ def _checks(classes_of, speed=0.0, waypoints=None):
 
 
 def test_path_checks_flag_a_red_zone_within_stopping_range_unless_green_outvotes_it():
-    from nmr_agent.driving.learned import FRONT, LearnedAgent
     from nmr_env.labels import GREEN_LIGHT, RED_LIGHT, ROAD
 
     def zone(lo, hi, cls=RED_LIGHT):
         return lambda c: np.where(c["light"] & (c["arc"] >= lo) & (c["arc"] <= hi), cls, ROAD)
 
     # the ego stands in the stop zone (from 1 m to its line 4 m ahead of the contact point)
-    kind, dist = LearnedAgent._hazard(*_checks(zone(1.0, 4.0)), 0.0)
+    kind, dist = _hazard(*_checks(zone(1.0, 4.0)), 0.0)
     assert kind == "red_light" and dist == pytest.approx(4.0 - FRONT)
     # a zone 14-18 m ahead: out of reach at rest, in reach at 9 m/s, its line at 18 m
-    assert LearnedAgent._hazard(*_checks(zone(14.0, 18.0)), 0.0) == ("", None)
-    kind, dist = LearnedAgent._hazard(*_checks(zone(14.0, 18.0), 9.0), 9.0)
+    assert _hazard(*_checks(zone(14.0, 18.0)), 0.0) == ("", None)
+    kind, dist = _hazard(*_checks(zone(14.0, 18.0), 9.0), 9.0)
     assert kind == "red_light" and dist == pytest.approx(18.0 - FRONT)
     green = lambda c: np.where(c["light"] & (c["arc"] <= 4.0),  # noqa: E731
                                np.where(c["arc"] <= 1.0, RED_LIGHT, GREEN_LIGHT), ROAD)  # fmt: skip
-    assert LearnedAgent._hazard(*_checks(green), 0.0) == ("", None)
+    assert _hazard(*_checks(green), 0.0) == ("", None)
 
 
 def test_obstacles_count_at_the_plans_arrival_times_ahead_of_the_bumper():
-    from nmr_agent.driving.learned import FRONT, LearnedAgent
     from nmr_env.labels import OBSTACLE, ROAD
 
     def box(lo, hi, t=None):
@@ -113,21 +138,18 @@ def test_obstacles_count_at_the_plans_arrival_times_ahead_of_the_bumper():
 
         return classes
 
-    assert LearnedAgent._hazard(*_checks(box(0.0, FRONT - 0.1)), 0.0) == ("", None)  # own body
-    kind, dist = LearnedAgent._hazard(*_checks(box(8.0, 9.0)), 0.0)
+    assert _hazard(*_checks(box(0.0, FRONT - 0.1)), 0.0) == ("", None)  # own body
+    kind, dist = _hazard(*_checks(box(8.0, 9.0)), 0.0)
     assert kind == "obstacle" and dist == pytest.approx(8.0 - FRONT)
     arc, light, classes = _checks(box(0.0, 30.0, t=2), 6.0)  # only where the ego is at t = 1 s
-    kind, dist = LearnedAgent._hazard(arc, light, classes, 6.0)
+    kind, dist = _hazard(arc, light, classes, 6.0)
     assert kind == "obstacle" and 4.5 <= dist + FRONT <= 7.5
 
 
 def test_path_checks_follow_a_curving_plan_across_the_body():
-    from nmr_agent.driving.queries import (
-        OBSTACLE_ACROSS,
-        OBSTACLE_MARGIN,
-        path_checks,
-        stopping_reach,
-    )
+    from nmr_agent.driving.queries import path_checks, stopping_reach
+
+    OBSTACLE_ACROSS = CFG.obstacle_across
 
     t = np.arange(1, 5) * 0.5
     turn = np.stack([6 * np.sin(t / 2) * 4, 24 * (1 - np.cos(t / 2)), np.zeros(4)], -1)
@@ -137,7 +159,7 @@ def test_path_checks_follow_a_curving_plan_across_the_body():
     centre = pts[len(OBSTACLE_ACROSS) // 2 :: len(OBSTACLE_ACROSS)]
     assert centre[-1, 1] > 5.0  # the checked path turns left with the plan
     assert np.all(np.diff(arc[:: len(OBSTACLE_ACROSS)]) > 0)
-    assert arc.max() == pytest.approx(stopping_reach(9.0, OBSTACLE_MARGIN), abs=0.5)
+    assert arc.max() == pytest.approx(stopping_reach(9.0, CFG.obstacle_margin), abs=0.5)
     # without the stop-zone rows (a model with decision heads): the same obstacle rows alone
     bare = path_checks(turn, 9.0, 4, lights=False)
     assert not bare["light"].any() and np.array_equal(bare["points"], c["points"][obstacle])
@@ -149,7 +171,7 @@ def test_a_flagged_hazard_is_followed_not_slammed():
     from nmr_env.dynamics import VehicleParams, longitudinal_accel
 
     params, dt = VehicleParams(), 0.1
-    c = WaypointController(dt)
+    c = _Driven(dt)
     far = c.control(_straight(9.0), 3.0, hazard="obstacle", hazard_distance=25.0)
     assert far[1] > 0.0 and far[2] == 0.0  # slow, with the hazard far ahead: it still drives
     c.reset()
@@ -169,69 +191,87 @@ def test_route_target_pulls_a_drifting_plan_back_but_leaves_turns_alone():
     assert route_correction(plan, np.array([25.0, 2.0, 0.0])) == pytest.approx(np.arctan2(2, 25))
     assert route_correction(plan, np.array([25.0, -1.0, 0.0])) < 0
     assert route_correction(plan, np.array([16.0, -16.0, 0.0])) == 0.0  # a turn: the plan's call
-    assert route_correction(plan, np.array([16.0, -16.0, 0.0]), max_miss=20.0) < -0.5  # unless
+    unless = CFG.with_changes({"route_max_miss": 20.0})
+    assert route_correction(plan, np.array([16.0, -16.0, 0.0]), unless) < -0.5  # unless
     assert route_correction(plan, np.array([5.0, 1.0, 0.0])) == 0.0  # too close to steer by
     assert route_correction(_straight(0.0), np.array([25.0, 2.0, 0.0])) == 0.0  # standing plan
     assert route_correction(plan, None) == 0.0
 
 
 def _rule(**settings):
-    """A learned agent's decision rule alone (no checkpoint) with ``settings`` changed."""
-    from nmr_agent.driving.learned import LearnedAgent, decision_settings
-
-    agent = LearnedAgent.__new__(LearnedAgent)
-    agent.settings = decision_settings(settings)
-    agent.controller = WaypointController(0.1)
-    agent.reset_decision()
-    return agent
+    """The learned agents' stop rules alone (no checkpoint) with ``settings`` changed."""
+    return StopRules(CFG.with_changes(settings), 0.1)
 
 
 def _heads(p_light, p_actor=0.0, dist=12.0, state=3):
-    """Decision-head outputs with p(``state``) of the light head and p(pedestrian)."""
+    """Decision-head readings with p(``state``) of the light head and p(pedestrian)."""
     import torch
 
     light = torch.zeros(1, 4)
     light[0, 0], light[0, state] = 1 - p_light, p_light
     brake = torch.tensor([[1 - p_actor, 0.0, p_actor, 0.0]])
-    return {"light_logits": light.clamp_min(1e-6).log(),
-            "brake_logits": brake.clamp_min(1e-6).log(),
-            "light_distance": torch.tensor([dist])}  # fmt: skip
+    return HeadReading.of({"light_logits": light.clamp_min(1e-6).log(),
+                           "brake_logits": brake.clamp_min(1e-6).log(),
+                           "light_distance": torch.tensor([dist])})  # fmt: skip
 
 
-def test_decision_settings_change_the_rule_and_bad_ones_are_named():
-    from nmr_agent.driving.learned import decision_settings
-
-    assert _rule()._decide(_heads(0.6), "", None, 6.0) == ("red_light", 12.0)
-    assert _rule(light_on=0.7)._decide(_heads(0.6), "", None, 6.0) == ("", None)
+def test_driving_settings_change_the_rule_and_bad_ones_are_named():
+    assert _rule().decide(_heads(0.6), "", None, 6.0) == ("red_light", 12.0)
+    assert _rule(light_on=0.7).decide(_heads(0.6), "", None, 6.0) == ("", None)
     with pytest.raises(ValueError, match="light_of"):
-        decision_settings({"light_of": 0.2})
+        CFG.with_changes({"light_of": 0.2})
     with pytest.raises(ValueError, match="light_off"):
-        decision_settings({"light_off": 0.6})  # above light_on
+        CFG.with_changes({"light_off": 0.6})  # above light_on
     with pytest.raises(ValueError, match="speed_floor"):
-        decision_settings({"speed_floor": float("nan")})
+        CFG.with_changes({"speed_floor": float("nan")})
+    with pytest.raises(ValueError, match="min_hazard_points"):
+        CFG.with_changes({"min_hazard_points": "1.5"})
+    with pytest.raises(ValueError, match="path_steer"):
+        CFG.with_changes({"path_steer": "maybe"})
+
+
+def test_every_driving_field_is_settable_by_its_text_and_derived_values_follow_their_home():
+    import dataclasses
+
+    from expert.controllers import HOLD_SPEED
+    from nmr_env.town import CRUISE_SPEED
+
+    for f in dataclasses.fields(DrivingConfig):
+        value = getattr(CFG, f.name)
+        if isinstance(value, bool):
+            text = "false" if value else "true"
+        elif isinstance(value, tuple):
+            text = ",".join(str(2 * x) for x in value)
+        elif isinstance(value, int):
+            text = str(value + 1)
+        else:
+            text = str(value * 1.5 if value else 0.1)
+        changed = CFG.with_changes({f.name: text})
+        assert getattr(changed, f.name) != value and set(changed.changes()) == {f.name}, f.name
+    assert FRONT == VehicleParams().size[0] / 2 and CFG.max_speed == CRUISE_SPEED
+    assert CFG.hold_speed == HOLD_SPEED and CFG.max_brake_decel == VehicleParams().max_brake_decel
 
 
 def test_decision_heads_stop_for_the_light_with_hysteresis_and_brake_for_actors():
-    from nmr_agent.driving.learned import ACTOR_OVERRIDE, ACTOR_PATIENCE
-
+    ACTOR_OVERRIDE, ACTOR_PATIENCE = CFG.actor_override, CFG.actor_patience
     agent, heads = _rule(), _heads
     v = 6.0  # [m/s]: stopping from 12 m needs 1.5 m/s², well inside COMMIT_DECEL
-    assert agent._decide(heads(0.4), "", None, v) == ("", None)  # below LIGHT_ON: no stop
-    assert agent._decide(heads(0.6), "", None, v) == ("red_light", 12.0)
-    assert agent._decide(heads(0.4), "", None, v) == ("red_light", 12.0)  # held above LIGHT_OFF
-    assert agent._decide(heads(0.2), "", None, v) == ("", None)  # released: go
+    assert agent.decide(heads(0.4), "", None, v) == ("", None)  # below LIGHT_ON: no stop
+    assert agent.decide(heads(0.6), "", None, v) == ("red_light", 12.0)
+    assert agent.decide(heads(0.4), "", None, v) == ("red_light", 12.0)  # held above LIGHT_OFF
+    assert agent.decide(heads(0.2), "", None, v) == ("", None)  # released: go
     # a path-check red zone is not a stop any more; a path-check obstacle is kept, nearest first
-    assert agent._decide(heads(0.0), "red_light", 3.0, v) == ("", None)
-    assert agent._decide(heads(0.6), "obstacle", 5.0, v) == ("obstacle", 5.0)
-    assert agent._decide(heads(0.0, 0.7), "", None, v) == ("obstacle", None)  # actor: full brake
+    assert agent.decide(heads(0.0), "red_light", 3.0, v) == ("", None)
+    assert agent.decide(heads(0.6), "obstacle", 5.0, v) == ("obstacle", 5.0)
+    assert agent.decide(heads(0.0, 0.7), "", None, v) == ("obstacle", None)  # actor: full brake
     # held at standstill by the actor cause alone: after ACTOR_PATIENCE it is ignored for a
     # while (the controller creeps); a path-check obstacle still stops the car meanwhile
-    agent.reset_decision()
-    held = [agent._decide(heads(0.0, 0.7), "", None, 0.0) for _ in range(200)]
+    agent.reset()
+    held = [agent.decide(heads(0.0, 0.7), "", None, 0.0) for _ in range(200)]
     patience = round(ACTOR_PATIENCE / 0.1)
     assert all(h == ("obstacle", None) for h in held[:patience])
     assert held[patience + 1] == ("", None)
-    assert agent._decide(heads(0.0, 0.7), "obstacle", 2.0, 0.0) == ("obstacle", 2.0)
+    assert agent.decide(heads(0.0, 0.7), "obstacle", 2.0, 0.0) == ("obstacle", 2.0)
     free = held[patience + 1 :].index(("obstacle", None))  # then the head brakes again
     assert free == pytest.approx(ACTOR_OVERRIDE / 0.1 - 1, abs=2)
 
@@ -239,30 +279,34 @@ def test_decision_heads_stop_for_the_light_with_hysteresis_and_brake_for_actors(
 def test_light_stop_commits_to_go_on_a_yellow_inside_the_dilemma_zone():
     import torch
 
-    from nmr_agent.driving.learned import COMMIT_DECEL, COMMIT_REACTION, COMMIT_RESET
-
+    COMMIT_DECEL, COMMIT_REACTION, COMMIT_RESET = (
+        CFG.commit_decel,
+        CFG.commit_reaction,
+        CFG.commit_reset,
+    )
     agent = _rule()
 
     def heads(state, dist):
         light = torch.full((1, 4), 1e-6)
         light[0, state] = 1.0
-        return {"light_logits": light.log(), "brake_logits": torch.tensor([[0.0, -20, -20, -20]]),
-                "light_distance": torch.tensor([dist])}  # fmt: skip
+        return HeadReading.of({"light_logits": light.log(),
+                               "brake_logits": torch.tensor([[0.0, -20, -20, -20]]),
+                               "light_distance": torch.tensor([dist])})  # fmt: skip
 
     v = 9.0
     zone = round(v * COMMIT_REACTION + v * v / (2 * COMMIT_DECEL))  # 14.3 m, rounded: 14
     yellow, red = 2, 3
     # a yellow that turns on at 20 m is a stop; the same at 10 m is a go, held as it turns red
-    assert agent._decide(heads(yellow, zone + 6), "", None, v) == ("red_light", zone + 6)
-    agent.light_stop, agent.light_commit = False, None
-    assert agent._decide(heads(yellow, zone - 4), "", None, v) == ("", None)
-    assert agent._decide(heads(red, zone - 8), "", None, v) == ("", None)
+    assert agent.decide(heads(yellow, zone + 6), "", None, v) == ("red_light", zone + 6)
+    agent.light.reset()
+    assert agent.decide(heads(yellow, zone - 4), "", None, v) == ("", None)
+    assert agent.decide(heads(red, zone - 8), "", None, v) == ("", None)
     # past the line the next light, red far ahead, is a stop again
     far = zone - 8 + COMMIT_RESET + 20
-    assert agent._decide(heads(red, far), "", None, v) == ("red_light", far)
+    assert agent.decide(heads(red, far), "", None, v) == ("red_light", far)
     # a red that turns on inside the zone is still a stop (braking beats running it)
-    agent.light_stop, agent.light_commit = False, None
-    assert agent._decide(heads(red, zone - 4), "", None, v) == ("red_light", zone - 4)
+    agent.light.reset()
+    assert agent.decide(heads(red, zone - 4), "", None, v) == ("red_light", zone - 4)
 
 
 def test_a_route_target_about_to_be_reached_gives_way_to_the_next():
@@ -281,7 +325,9 @@ def test_a_route_target_about_to_be_reached_gives_way_to_the_next():
     with pytest.raises(ValueError, match="target_switch"):
         ModelConfig(target_switch=-1.0)
     # the agent feeds its model (and steers for) what the model was trained on
-    agent = _rule()
+    from nmr_agent.driving.learned import LearnedAgent
+
+    agent = LearnedAgent.__new__(LearnedAgent)
     agent.model = SimpleNamespace(cfg=cfg)
     assert np.array_equal(
         agent.route_target({"target_point": near, "next_target_point": beyond}), beyond
@@ -290,7 +336,8 @@ def test_a_route_target_about_to_be_reached_gives_way_to_the_next():
 
 def test_pure_pursuit_on_a_circular_path_steers_for_its_curvature():
     from expert.controllers import lookahead_distance
-    from nmr_agent.driving.controller import VEHICLE, path_aim
+    from nmr_agent.driving.config import VEHICLE
+    from nmr_agent.driving.controller import path_aim
 
     radius = 15.0
     theta = np.arange(1, 11) / radius  # points 1..10 m along a left circle tangent at the ego
@@ -302,7 +349,7 @@ def test_pure_pursuit_on_a_circular_path_steers_for_its_curvature():
     np.testing.assert_allclose(mid, path[3:5, :2].mean(0))
     ctl = WaypointController(dt=0.1)
     wp = np.array([[1.0, 0, 0], [2.0, 0, 0], [3.0, 0, 0], [4.0, 0, 0]])  # straight: ignored
-    steer = ctl.control(wp, 3.0, path=path)[0]
+    steer = ctl.control(wp, 3.0, path=path)[0][0]
     expected = np.arctan(VEHICLE.wheelbase / radius) / VEHICLE.max_steer  # on the circle: exact
     assert steer == pytest.approx(expected, rel=1e-5)
-    assert ctl.control(wp, 3.0)[0] == pytest.approx(0.0, abs=1e-6)  # no path: the waypoints
+    assert ctl.control(wp, 3.0)[0][0] == pytest.approx(0.0, abs=1e-6)  # no path: the waypoints

@@ -19,6 +19,12 @@ def test_bench_two_short_routes_writes_the_json(tmp_path):
     assert "DS" in result.output
     data = json.loads(out.read_text())
     assert data["agent"] == "expert"
+    from nmr_env.records import ROUNDING_FIELDS, machine, same_rounding
+
+    assert set(ROUNDING_FIELDS) <= set(data["machine"]) and same_rounding(
+        data["machine"], machine()
+    )
+    assert not same_rounding(data["machine"], {**data["machine"], "cpu_model": "another"})
     assert data["suite"]["name"] == "graded" and data["suite"]["max_grade"] == 0.12
     assert len(data["routes"]) == 2
     for r in data["routes"]:
@@ -58,8 +64,9 @@ def test_bench_agent_settings_are_checked():
     for args, named in (
         (["--agent-set", "light_on=0.6"], "learned agents"),  # the expert has no such rule
         (["--agent", "nmr", "--agent-set", "light_of=0.6"], "light_of"),
-        (["--agent", "nmr", "--agent-set", "light_on"], "NAME=NUMBER"),
-        (["--agent", "nmr", "--agent-set", "light_on=high"], "NAME=NUMBER"),
+        (["--agent", "nmr", "--agent-set", "light_on"], "NAME=VALUE"),
+        (["--agent", "nmr", "--agent-set", "light_on=high"], "light_on"),
+        (["--agent", "nmr", "--agent-set", "speed_segments=2.5"], "speed_segments"),
     ):
         result = runner.invoke(app, ["bench", "--routes", "1", *args])
         assert result.exit_code != 0 and named in result.output, result.output

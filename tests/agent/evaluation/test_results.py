@@ -73,6 +73,15 @@ def test_results_on_two_short_routes_per_suite_writes_its_table(tiny_checkpoints
     (tmp_path / "results.json").write_text(json.dumps(data))
     assert runner.invoke(app, [*args, "--suites", "steep", "--agents", "nmr"]).exit_code == 0
     assert json.loads((tmp_path / "results.json").read_text())["runs"]["nmr/steep"]["marker"] == 1
+    # runs from another machine are not paired with this one's unless told to
+    data["runs"]["nmr/steep"]["machine"] = {**data["runs"]["nmr/steep"]["machine"], "isa": "x"}
+    (tmp_path / "results.json").write_text(json.dumps(data))
+    again = runner.invoke(app, [*args, "--suites", "steep", "--agents", "nmr"])
+    assert (
+        again.exit_code != 0 and "another machine" in again.output and "nmr/steep" in again.output
+    )
+    told = runner.invoke(app, [*args, "--suites", "steep", "--agents", "nmr", "--across-machines"])
+    assert told.exit_code == 0, told.output
 
 
 def test_drive_with_a_learned_agent_writes_a_playable_video(tiny_checkpoints, tmp_path):

@@ -18,6 +18,12 @@ from nmr_agent.training.config import TrainConfig
 from nmr_agent.training.dagger import DaggerConfig
 
 REFERENCE = Path(__file__).parent / "data" / "shipped_outputs.npz"
+#: Tolerance of a stored float32 output, relative to the largest |value| of its tensor. Another
+#: CPU's kernels (AVX-512 against AVX2, another summation order) round each float32 sum anew, at
+#: ``eps = 1.19e-7`` of its largest terms, and the rounding of the large terms spreads to the
+#: small elements: 1e-5 is about 84 eps of the tensor's scale, ten times what an AMD EPYC gave
+#: (1.5e-6 at magnitude 24) and a thousand times below any change of the weights that matters.
+REFERENCE_REL = 1e-5
 #: Options of a run that say where it ran or how it is named, not what it trains.
 RUN_PLACES = {"data", "val", "out", "run_name", "workers", "threads", "log_every"}
 #: The training options of the shipped files that differ from the defaults on purpose: the
@@ -26,6 +32,13 @@ CHOSEN = {"seed", "precision", "overrides"}
 #: The model options the shipped recipe sets over ``nmr train``'s defaults: its fine-tuning stage
 #: adds the path head (``scripts/reproduce.sh``).
 SHIPPED_OVERRIDES = ("path_head=true",)
+
+
+def assert_matches_reference(actual: np.ndarray, reference: np.ndarray, name: str) -> None:
+    """``actual`` equals the stored ``reference`` to :data:`REFERENCE_REL` of its magnitude."""
+    assert actual.shape == reference.shape, name
+    scale = float(np.abs(reference).max())
+    np.testing.assert_allclose(actual, reference, rtol=0, atol=REFERENCE_REL * scale, err_msg=name)
 
 
 def _inputs(cameras: int = 4):
@@ -69,9 +82,20 @@ def test_shipped_checkpoints_give_the_same_outputs(kind):
             out = model(*_inputs(model.cfg.cameras))
     finally:
         torch.set_num_threads(threads)
-    np.testing.assert_allclose(out["logits"].numpy(), reference[f"{kind}_logits"], atol=1e-5)
-    np.testing.assert_allclose(out["offsets"].numpy(), reference[f"{kind}_offsets"], atol=1e-5)
-    paths = reference[f"{kind}_path_offsets"]
-    np.testing.assert_allclose(out["path_offsets"].numpy(), paths, atol=1e-5)
+    outputs = {
+        "logits": out["logits"],
+        "offsets": out["offsets"],
+        "path_offsets": out["path_offsets"],
+    }
     if kind == "nmr":
-        np.testing.assert_allclose(out["ctrl"].numpy(), reference["nmr_ctrl"], atol=1e-6)
+        outputs["ctrl"] = out["ctrl"]
+    for name, value in outputs.items():
+        assert_matches_reference(value.numpy(), reference[f"{kind}_{name}"], f"{kind}_{name}")
+
+
+def test_the_reference_tolerance_follows_the_magnitude_and_still_catches_a_change():
+    reference = np.array([24.0, 0.023, -3.0], np.float32)
+    rounded = reference + np.array([1.5e-6, 5e-5 * 0.023, 0.0], np.float32)  # another CPU
+    assert_matches_reference(rounded, reference, "rounded")
+    with pytest.raises(AssertionError):  # a change of 0.1 % of the scale is a change
+        assert_matches_reference(reference + np.float32(0.024), reference, "changed")
