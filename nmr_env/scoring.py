@@ -19,6 +19,16 @@ PENALTIES: dict[str, float] = {
     "red_light": 0.70,
 }
 
+#: Reward weights: progress [1/m] and the cost of each infraction and of off-road metres.
+REWARD_PROGRESS = 1.0
+REWARD_INFRACTION = {
+    "collision_pedestrian": -50.0,
+    "collision_vehicle": -40.0,
+    "collision_static": -35.0,
+    "red_light": -30.0,
+}
+REWARD_OFF_ROAD = -1.0  # per metre driven off the road
+
 #: Ways a route can end.
 END_REASONS = ("completed", "route_deviation", "blocked", "timeout")
 
@@ -127,3 +137,15 @@ def suite_summary(scores: list[RouteScore] | list[dict]) -> dict[str, float]:
 def route_timeout(route_length: float) -> float:
     """Simulated time [s] allowed for a route of ``route_length`` [m]."""
     return TIMEOUT_PER_METRE * route_length + TIMEOUT_SLACK
+
+
+def step_rewards(gain: float, moved: float, off_road: bool, infractions: list) -> dict[str, float]:
+    """The reward terms of one step.
+
+    ``gain`` [m] of route progress, ``moved`` [m] driven (off the road when ``off_road``), and
+    the step's ``infractions``.
+    """
+    rewards = {"progress": REWARD_PROGRESS * gain, "off_road": REWARD_OFF_ROAD * moved * off_road}
+    for kind, weight in REWARD_INFRACTION.items():
+        rewards[kind] = weight * sum(i.kind == kind for i in infractions)
+    return rewards

@@ -123,3 +123,64 @@ class WorldSnapshot:
     def terrain(self) -> Terrain:
         """The heightfield ``h(x, y)``."""
         return self.town.terrain
+
+
+def static_actors(town: Town) -> list[ActorSnapshot]:
+    """Buildings and signal poles (near, far of each approach) as static actors, ids 0..n-1."""
+    from nmr_env.town import LIGHT_POLE_SIZE
+
+    boxes = [(b.centre, b.yaw, tuple(b.size)) for b in town.buildings]
+    boxes += [(xy, ap.heading, LIGHT_POLE_SIZE) for ap in town.approaches for xy in ap.signal_poles]
+    zeros = frozen(np.zeros(3))
+    return [
+        ActorSnapshot(k, "static", frozen([*xy, float(town.terrain.height(*xy))]), yaw, zeros, size)
+        for k, (xy, yaw, size) in enumerate(boxes)
+    ]
+
+
+def moving_actors(
+    ids: list[int],
+    sizes: list[tuple[float, float, float]],
+    n_vehicles: int,
+    origins: np.ndarray,
+    rotations: np.ndarray,
+    speeds: list[float],
+    yaws: np.ndarray,
+) -> list[ActorSnapshot]:
+    """Vehicles (the first ``n_vehicles``) then pedestrians at their surface poses.
+
+    ``origins`` ``(N, 3)`` [m] and ``rotations`` ``(N, 3, 3)`` are their surface frames, each
+    moving along its body X at its speed [m/s]. One read-only copy of all positions and
+    velocities is made; each actor holds rows of it.
+    """
+    origins = frozen(origins)
+    velocities = frozen(rotations[:, :, 0] * np.reshape(speeds, (-1, 1)))
+    yaws = np.asarray(yaws).tolist()
+    return [
+        ActorSnapshot(
+            actor_id,
+            "vehicle" if k < n_vehicles else "pedestrian",
+            origins[k],
+            yaws[k],
+            velocities[k],
+            tuple(sizes[k]),
+        )  # fmt: skip
+        for k, actor_id in enumerate(ids)
+    ]
+
+
+def light_snapshots(town: Town, state: np.ndarray, ttc: np.ndarray) -> tuple[LightSnapshot, ...]:
+    """Every approach's light: its state index (:data:`~nmr_env.lights.LIGHT_STATES`), ttc [s]."""
+    from nmr_env.lights import LIGHT_STATES
+
+    return tuple(
+        LightSnapshot(
+            ap.approach_id,
+            ap.junction,
+            LIGHT_STATES[int(state[ap.approach_id])],
+            float(ttc[ap.approach_id]),
+            frozen(ap.stop_line),
+            ap.lane_keys,
+        )  # fmt: skip
+        for ap in town.approaches
+    )
