@@ -20,8 +20,21 @@ from pathlib import Path
 import numpy as np
 
 from expert.collect import CollectConfig, collect, drive_episode, make_plan
-from expert.dataset import FrameReader
+from expert.reader import FrameReader
 from nmr_env.records import machine
+
+
+def _read_rate(dataset: Path, reads: int) -> float:
+    """Frames/s of :class:`~expert.reader.FrameReader` at ``reads`` random indices, one core."""
+    import cv2
+
+    cv2.setNumThreads(1)  # the reader's figure is per core
+    reader = FrameReader(dataset)
+    idx = np.random.default_rng(0).integers(0, len(reader), reads)
+    t0 = time.perf_counter()
+    for i in idx:
+        reader[int(i)]
+    return reads / (time.perf_counter() - t0)
 
 
 def measure_collect(
@@ -41,14 +54,8 @@ def measure_collect(
     if work_dir.exists():
         shutil.rmtree(work_dir)
     work_dir.mkdir(parents=True)
-    cfg = CollectConfig(
-        episodes=episodes,
-        town_seeds="train",
-        seed=123,
-        route_length=route_length,
-        perturb_fraction=0.0,
-        flat_fraction=0.0,
-    )
+    cfg = CollectConfig(episodes=episodes, town_seeds="train", seed=123, route_length=route_length,
+                        perturb_fraction=0.0, flat_fraction=0.0)  # fmt: skip
     steps, t0 = 0, time.perf_counter()
     for plan in make_plan(cfg):
         summary, _ = drive_episode(cfg, plan, record=False)
@@ -60,15 +67,7 @@ def measure_collect(
     two = collect(work_dir / "two-v0", cfg, workers=2, progress=False, pool=True)
     data = work_dir / "one-v0" / "data"
     size = sum(p.stat().st_size for p in data.rglob("part-0.arrow"))
-    import cv2
-
-    cv2.setNumThreads(1)  # the reader's figure is per core
-    reader = FrameReader(work_dir / "one-v0")
-    idx = np.random.default_rng(0).integers(0, len(reader), reads)
-    t0 = time.perf_counter()
-    for i in idx:
-        reader[int(i)]
-    read_rate = reads / (time.perf_counter() - t0)
+    read_rate = _read_rate(work_dir / "one-v0", reads)
     onpolicy = {}
     if driver != "expert":
         on_cfg = replace(cfg, driver=driver, checkpoint_sha256=checkpoint_sha256)

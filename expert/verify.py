@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from expert import dataset as ds
+from expert import reader
 from nmr_env.labels import CLASSES
 
 HEIGHT_LIMIT = 50.0  # |ego-frame height| above this is not a terrain label [m]
@@ -109,8 +110,8 @@ def _verify_episode(ep_dir: Path, meta: dict, check_images: bool) -> list[tuple[
     if ds.sha256(path) != meta["sha256"]:
         return [(where, "checksum mismatch (file changed or truncated after it was written)")]
     try:
-        batch = ds.open_episode(path)
-        ep = ds.episode_views(batch, path)
+        batch = reader.open_episode(path)
+        ep = reader.episode_views(batch, path)
     except ds.DatasetError as err:
         return [(where, str(err).split(": ", 1)[-1])]
     out = []

@@ -86,6 +86,41 @@ def measure_model(
     }
 
 
+def _training_rates(
+    kind: str, cfg, precision: str, batches: list, later, steps: int, warmup: int
+) -> tuple[float, float]:
+    """Samples/s of ``kind`` on the in-memory ``batches``, and with one loader on ``later``."""
+    from nmr_agent.training.data import model_inputs
+    from nmr_agent.training.losses import compute_losses
+    from nmr_agent.training.precision import apply as apply_precision
+
+    torch.manual_seed(0)
+    model = build_model(kind, cfg)
+    apply_precision(model, precision)
+    opt = torch.optim.AdamW(model.parameters(), 1e-3)
+    batch_size = len(batches[0]["speed"])
+
+    def step(batch):
+        terms = compute_losses(model, model(*model_inputs(batch)), batch, cfg)
+        opt.zero_grad()
+        terms["total"].backward()
+        opt.step()
+
+    for b in batches[:warmup]:
+        step(b)
+    t0 = time.perf_counter()
+    for b in batches[warmup:]:
+        step(b)
+    memory = steps * batch_size / (time.perf_counter() - t0)
+    it = iter(torch.utils.data.DataLoader(later, batch_size=batch_size, num_workers=1))
+    for _ in range(warmup):
+        step(next(it))
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step(next(it))
+    return memory, steps * batch_size / (time.perf_counter() - t0)
+
+
 def measure_train(
     data: str,
     batch_size: int = 16,
@@ -105,9 +140,7 @@ def measure_train(
     sampling + targets); ``{kind}_samples_per_s_end_to_end`` trains with one loader worker
     beside the training threads, as ``nmr train`` does on this machine.
     """
-    from nmr_agent.training.data import TrainingFrames, model_inputs
-    from nmr_agent.training.losses import compute_losses
-    from nmr_agent.training.precision import apply as apply_precision
+    from nmr_agent.training.data import TrainingFrames
     from nmr_agent.training.precision import resolve as resolve_precision
 
     torch.set_num_threads(threads)
@@ -129,35 +162,10 @@ def measure_train(
         "overrides": list(overrides),
         "precision": resolve_precision(precision),
     }
+    later = torch.utils.data.Subset(frames, order[n : n + n].tolist())
     for kind in ("nmr", "planar"):
-        torch.manual_seed(0)
-        model = build_model(kind, cfg)
-        apply_precision(model, precision)
-        opt = torch.optim.AdamW(model.parameters(), 1e-3)
-
-        def step(batch, model=model, opt=opt):
-            terms = compute_losses(model, model(*model_inputs(batch)), batch, cfg)
-            opt.zero_grad()
-            terms["total"].backward()
-            opt.step()
-
-        for b in batches[:warmup]:
-            step(b)
-        t0 = time.perf_counter()
-        for b in batches[warmup:]:
-            step(b)
-        out[f"{kind}_samples_per_s"] = steps * batch_size / (time.perf_counter() - t0)
-        loader = torch.utils.data.DataLoader(
-            torch.utils.data.Subset(frames, order[n : n + n].tolist()),
-            batch_size=batch_size,
-            num_workers=1,
-        )
-        it = iter(loader)
-        for _ in range(warmup):
-            step(next(it))
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            step(next(it))
-        out[f"{kind}_samples_per_s_end_to_end"] = steps * batch_size / (time.perf_counter() - t0)
+        memory, end_to_end = _training_rates(kind, cfg, precision, batches, later, steps, warmup)
+        out[f"{kind}_samples_per_s"] = memory
+        out[f"{kind}_samples_per_s_end_to_end"] = end_to_end
     out["machine"] = {**machine(), "torch": torch.__version__}
     return out

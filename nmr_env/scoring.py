@@ -29,8 +29,11 @@ REWARD_INFRACTION = {
 }
 REWARD_OFF_ROAD = -1.0  # per metre driven off the road
 
-#: Ways a route can end.
+#: Ways a route can end (the env's ``info["end_reason"]``).
 END_REASONS = ("completed", "route_deviation", "blocked", "timeout")
+#: The end of a drive that a caller's step cap stopped before the route ended (collection's
+#: ``max_steps``, ``nmr trace --max-steps``): not one of the env's :data:`END_REASONS`.
+STEP_LIMIT = "step_limit"
 
 ROUTE_DEVIATION = 30.0  # [m] from the route ends the episode
 BLOCKED_SPEED = 0.1  # [m/s]

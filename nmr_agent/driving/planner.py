@@ -42,6 +42,32 @@ def arc_to_uv(ctrl: torch.Tensor, s: torch.Tensor, iterations: int = ARC_NEWTON)
     return torch.stack([u, v], -1)
 
 
+def _goals(model, enc: dict, points: torch.Tensor, out: dict, nw: int) -> torch.Tensor:
+    """The waypoints then the path points ``(B, H_z + P, 3)`` [m] from the priors' offsets.
+
+    ``points`` are the priors as queried (the first ``nw`` the waypoint priors, nine per label
+    time), ``out`` the query's outputs. NMR adds the offsets in arc-length coordinates on its
+    surface; planar on the ego plane.
+    """
+    mc = model.cfg
+    b = points.shape[0]
+    offsets = out["offsets"][-1][:, :nw].reshape(b, mc.horizon, 9, 2)
+    path_off = out["path_offsets"][-1][:, nw:] if mc.path_head else None
+    if model.kind == "nmr":
+        ctrl = enc["ctrl"]
+        uv = out["uv"]
+        s_prior = torch.stack(bezier.arc_lengths(ctrl, uv[..., 0], uv[..., 1]), -1)
+        s_goal = (s_prior[:, :nw].reshape(b, mc.horizon, 9, 2) + offsets).mean(2)
+        if path_off is not None:
+            s_goal = torch.cat([s_goal, s_prior[:, nw:] + path_off], 1)
+        uv_goal = arc_to_uv(ctrl, s_goal)
+        return bezier.evaluate(ctrl, uv_goal[..., 0], uv_goal[..., 1])
+    xy = (points[:, :nw].reshape(b, mc.horizon, 9, 3)[..., :2] + offsets).mean(2)
+    if path_off is not None:
+        xy = torch.cat([xy, points[:, nw:, :2] + path_off], 1)
+    return torch.cat([xy, torch.zeros_like(xy[..., :1])], -1)
+
+
 @torch.no_grad()
 def plan(
     model, enc: dict, target: torch.Tensor, speed: float, cfg: DrivingConfig = DEFAULT
@@ -55,7 +81,7 @@ def plan(
     ``check_t``, ``check_arc`` [m], ``check_light`` ``(Qc,)``, ``check_classes`` ``(B, Qc)``
     (the last iteration's argmax), for NMR the surface ``ctrl``, and with a path head the
     ``path`` ``(B, P, 3)`` [m] (the path priors moved by their path offsets; on the predicted
-    surface for NMR).
+    surface for NMR). ``cfg`` sets the path checks.
     """
     mc = model.cfg
     points, t = waypoint_queries(speed, mc.horizon)
@@ -69,22 +95,7 @@ def plan(
     if model.kind == "nmr":
         points = lift_to_surface(points, enc["ctrl"])
     out = model.query(enc, target, points, t)
-    offsets = out["offsets"][-1][:, :nw].reshape(b, mc.horizon, 9, 2)
-    path_off = out["path_offsets"][-1][:, nw:] if mc.path_head else None
-    if model.kind == "nmr":
-        ctrl = enc["ctrl"]
-        uv = out["uv"]
-        s_prior = torch.stack(bezier.arc_lengths(ctrl, uv[..., 0], uv[..., 1]), -1)
-        s_goal = (s_prior[:, :nw].reshape(b, mc.horizon, 9, 2) + offsets).mean(2)
-        if path_off is not None:
-            s_goal = torch.cat([s_goal, s_prior[:, nw:] + path_off], 1)
-        uv_goal = arc_to_uv(ctrl, s_goal)
-        goals = bezier.evaluate(ctrl, uv_goal[..., 0], uv_goal[..., 1])
-    else:
-        xy = (points[:, :nw].reshape(b, mc.horizon, 9, 3)[..., :2] + offsets).mean(2)
-        if path_off is not None:
-            xy = torch.cat([xy, points[:, nw:, :2] + path_off], 1)
-        goals = torch.cat([xy, torch.zeros_like(xy[..., :1])], -1)
+    goals = _goals(model, enc, points, out, nw)
     waypoints = goals[:, : mc.horizon]
     checks = path_checks(waypoints[0].numpy(), speed, mc.horizon, not mc.decision_heads, cfg)
     c_pts = torch.from_numpy(checks["points"]).to(points.dtype)[None].expand(b, -1, -1)

@@ -145,14 +145,13 @@ def run_route(
 ) -> dict:
     """Drive one route closed-loop; returns its scored entry for the benchmark JSON.
 
-    ``settings`` change a learned agent's decision rule (:func:`make_agent`).
-
-    ``video`` writes an MP4 of the ``rgb_array`` render, ``still`` (with ``video``) its last
-    frame as a PNG; ``max_steps`` > 0 stops early.
+    ``settings`` change a learned agent's driving stack (:func:`make_agent`); ``video``
+    writes an MP4 of the ``rgb_array`` render, ``still`` (with ``video``) its last frame as a
+    PNG; ``max_steps`` > 0 stops early.
     """
     from tqdm import tqdm
 
-    from nmr_agent.evaluation.attribution import Tracer, attribute
+    from nmr_agent.evaluation.attribution import Tracer
 
     agent, env = route_agent_and_env(spec, agent_name, ckpt, settings, render=bool(video))
     recorder = _Recorder(env, agent, video) if video else None
@@ -176,6 +175,14 @@ def run_route(
         if recorder is not None:
             recorder.close(still)
         env.close()
+    return _route_entry(spec, run, score, profile, tracer.records)
+
+
+def _route_entry(spec: RouteSpec, run, score: RouteScore, profile: dict, records: list) -> dict:
+    """The benchmark JSON's entry of one driven route (its score, attribution and grades)."""
+    from nmr_agent.evaluation.attribution import attribute
+
+    infractions = [i.as_dict() for i in score.infractions]
     return {
         **asdict(spec),
         "length": score.route_length,
@@ -184,11 +191,9 @@ def run_route(
         "driving_score": score.driving_score,
         "off_road_fraction": score.off_road_fraction,
         "infractions": score.counts(),
-        "infraction_log": [i.as_dict() for i in score.infractions],
+        "infraction_log": infractions,
         "end_reason": run.info["end_reason"],
-        "attribution": attribute(
-            tracer.records, [i.as_dict() for i in score.infractions], run.info["end_reason"]
-        ),
+        "attribution": attribute(records, infractions, run.info["end_reason"]),
         # the ego's body pitch along what it drove [rad]; the route's profile [m/m]
         "grades": {**run.grades(), **{f"route_{k}": v for k, v in profile.items()}},
         "steps": run.steps,

@@ -36,7 +36,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from expert.dataset import FrameReader, data_dir_of, read_metadata
+from expert.dataset import data_dir_of, read_metadata
+from expert.reader import FrameReader
 from nmr_agent.driving.planner import plan
 from nmr_agent.driving.queries import cell_points, lift_to_surface
 from nmr_agent.model.checkpoint import model_from_checkpoint

@@ -13,6 +13,9 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from nmr_env.agent import Explanation
+from nmr_env.scoring import STEP_LIMIT
+
 
 @dataclass(frozen=True)
 class TraceRow:
@@ -61,6 +64,26 @@ HEADER = (
 )
 
 
+def trace_row(snap, step, e: Explanation) -> TraceRow:
+    """The row of the state ``snap`` after ``step``, with the agent's explanation ``e``."""
+    from nmr_agent.evaluation.attribution import route_heading_error, route_offset
+
+    target = step.obs["target_point"] if e.target is None else e.target
+    waypoints = [] if e.waypoints is None else [(float(x), float(y)) for x, y, *_ in e.waypoints]
+    return TraceRow(
+        time=float(snap.time),
+        progress=float(snap.route_progress),
+        lateral=route_offset(snap),
+        heading_error=math.degrees(route_heading_error(snap)),
+        speed=float(snap.ego.speed),
+        action=tuple(float(a) for a in step.action),
+        hazard=e.hazard,
+        aim=math.degrees(e.control.aim_angle),
+        target=(float(target[0]), float(target[1])),
+        waypoints=waypoints,
+    )
+
+
 def trace_route(
     spec,
     agent_name: str,
@@ -74,11 +97,10 @@ def trace_route(
     """Drive the route ``spec`` (:class:`~nmr_agent.evaluation.bench.RouteSpec`) and trace it.
 
     Rows are taken every ``every`` steps with simulation time in ``[start, stop]`` [s];
-    ``max_steps`` > 0 stops early (``end_reason`` ``"max_steps"``). Returns the rows and the
-    route's score (``route_completion``, ``infraction_penalty``, ``driving_score``,
-    ``infractions``, ``end_reason``, ``time``).
+    ``max_steps`` > 0 stops early (``end_reason`` :data:`~nmr_env.scoring.STEP_LIMIT`).
+    Returns the rows and the route's score (``route_completion``, ``infraction_penalty``,
+    ``driving_score``, ``infractions``, ``end_reason``, ``time``).
     """
-    from nmr_agent.evaluation.attribution import route_heading_error, route_offset
     from nmr_agent.evaluation.bench import drive_route, route_agent_and_env
 
     if every < 1:
@@ -92,25 +114,7 @@ def trace_route(
         snap = env.unwrapped.snapshot()
         if steps[0] % every or not start <= snap.time <= stop:
             return
-        e = agent.explain()
-        target = step.obs["target_point"] if e.target is None else e.target
-        waypoints = e.waypoints
-        rows.append(
-            TraceRow(
-                time=float(snap.time),
-                progress=float(snap.route_progress),
-                lateral=route_offset(snap),
-                heading_error=math.degrees(route_heading_error(snap)),
-                speed=float(snap.ego.speed),
-                action=tuple(float(a) for a in step.action),
-                hazard=e.hazard,
-                aim=math.degrees(e.control.aim_angle),
-                target=(float(target[0]), float(target[1])),
-                waypoints=[]
-                if waypoints is None
-                else [(float(x), float(y)) for x, y, *_ in waypoints],
-            )
-        )
+        rows.append(trace_row(snap, step, agent.explain()))
 
     try:
         run = drive_route(spec, env, agent, max_steps, on_step)
@@ -122,6 +126,6 @@ def trace_route(
         "infraction_penalty": score.infraction_penalty,
         "driving_score": score.driving_score,
         "infractions": score.counts(),
-        "end_reason": run.info["end_reason"] or "max_steps",
+        "end_reason": run.info["end_reason"] or STEP_LIMIT,
         "time": run.info["time"],
     }

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from expert.dataset import FrameReader
+from expert.reader import FrameReader
 from nmr_agent.evaluation.offline import (
     encode_frame,
     finite_or_none,

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from expert.dataset import FrameReader
+from expert.reader import FrameReader
 from nmr_agent.driving.queries import path_queries
 from nmr_agent.model.checkpoint import dataset_fingerprint
 from nmr_agent.model.config import ModelConfig
@@ -51,7 +51,7 @@ class FrameAggregate:
         return int(self._starts[-1])
 
     def __getitem__(self, index: int) -> dict[str, np.ndarray]:
-        """Frame ``index``, as :meth:`expert.dataset.FrameReader.__getitem__`."""
+        """Frame ``index``, as :meth:`expert.reader.FrameReader.__getitem__`."""
         if not 0 <= index < len(self):
             raise IndexError(f"frame {index} of {len(self)}")
         k = int(np.searchsorted(self._starts, index, side="right")) - 1
@@ -112,16 +112,9 @@ class TrainingFrames(torch.utils.data.Dataset):
         f = self.frame(index)
         rng = np.random.default_rng([self.seed, self.epoch, index])
         cfg = self.cfg
-        ix, iy, t = sample_queries(
-            f["semantics"],
-            f["label_valid"],
-            cfg.classes,
-            cfg.queries_per_class,
-            rng,
-            self.sampler,
-            cfg.coverage,
-            cfg.edge_scale,
-        )
+        ix, iy, t = sample_queries(f["semantics"], f["label_valid"], cfg.classes,
+                                   cfg.queries_per_class, rng, self.sampler, cfg.coverage,
+                                   cfg.edge_scale)  # fmt: skip
         points = np.stack([self.cell_x[ix, iy], self.cell_y[ix, iy], f["height"][ix, iy]], -1)
         ctrl = f["surface_ctrl"].astype(np.float64)
         query_class = f["semantics"][t, ix, iy].astype(np.int64)
@@ -139,50 +132,19 @@ class TrainingFrames(torch.utils.data.Dataset):
             wp = np.concatenate([wp, np.zeros((n_path, 3), wp.dtype)])
             mask = np.concatenate([mask, np.zeros(n_path, bool)])
         path = f["path"].astype(np.float64)
-        u_q, v_q = bezier.xy_to_uv(points[:, 0].astype(np.float64), points[:, 1].astype(np.float64))
-        w4 = f["waypoints"].astype(np.float64)  # the 4 waypoints: arc lengths once each
-        u_w, v_w = bezier.xy_to_uv(w4[:, 0], w4[:, 1])
-        u_p, v_p = bezier.xy_to_uv(path[:n_path, 0], path[:n_path, 1])
         arc_uv = rng.random((ARC_POINTS, 2))
-        # One quadrature for the queries, the 4 waypoints, the path and the arc-supervision points.
-        su, sv = bezier.arc_lengths(
-            ctrl,
-            np.concatenate(
-                [np.clip(u_q, 0, 1), np.clip(u_w, 0, 1), np.clip(u_p, 0, 1), arc_uv[:, 0]]
-            ),
-            np.concatenate(
-                [np.clip(v_q, 0, 1), np.clip(v_w, 0, 1), np.clip(v_p, 0, 1), arc_uv[:, 1]]
-            ),
-        )
-        nq, nw = len(u_q), len(u_w)
+        su, sv = _arc_lengths(ctrl, points, f["waypoints"], path[:n_path], arc_uv)
+        nq, nw = len(points), len(f["waypoints"])
         su_q, sv_q = su[:nq], sv[:nq]
         tw = nq + np.clip(t - 1, 0, None)  # each query's waypoint
         su_w, sv_w = su[tw], sv[tw]
         arc_s = np.stack([su[nq + nw + n_path :], sv[nq + nw + n_path :]], -1)
         extra = {}
         if cfg.path_head:
-            slots = slice(nq - n_path, nq)
             sp = slice(nq + nw, nq + nw + n_path)
-            nmr_path = np.zeros((nq, 2))
-            nmr_path[slots] = np.stack([su[sp] - su_q[slots], sv[sp] - sv_q[slots]], -1)
-            planar_path = np.zeros((nq, 2))
-            planar_path[slots] = path[:, :2] - points[slots, :2]
-            path_mask = np.zeros(nq, bool)
-            path_mask[slots] = bool(np.abs(path).max() > 0)  # recordings before it: zeros
-            extra = {
-                "path_target_nmr": torch.from_numpy(nmr_path.astype(np.float32)),
-                "path_target_planar": torch.from_numpy(planar_path.astype(np.float32)),
-                "path_mask": torch.from_numpy(path_mask),
-            }
-        decision = {}
-        if cfg.decision_heads:
-            decision = {
-                "light_state": torch.tensor(int(f["light_state"]), dtype=torch.long),
-                "light_distance": torch.tensor(float(f["light_distance"]), dtype=torch.float32),
-                "brake_cause": torch.tensor(int(f["brake_cause"]), dtype=torch.long),
-            }
+            extra = _path_targets(su[sp], sv[sp], su_q, sv_q, path, points, n_path)
         return {
-            **decision,
+            **(_decision_targets(f) if cfg.decision_heads else {}),
             **extra,
             "images": cfg.views(torch.from_numpy(f["images"])),
             "speed": torch.from_numpy(f["speed"]),
@@ -204,6 +166,56 @@ class TrainingFrames(torch.utils.data.Dataset):
             "arc_uv": torch.from_numpy(arc_uv.astype(np.float32)),
             "arc_s": torch.from_numpy(arc_s.astype(np.float32)),
         }
+
+
+def _arc_lengths(
+    ctrl: np.ndarray, points: np.ndarray, waypoints: np.ndarray, path: np.ndarray, arc_uv
+) -> tuple[np.ndarray, np.ndarray]:
+    """Arc-length coordinates ``(s_u, s_v)`` [m] on ``ctrl``, in one quadrature.
+
+    Of the query ``points``, the four ``waypoints``, the ``path`` points and the
+    arc-supervision parameters ``arc_uv``, in that order.
+    """
+    u_q, v_q = bezier.xy_to_uv(points[:, 0].astype(np.float64), points[:, 1].astype(np.float64))
+    w4 = waypoints.astype(np.float64)
+    u_w, v_w = bezier.xy_to_uv(w4[:, 0], w4[:, 1])
+    u_p, v_p = bezier.xy_to_uv(path[:, 0], path[:, 1])
+    return bezier.arc_lengths(
+        ctrl,
+        np.concatenate([np.clip(u_q, 0, 1), np.clip(u_w, 0, 1), np.clip(u_p, 0, 1), arc_uv[:, 0]]),
+        np.concatenate([np.clip(v_q, 0, 1), np.clip(v_w, 0, 1), np.clip(v_p, 0, 1), arc_uv[:, 1]]),
+    )
+
+
+def _path_targets(su_p, sv_p, su_q, sv_q, path, points, n_path) -> dict[str, torch.Tensor]:
+    """The path head's targets in the last ``n_path`` query slots (the path priors).
+
+    NMR's: the path points' arc-length coordinates ``su_p, sv_p`` minus their priors'
+    (``su_q, sv_q`` of every query); planar's: plan offsets ``path − points``. The mask is off
+    for recordings made before the ``path`` label (zeros).
+    """
+    nq = len(su_q)
+    slots = slice(nq - n_path, nq)
+    nmr_path = np.zeros((nq, 2))
+    nmr_path[slots] = np.stack([su_p - su_q[slots], sv_p - sv_q[slots]], -1)
+    planar_path = np.zeros((nq, 2))
+    planar_path[slots] = path[:, :2] - points[slots, :2]
+    path_mask = np.zeros(nq, bool)
+    path_mask[slots] = bool(np.abs(path).max() > 0)  # recordings before it: zeros
+    return {
+        "path_target_nmr": torch.from_numpy(nmr_path.astype(np.float32)),
+        "path_target_planar": torch.from_numpy(planar_path.astype(np.float32)),
+        "path_mask": torch.from_numpy(path_mask),
+    }
+
+
+def _decision_targets(f: dict) -> dict[str, torch.Tensor]:
+    """The decision heads' targets of frame ``f``: light state, stop-line distance, brake cause."""
+    return {
+        "light_state": torch.tensor(int(f["light_state"]), dtype=torch.long),
+        "light_distance": torch.tensor(float(f["light_distance"]), dtype=torch.float32),
+        "brake_cause": torch.tensor(int(f["brake_cause"]), dtype=torch.long),
+    }
 
 
 def model_inputs(batch: dict) -> tuple[torch.Tensor, ...]:

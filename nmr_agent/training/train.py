@@ -240,12 +240,7 @@ def train(
         while run.step < run.total:
             net.train()
             for batch in run.loader():
-                terms = compute_losses(run.model, net(*model_inputs(batch)), batch, run.mcfg)
-                run.opt.zero_grad(set_to_none=True)
-                terms["total"].backward()
-                run.opt.step()
-                run.sched.step()
-                run.step += 1
+                terms = _optimize(run, net, batch)
                 seen += cfg.batch_size
                 rate = seen / (time.perf_counter() - t_start)
                 bar.update()
@@ -271,13 +266,29 @@ def train(
     bar.close()
     if rank == 0:
         metrics = {**metrics, "step": run.step, "wall_s": time.perf_counter() - t_start}
-        metrics["precision"] = run.precision
-        run.save(run.dir / "model.pt", metrics)
-        (run.dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
-        run.writer.close()
+        _finish(run, metrics)
     if world > 1:
         dist.barrier()
     return metrics
+
+
+def _optimize(run, net, batch: dict) -> dict:
+    """One optimizer step of ``run`` on ``batch`` (``net``: the model, DDP-wrapped or not)."""
+    terms = compute_losses(run.model, net(*model_inputs(batch)), batch, run.mcfg)
+    run.opt.zero_grad(set_to_none=True)
+    terms["total"].backward()
+    run.opt.step()
+    run.sched.step()
+    run.step += 1
+    return terms
+
+
+def _finish(run, metrics: dict) -> None:
+    """Write the run's final ``model.pt`` and ``metrics.json`` (rank 0); close its logs."""
+    metrics["precision"] = run.precision
+    run.save(run.dir / "model.pt", metrics)
+    (run.dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    run.writer.close()
 
 
 @torch.no_grad()

@@ -11,8 +11,10 @@ import pytest
 from conftest import TINY_COLLECT
 from typer.testing import CliRunner
 
-from expert.collect import CollectConfig, Perturber, make_plan
-from expert.dataset import DatasetError, FrameReader
+from expert.collect import CollectConfig, make_plan
+from expert.dataset import DatasetError
+from expert.perturb import Perturber
+from expert.reader import FrameReader
 from expert.verify import verify_dataset
 from nmr_agent.cli import app
 

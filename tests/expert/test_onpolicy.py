@@ -9,8 +9,9 @@ from conftest import TINY_COLLECT
 from typer.testing import CliRunner
 
 from expert.autopilot import Autopilot
-from expert.dataset import FrameReader, read_metadata, sha256
+from expert.dataset import read_metadata, sha256
 from expert.onpolicy import MixedDriver, expert_future
+from expert.reader import FrameReader
 from nmr_agent.cli import app
 from nmr_agent.model.checkpoint import default_checkpoint
 from nmr_env.rollout import rollout

@@ -14,7 +14,7 @@ def test_the_expert_starts_on_its_route_and_the_trace_says_so():
     spec = Suite("graded", routes=2).specs()[1]
     rows, score = trace_route(spec, "expert", every=5, max_steps=40)
     assert [round(r.time, 1) for r in rows] == [0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0]
-    assert score["end_reason"] == "max_steps"
+    assert score["end_reason"] == "step_limit"
     # the route starts at the ego, along its heading: the expert holds it within centimetres
     assert all(abs(r.lateral) < 0.3 and abs(r.heading_error) < 5.0 for r in rows)
     assert rows[-1].progress > rows[0].progress > 0

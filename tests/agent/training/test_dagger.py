@@ -4,7 +4,8 @@ import json
 
 from typer.testing import CliRunner
 
-from expert.dataset import FrameReader, read_metadata
+from expert.dataset import read_metadata
+from expert.reader import FrameReader
 from nmr_agent.cli import app
 from nmr_agent.model.checkpoint import load_checkpoint
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from expert.dataset import FrameReader
+from expert.reader import FrameReader
 from nmr_agent.cli import app
 from nmr_agent.evaluation.offline import near_region
 from nmr_agent.model.checkpoint import (
