@@ -35,6 +35,7 @@ def test_lower_packages_do_not_import_higher_ones(package):
 @pytest.mark.parametrize(
     "module", ["nmr_agent.model", "nmr_agent.model.networks", "nmr_env.bezier", "nmr_env.camera"]
 )
+@pytest.mark.slow
 def test_the_model_and_the_geometry_load_no_simulator(module):
     code = (
         f"import sys, {module}; import nmr_agent.model as m; m.build_model; "
@@ -42,3 +43,50 @@ def test_the_model_and_the_geometry_load_no_simulator(module):
         "assert not loaded, loaded"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+
+
+#: The size bounds of the house (docstrings included), and the one module excepted from them.
+MAX_FUNCTION_LINES, MAX_MODULE_LINES = 60, 450
+SIZE_EXEMPT = {"nmr_agent/cli.py"}  # the CLI, while each command stays thin
+#: What the benchmark may read of an agent: the :class:`nmr_env.agent.Agent` protocol.
+AGENT_PROTOCOL = {"act", "reset", "explain", "privileged", "needs_images"}
+
+
+def _sources():
+    for package in ("nmr_env", "expert", "nmr_agent"):
+        yield from sorted((ROOT / package).rglob("*.py"))
+
+
+def test_no_function_over_60_lines_and_no_module_over_450():
+    long_functions, long_modules = [], []
+    for path in _sources():
+        name = str(path.relative_to(ROOT))
+        text = path.read_text()
+        if name not in SIZE_EXEMPT and len(text.splitlines()) > MAX_MODULE_LINES:
+            long_modules.append(name)
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                if node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES:
+                    long_functions.append(f"{name}:{node.name}")
+    assert long_functions == [] and long_modules == []
+
+
+def test_nothing_outside_the_driving_stack_reads_an_agent_beyond_its_protocol():
+    bad = []
+    for path in _sources():
+        if path.parent.name == "driving":
+            continue  # the driving stack itself
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and getattr(node.func, "id", "") in (
+                "getattr",
+                "hasattr",
+            ):
+                target = node.args[0] if node.args else None
+                if isinstance(target, ast.Name) and "agent" in target.id:
+                    bad.append(f"{path.relative_to(ROOT)}:{node.lineno} {ast.unparse(node)}")
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
+                owner = node.value.id
+                is_agent = owner == "agent" or owner.endswith("_agent") or owner == "learner"
+                if is_agent and node.attr not in AGENT_PROTOCOL:
+                    bad.append(f"{path.relative_to(ROOT)}:{node.lineno} {ast.unparse(node)}")
+    assert bad == []

@@ -1,6 +1,7 @@
 import json
 
 import cv2
+import pytest
 from typer.testing import CliRunner
 
 from nmr_agent.cli import app
@@ -8,6 +9,7 @@ from nmr_agent.cli import app
 runner = CliRunner()
 
 
+@pytest.mark.slow
 def test_drive_writes_video_and_score(tmp_path):
     video, score, still = tmp_path / "drive.mp4", tmp_path / "score.json", tmp_path / "still.png"
     args = ["drive", "--max-steps", "15", "--out", str(video), "--json", str(score)]
@@ -30,6 +32,7 @@ def test_drive_rejects_unknown_agent(tmp_path):
     assert "agent" in result.output
 
 
+@pytest.mark.slow
 def test_perf_env_writes_figures(tmp_path):
     out = tmp_path / "perf.json"
     result = runner.invoke(

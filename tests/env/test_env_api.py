@@ -52,6 +52,7 @@ def _flatten(trace):
     return out
 
 
+@pytest.mark.slow
 def test_same_seed_same_rollout_with_cameras():
     a, b = _rollout(5, 200), _rollout(5, 200)
     assert len(a) == len(b) == 201
@@ -86,6 +87,7 @@ def test_async_vector_env():
         envs.close()
 
 
+@pytest.mark.slow
 def test_close_releases_pybullet_and_memory_is_bounded():
     proc = psutil.Process()
 
@@ -108,6 +110,7 @@ def test_close_releases_pybullet_and_memory_is_bounded():
     assert grown < 50, f"memory grew by {grown:.1f} MB over 200 resets and closes"
 
 
+@pytest.mark.slow
 def test_repeated_resets_with_cameras_keep_memory_bounded():
     proc = psutil.Process()
     env = gym.make("NMR-Graded-v0", camera_width=32, camera_height=24)

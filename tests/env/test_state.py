@@ -37,6 +37,7 @@ def _same(a, b):
             assert np.array_equal(l1[k], l2[k]), k
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cameras", [None, 5])
 def test_restore_then_step_is_bit_identical(cameras):
     env = gym.make("NMR-Graded-v0", cameras=cameras, town_seed=2, camera_width=64,

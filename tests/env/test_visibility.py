@@ -1,6 +1,7 @@
 """The rig shows the ego its own light: the lamp-pixel criterion on the expert's drives."""
 
 import numpy as np
+import pytest
 
 from expert.autopilot import Autopilot
 from nmr_env.camera import CameraRig
@@ -8,6 +9,7 @@ from nmr_env.config import EnvConfig
 from nmr_env.visibility import MIN_LAMP_PIXELS, lamp_pixels_along_routes, summarise_visibility
 
 
+@pytest.mark.slow
 def test_own_light_covers_enough_pixels_at_every_distance():
     rows = lamp_pixels_along_routes(Autopilot(), [901, 906], every=3, max_steps=450)
     bins = summarise_visibility(rows, CameraRig.of(EnvConfig()).names)
@@ -15,6 +17,7 @@ def test_own_light_covers_enough_pixels_at_every_distance():
     assert all(b["best_p10"] >= MIN_LAMP_PIXELS for b in bins), bins
 
 
+@pytest.mark.slow
 def test_lamp_pixels_count_only_the_lit_lamps_of_that_approach():
     rows = lamp_pixels_along_routes(Autopilot(), [901], every=5, max_steps=150)
     assert rows and all(len(r["pixels"]) == 5 for r in rows)

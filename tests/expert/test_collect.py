@@ -106,6 +106,7 @@ def test_rerun_skips_finished_episodes_and_rejects_other_options(tiny):
     assert result.exit_code != 0 and "episodes" in result.output
 
 
+@pytest.mark.slow
 def test_killed_collection_resumes_to_a_complete_dataset(tmp_path):
     out = tmp_path / "nmr-killed-v0"
     args = ["collect", "--out", str(out), "--episodes", "3", *TINY]
@@ -132,6 +133,7 @@ def test_killed_collection_resumes_to_a_complete_dataset(tmp_path):
     assert len(FrameReader(out)) == 75
 
 
+@pytest.mark.slow
 def test_killed_parent_takes_its_workers_with_it_and_a_rerun_completes(tmp_path):
     psutil = pytest.importorskip("psutil")
     out = tmp_path / "nmr-orphans-v0"
@@ -193,6 +195,7 @@ def test_perturber_changes_executed_action_only_in_spells():
     assert 0.05 < share < 0.3  # about mean spell length / (gap + length)
 
 
+@pytest.mark.slow
 def test_ray_backend_on_a_local_two_cpu_cluster(tmp_path, monkeypatch):
     pytest.importorskip("ray")
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
@@ -204,6 +207,7 @@ def test_ray_backend_on_a_local_two_cpu_cluster(tmp_path, monkeypatch):
     assert report.ok and report.episodes == 2
 
 
+@pytest.mark.slow
 def test_a_crest_collection_records_its_relief_and_refuses_an_unknown_one(tmp_path):
     out = tmp_path / "crest-v0"
     args = ["collect", "--out", str(out), "--episodes", "1", "--flat-fraction", "0", *TINY]

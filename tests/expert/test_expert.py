@@ -126,6 +126,7 @@ def test_expert_brakes_for_a_jaywalker_in_its_path():
         env.close()
 
 
+@pytest.mark.slow
 def test_the_corridor_box_prefilter_drops_no_hazard():
     from expert.hazards import HORIZON, RouteWindow, _actor_hazard, actor_hazards
 

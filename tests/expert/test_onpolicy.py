@@ -37,6 +37,7 @@ class _Peeking:
         return self.autopilot.act(obs, self.env.unwrapped.snapshot())
 
 
+@pytest.mark.slow
 def test_counterfactual_future_is_what_the_expert_then_does(state_env):
     """With a learner that drives like the expert, each row's counterfactual future is the
     recorded future itself, bit for bit: the look-ahead restores the world exactly."""
@@ -82,6 +83,7 @@ def test_future_past_the_episode_end_is_invalid(state_env):
     assert u.time == 0.0  # restored
 
 
+@pytest.mark.slow
 def test_mixed_driver_spells_follow_beta(state_env):
     u = state_env.unwrapped
     dt = u.config.policy_dt
@@ -97,6 +99,7 @@ def test_mixed_driver_spells_follow_beta(state_env):
         MixedDriver(learner, Autopilot(), state_env, 1.5, np.random.default_rng(0), dt)
 
 
+@pytest.mark.slow
 def test_collect_with_a_learned_driver_records_on_policy_rows(tmp_path, monkeypatch):
     out = tmp_path / "nmr-onpolicy-v0"
     args = ["collect", "--out", str(out), "--episodes", "1", "--driver", "planar"]
@@ -133,6 +136,7 @@ def test_collect_rejects_a_checkpoint_without_a_learned_driver(tmp_path):
     assert missing.exit_code != 0 and "not found" in missing.output
 
 
+@pytest.mark.slow
 def test_counterfactual_expert_rows_keep_their_labels_through_perturbations(tmp_path):
     """An expert collection with ``--counterfactual``: rows near a perturbation spell regain
     clean waypoint labels, and every other row's labels equal the recorded future's."""

@@ -47,6 +47,7 @@ def tiny_checkpoints(tiny_dataset, tmp_path_factory):
     return paths
 
 
+@pytest.mark.slow
 def test_results_on_two_short_routes_per_suite_writes_its_table(tiny_checkpoints, tmp_path):
     args = ["results", "--out", str(tmp_path), "--routes", "2", "--route-length", "30",
             "--max-steps", "8", "--workers", "1",
@@ -99,6 +100,7 @@ def test_drive_with_a_learned_agent_writes_a_playable_video(tiny_checkpoints, tm
     assert "driving_score" in json.loads(score.read_text())
 
 
+@pytest.mark.slow
 def test_figures_command_writes_the_steep_sample_and_rejects_other_suites(tmp_path):
     result = runner.invoke(app, ["figures", "--suite", "steep", "--routes", "1", "--no-model",
                                  "--out", str(tmp_path)])  # fmt: skip

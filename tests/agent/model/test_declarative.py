@@ -55,6 +55,7 @@ def test_inclined_plane_projection_and_arc_lengths_match_closed_forms():
     assert torch.allclose(s_u, p[..., 1] * np.sqrt(1 + b * b), atol=1e-9)
 
 
+@pytest.mark.slow
 def test_gradcheck_inside_the_domain():
     ctrl = _wavy(2).requires_grad_(True)
     uv0 = torch.rand(1, 6, 2, dtype=torch.float64) * 0.8 + 0.1
@@ -65,6 +66,7 @@ def test_gradcheck_inside_the_domain():
     assert torch.autograd.gradcheck(lambda a, c: project(a, c, 30), (q, ctrl), eps=1e-6, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_gradcheck_at_active_bounds():
     ctrl = _wavy(3).requires_grad_(True)
     q = torch.tensor(

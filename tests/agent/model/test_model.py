@@ -291,6 +291,7 @@ def test_losses_have_every_term():
         assert torch.isfinite(terms["total"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["nmr", "planar"])
 def test_overfits_one_small_batch_of_real_labels(kind, tiny_dataset):
     from nmr_agent.training.data import TrainingFrames, model_inputs

@@ -51,6 +51,7 @@ def test_class_bias_shifts_every_logit():
     assert torch.equal(build_model("planar", cfg).class_bias, torch.zeros(cfg.classes))
 
 
+@pytest.mark.slow
 def test_cli_calibrate_writes_offsets_that_eval_applies(tiny_dataset, tmp_path, cli_eval):
     args = ["train", "--model", "planar", "--data", str(tiny_dataset), "--val", "", "--out"]
     args += [str(tmp_path), "--batch-size", "4", "--max-steps", "2", "--workers", "0"]

@@ -2,6 +2,7 @@
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from expert.dataset import read_metadata
@@ -12,6 +13,7 @@ from nmr_agent.model.checkpoint import load_checkpoint
 runner = CliRunner()
 
 
+@pytest.mark.slow
 def test_one_tiny_round_then_a_rerun_reuses_every_stage(tiny_dataset, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     args = ["dagger", "--model", "planar", "--rounds", "1", "--episodes", "1"]

@@ -34,6 +34,7 @@ def _cfg(data, out, **kw):
     return TrainConfig(**base)
 
 
+@pytest.mark.slow
 def test_resume_gives_the_same_parameters_as_an_uninterrupted_run(tiny_dataset, tmp_path):
     full = train(_cfg(tiny_dataset, tmp_path, run_name="full", max_steps=6), progress=False)
     assert full["step"] == 6
@@ -63,6 +64,7 @@ def test_an_aggregate_runs_through_its_datasets_in_order(tiny_dataset):
         two.frame(len(two))
 
 
+@pytest.mark.slow
 def test_fine_tuning_starts_from_the_init_checkpoint(tiny_dataset, tmp_path):
     train(_cfg(tiny_dataset, tmp_path, run_name="base", max_steps=2), progress=False)
     base = tmp_path / "base" / "model.pt"
@@ -91,6 +93,7 @@ def test_a_run_saved_without_an_option_refuses_to_resume_naming_it(tiny_dataset,
         train(cfg, resume=True, progress=False)
 
 
+@pytest.mark.slow
 def test_cli_train_then_eval_writes_every_key(tiny_dataset, tmp_path, cli_eval):
     args = ["train", "--model", "planar", "--data", str(tiny_dataset), "--val", str(tiny_dataset)]
     args += ["--out", str(tmp_path), "--batch-size", "4", "--max-steps", "3", "--workers", "0"]
@@ -158,6 +161,7 @@ def test_tampered_and_mismatched_checkpoints_fail_clearly(tiny_dataset, tmp_path
     assert result.exit_code == 2 and "evil.pt" in result.output
 
 
+@pytest.mark.slow
 def test_two_process_ddp_smoke_run(tiny_dataset, tmp_path):
     cmd = [
         sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
@@ -172,6 +176,7 @@ def test_two_process_ddp_smoke_run(tiny_dataset, tmp_path):
     assert ckpt["step"] == 2
 
 
+@pytest.mark.slow
 def test_perf_train_measures_the_overridden_preset(tiny_dataset, tmp_path):
     out = tmp_path / "perf.json"
     args = ["perf", "train", "--data", str(tiny_dataset), "--batch-size", "2", "--steps", "1"]
@@ -185,6 +190,7 @@ def test_perf_train_measures_the_overridden_preset(tiny_dataset, tmp_path):
     assert bad.exit_code != 0 and "hidden" in bad.output and "--set" in bad.output
 
 
+@pytest.mark.slow
 def test_decision_heads_train_and_their_losses_fall(tiny_dataset, tmp_path):
     heads = ("decision_heads=true", "tokens_per_image=4", "hidden=64")
     short = train(_cfg(tiny_dataset, tmp_path, overrides=heads, epochs=1, run_name="short"))
@@ -204,6 +210,7 @@ def test_decision_heads_train_and_their_losses_fall(tiny_dataset, tmp_path):
     assert "brake_precision" in metrics and "brake_recall" in metrics
 
 
+@pytest.mark.slow
 def test_a_path_head_fine_tunes_from_a_file_without_one_and_learns_the_path(tiny_dataset, tmp_path):
     small = ("tokens_per_image=4", "hidden=64")
     path = (*small, "path_head=true")
