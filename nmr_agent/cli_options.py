@@ -39,6 +39,15 @@ def field_help(cls: type) -> dict[str, str]:
     return {k: re.sub(r"``|:\w+:`~?|`", "", v) for k, v in helps.items()}
 
 
+def _variadic_item(hint: Any) -> type | None:
+    """``T`` of a ``tuple[T, ...]`` annotation, else ``None``."""
+    if typing.get_origin(hint) is tuple:
+        args = typing.get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return args[0]
+    return None
+
+
 def config_options(cls: type, skip: Collection[str] = ()) -> Callable[[Callable], Callable]:
     """Decorate a command ``fn(fields: dict, **own)`` with ``cls``'s fields as options.
 
@@ -58,16 +67,23 @@ def config_options(cls: type, skip: Collection[str] = ()) -> Callable[[Callable]
         ]
         taken = {p.name for p in own}
         params = list(own)
+        lists: dict[str, type] = {}  # variadic tuple fields, given as comma-separated text
         for f in fields:
             if f.name in taken:
                 raise TypeError(f"{fn.__name__}: {f.name!r} shadows a {cls.__name__} field")
             default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            hint, help_ = hints[f.name], helps.get(f.name, "")
+            item = _variadic_item(hint)
+            if item is not None:
+                lists[f.name] = item
+                hint, default = str, ",".join(str(v) for v in default)
+                help_ += " (comma-separated)"
             params.append(
                 inspect.Parameter(
                     f.name,
                     inspect.Parameter.KEYWORD_ONLY,
-                    default=typer.Option(default, help=helps.get(f.name, "")),
-                    annotation=hints[f.name],
+                    default=typer.Option(default, help=help_),
+                    annotation=hint,
                 )
             )
         names = [f.name for f in fields]
@@ -75,6 +91,14 @@ def config_options(cls: type, skip: Collection[str] = ()) -> Callable[[Callable]
         @functools.wraps(fn)
         def command(**kwargs: Any) -> Any:
             values = {k: kwargs.pop(k) for k in names}
+            for name, item in lists.items():
+                try:
+                    values[name] = tuple(item(v) for v in values[name].split(",") if v.strip())
+                except ValueError:
+                    raise typer.BadParameter(
+                        f"expected comma-separated {item.__name__}s, got {values[name]!r}",
+                        param_hint=f"--{name.replace('_', '-')}",
+                    ) from None
             return fn(values, **kwargs)
 
         command.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]

@@ -31,7 +31,7 @@ def step_latency(
     model = build_model(kind, cfg)
     params = model.parameter_count()
     model.for_inference()  # as the agent runs it
-    images = torch.randint(0, 256, (1, cfg.cameras, cfg.image_height, cfg.image_width, 3))
+    images = torch.randint(0, 256, (1, cfg.images_per_frame, cfg.image_height, cfg.image_width, 3))
     images = images.to(torch.uint8)
     speed = torch.tensor([[6.0]])
     target = torch.tensor([[25.0, 1.0, 0.5]])
@@ -101,7 +101,7 @@ def _training_rates(
     batch_size = len(batches[0]["speed"])
 
     def step(batch):
-        terms = compute_losses(model, model(*model_inputs(batch)), batch, cfg)
+        terms = compute_losses(model, model(*model_inputs(batch)), batch)
         opt.zero_grad()
         terms["total"].backward()
         opt.step()

@@ -4,8 +4,9 @@
 # resumes: rerun the script after an interruption and it goes on where it stopped. The DAgger
 # rounds run without their closed-loop checks (--no-bench); `nmr dagger` without it adds them.
 #
-# Each model's chain: the base recipe (nmr train's defaults), calibration, a DAgger round; then
-# the path head is fine-tuned into that round's file on fresh expert data (--set path_head=true),
+# Each model's chain: the base recipe (nmr train's defaults without the path head,
+# --set path_head=false), calibration, a DAgger round; then the path head is fine-tuned into
+# that round's file on fresh expert data (--set path_head=true, the default since it shipped),
 # calibrated, and a second DAgger round, driven by the path-head file, makes the shipped file.
 #
 # After the expert's collection, the two models' chains run side by side, each with one torch
@@ -23,7 +24,7 @@ chain() {
   export OMP_NUM_THREADS=1
   [ -f "runs/train/$model-v4/model.pt" ] ||
     nmr train --model "$model" --seed 1 --precision bf16 --run-name "$model-v4" --threads 1 \
-      $(resume "$model-v4")
+      --set path_head=false $(resume "$model-v4")
   [ -f "runs/ckpt/$model-v4.pt" ] ||
     nmr calibrate --ckpt "runs/train/$model-v4/model.pt" --out "runs/ckpt/$model-v4.pt"
   nmr dagger --model "$model" --rounds 1 --init "runs/ckpt/$model-v4.pt" --no-bench \

@@ -52,6 +52,7 @@ def test_both_chains_run_side_by_side_with_one_thread_each(tmp_path):
         assert [c.split()[0] for c in mine] == steps
         assert all(c.endswith("OMP=1") for c in mine)
         assert "--threads 1" in mine[0] and "--workers 1 --threads 1" in mine[2]
+        assert "--set path_head=false" in mine[0]  # the base recipe had no path head
         # The path head is fine-tuned into the first round's file; the second round ships.
         assert f"--init runs/dagger/{model}-r1.pt" in mine[3] and "--set path_head=true" in mine[3]
         assert f"--init runs/ckpt/{model}-ft-path.pt" in mine[5]

@@ -152,14 +152,10 @@ class LearnedAgent:
         height = pts[0, :, 2].numpy().reshape(shape) if self.kind == "nmr" else None
         return BeliefMap(classes, height)
 
-    def route_target(self, obs: dict) -> np.ndarray:
-        """The route target the model reads and the controller steers for (ego frame [m]).
-
-        The observation's ``target_point``, or its ``next_target_point`` where the model was
-        trained to look past a near target
-        (:meth:`~nmr_agent.model.config.ModelConfig.target_input`).
-        """
-        return self.model.cfg.target_input(obs["target_point"], obs.get("next_target_point"))
+    @staticmethod
+    def route_target(obs: dict) -> np.ndarray:
+        """The route target the model reads and the controller steers for (ego frame [m])."""
+        return np.asarray(obs["target_point"], np.float32)
 
     def _adjust_encoding(self, enc: dict, snapshot: WorldSnapshot | None) -> dict:
         """The frame's encoding as the planner reads it (the model's own here)."""

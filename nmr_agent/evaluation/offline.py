@@ -97,7 +97,7 @@ def encode_frame(model, f: dict) -> tuple[dict, torch.Tensor, torch.Tensor]:
     enc = model.encode(images, torch.from_numpy(f["speed"])[None])
     if model.kind == "nmr":
         pts = lift_to_surface(pts, enc["ctrl"])
-    target = model.cfg.target_input(f["target_point"], f.get("next_target_point"))
+    target = np.asarray(f["target_point"], np.float32)
     return enc, torch.from_numpy(target)[None], pts
 
 

@@ -1,8 +1,9 @@
-"""Model configuration: one dataclass whose defaults are the shipped recipe, two presets.
+"""Model configuration: the architecture, one dataclass whose defaults are the shipped files'.
 
 ``cpu`` (the default, :class:`ModelConfig` as declared) is what ``nmr_agent/checkpoints/`` holds;
 ``paper`` has the paper's widths (ResNet-34, P = 64, C = 512). Every field is described by what
-it does and its unit; how options scored is in ``docs/experiments.md``.
+it does and its unit; how options scored is in ``docs/experiments.md``. How a model is trained
+(loss weights, query sampling) is :class:`~nmr_agent.training.config.TrainConfig`'s.
 """
 
 from __future__ import annotations
@@ -10,9 +11,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-import numpy as np
-
-from nmr_env.labels import CLASSES, H_Z, LIGHT_CLASSES
+from nmr_env.labels import CLASSES, H_Z
 
 MODELS = ("nmr", "planar")
 #: Options that were tried, did not ship and were removed, with the one value the code computes
@@ -25,27 +24,28 @@ RETIRED: dict[str, object] = {
     "surface_activation": "gelu",  # of NMR's surface MLPs
     "surface_head": "tokens",  # NMR's control points read every token
     "projected_heights": (0.0,),  # projected samples at the query point itself
+    "target_switch": 0.0,  # the model reads the env's next target as is
 }
+#: Options that moved to the training run (:class:`~nmr_agent.training.config.TrainConfig`:
+#: loss weights and query sampling); a stored config may still name them, and they are dropped
+#: (the checkpoint's training record holds what a run used).
+MOVED = (
+    "eta_pc", "eta_off", "eta_ce", "eta_arc", "eta_light", "eta_light_distance", "eta_brake",
+    "eta_path", "light_weights", "queries_per_class", "coverage", "edge_scale",
+)  # fmt: skip
+#: Options renamed, old name → new name (a stored config may name the old one).
+RENAMED = {"cameras": "images_per_frame"}
 
 #: Options added after checkpoints were stored, with the value those older files computed.
 ADDED: dict[str, object] = {
     "narrow_camera": False,  # surround cameras only
     "decision_heads": False,  # no light-state / brake heads
-    "eta_light": 1.0,
-    "eta_light_distance": 0.05,
-    "eta_brake": 1.0,
-    "light_weights": (1.0, 1.0, 1.0, 1.0),  # unweighted before
     "decision_speed": True,  # the heads read the mixed tokens, speed included
-    "target_switch": 0.0,  # the env's next target as is
     "path_head": False,  # no path
-    "eta_path": 1.0,
 }
-#: Fields that change what a model is fed, not its weights: ``--init`` may fine-tune a file
-#: trained with other values into these.
-INPUT_FIELDS = ("target_switch",)
 #: Fields that add a head to the model: ``--init`` may fine-tune a file without the head into
 #: one with it (the new head starts from its initialisation; everything else is loaded).
-HEAD_FIELDS = ("path_head", "eta_path")
+HEAD_FIELDS = ("path_head",)
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,8 @@ class ModelConfig:
 
     Attributes:
         name: preset name, for the run name and checkpoints.
-        cameras: S, images per frame (with :attr:`narrow_camera`, the last is the narrow one).
+        images_per_frame: S, images the model reads per frame (with :attr:`narrow_camera`, the
+            last is the narrow one); not the env's ``cameras``, its surround rig alone.
         narrow_camera: whether the images include the env's narrow forward camera, last
             (:attr:`nmr_env.config.EnvConfig.narrow_camera`); the others are the surround rig.
         image_height: input image height [px].
@@ -72,13 +73,6 @@ class ModelConfig:
         net_f: F, control points along (v).
         classes: M, semantic classes.
         horizon: H_z, future label times.
-        queries_per_class: K, sampled query points per class and frame in training.
-        coverage: share of each class's K points drawn uniformly over the region.
-        edge_scale: decay length of the edge-aware sampling weights [cells].
-        eta_pc: weight of the control-point L1 loss [1/m].
-        eta_off: weight of the waypoint-offset L1 loss [1/m].
-        eta_ce: weight of the semantic cross-entropy.
-        eta_arc: weight of the arc-length supervision [1/m].
         newton_iterations: iterations of the declarative layer's forward solve (NMR).
         surface_token_channels: channels each token is reduced to before NMR's control-point
             MLP reads all of them, flattened in camera/token order beside their mean.
@@ -88,26 +82,15 @@ class ModelConfig:
             height, planar from the ego plane).
         decision_heads: whether the model predicts, per frame, the governing light's state and
             stop-line distance and the expert's brake cause (:mod:`nmr_agent.model.decision`).
-        eta_light: weight of the light-state cross-entropy.
-        eta_light_distance: weight of the stop-line distance L1, where a light governs [1/m].
-        eta_brake: weight of the brake-cause cross-entropy.
         decision_speed: whether the decision heads read the mixed tokens, which carry the speed,
             or (``False``) the per-camera tokens before the speed and the mixer, so the light
             state and the brake decision come from the images alone. Through the speed the
             heads learn the expert's motion for its cause (the copycat shortcut): v3's light
             head, reading the speed, called a red green when the car was fast far out or moving
             near the line, as the expert only ever was on green.
-        light_weights: class weights of the light-state cross-entropy, in the order of
-            :data:`~nmr_env.labels.LIGHT_CLASSES` (none, green, yellow, red): yellow lasts 2.5 s
-            of a cycle and is about 1 % of the frames, and unweighted it was never predicted.
         projected_stages: ResNet stages (0-based) whose feature maps :attr:`projected_tokens`
             samples too, beside the tokens (stage 2 of the cpu preset: 64 channels at stride 8,
             a 12 × 16 map of a 96 × 128 image); each adds its width to the field's inputs.
-        target_switch: [m] a route target nearer than this (planar distance) gives way, as the
-            model's target input, to the one after it (:meth:`target_input`); 0 feeds the env's
-            next target as is, which it drops only 2 m before reaching it. A target a few
-            metres ahead, at the mouth of a junction, does not say which way the route turns
-            there; the route planners of LBC and TransFuser drop a target within 7.5 m.
         path_head: whether the attention field also predicts the route's lane centre ahead:
             from each of :data:`~nmr_env.labels.PATH_POINTS` prior points ``(k·Δ, 0)`` at
             ``t = 0`` (``Δ`` = :data:`~nmr_env.labels.PATH_SPACING`), the offset to the path
@@ -115,11 +98,10 @@ class ModelConfig:
             for NMR, in ``(x, y)`` for planar). Spaced in distance, the path does not collapse
             onto the car when it slows, as the waypoints do (TransFuser++'s path checkpoints);
             the agent steers along it.
-        eta_path: weight of the path-offset L1 loss [1/m].
     """
 
     name: str = "cpu"
-    cameras: int = 5
+    images_per_frame: int = 5
     narrow_camera: bool = True
     image_height: int = 96
     image_width: int = 128
@@ -136,30 +118,20 @@ class ModelConfig:
     net_f: int = 7
     classes: int = len(CLASSES)
     horizon: int = H_Z
-    queries_per_class: int = 64
-    coverage: float = 0.25
-    edge_scale: float = 3.0
-    eta_pc: float = 1.0
-    eta_off: float = 0.5
-    eta_ce: float = 1.0
-    eta_arc: float = 1.0
     newton_iterations: int = 3  # converged to last-bit steps after 2 on training queries
     surface_token_channels: int = 16
     projected_tokens: bool = True
     projected_stages: tuple[int, ...] = (2,)
     decision_heads: bool = True
-    eta_light: float = 1.0
-    eta_light_distance: float = 0.05
-    eta_brake: float = 1.0
-    light_weights: tuple[float, ...] = (1.0, 1.0, 8.0, 1.0)
     decision_speed: bool = False
-    target_switch: float = 0.0
-    path_head: bool = False
-    eta_path: float = 1.0
+    path_head: bool = True
 
     def __post_init__(self) -> None:
         if self.surround_cameras < 1:
-            raise ValueError(f"cameras must count at least one surround camera, got {self.cameras}")
+            raise ValueError(
+                f"images_per_frame must count at least one surround camera, got "
+                f"{self.images_per_frame}"
+            )
         if self.token_side**2 != self.tokens_per_image:
             raise ValueError(f"tokens_per_image must be a square, got {self.tokens_per_image}")
         if self.channels % self.transformer_heads:
@@ -174,13 +146,6 @@ class ModelConfig:
             )
         if self.projected_stages and not self.projected_tokens:
             raise ValueError("projected_stages needs projected_tokens=true")
-        if len(self.light_weights) != len(LIGHT_CLASSES) or min(self.light_weights) <= 0:
-            raise ValueError(
-                f"light_weights must be {len(LIGHT_CLASSES)} positive weights "
-                f"({', '.join(LIGHT_CLASSES)}), got {self.light_weights}"
-            )
-        if not 0.0 <= self.target_switch < 30.0:
-            raise ValueError(f"target_switch must be in [0, 30) m, got {self.target_switch}")
         for name in ("iterations", "newton_iterations", "surface_token_channels"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -193,48 +158,38 @@ class ModelConfig:
     @property
     def surround_cameras(self) -> int:
         """Images per frame from the surround rig (all but the narrow camera)."""
-        return self.cameras - int(self.narrow_camera)
-
-    def target_input(self, target: np.ndarray, next_target: np.ndarray | None) -> np.ndarray:
-        """The route target this model reads (ego frame [m], float32 ``(3,)``).
-
-        ``target`` (the observation's ``target_point``), or ``next_target`` (its
-        ``next_target_point``) where ``target`` is nearer than :attr:`target_switch`.
-        """
-        target = np.asarray(target, np.float32)
-        if next_target is not None and float(np.hypot(target[0], target[1])) < self.target_switch:
-            return np.asarray(next_target, np.float32)
-        return target
+        return self.images_per_frame - int(self.narrow_camera)
 
     def views(self, images):
         """The images this model reads from ``images`` ``(..., S_env, H, W, 3)``.
 
         ``images`` come from an env or dataset with four surround cameras and, possibly, the
         narrow camera last.
-        A surround-only model given the full rig reads its first :attr:`cameras` images;
+        A surround-only model given the full rig reads its first :attr:`images_per_frame`
+        images;
         ``ValueError`` when the images cannot be what the model was trained on.
         """
         n = images.shape[-4]
-        if n == self.cameras:
+        if n == self.images_per_frame:
             return images
-        if not self.narrow_camera and n == self.cameras + 1:
-            return images[..., : self.cameras, :, :, :]
+        if not self.narrow_camera and n == self.images_per_frame + 1:
+            return images[..., : self.images_per_frame, :, :, :]
         raise ValueError(
-            f"images: the model reads {self.cameras} images per frame"
+            f"images: the model reads {self.images_per_frame} images per frame"
             f"{' (the narrow camera last)' if self.narrow_camera else ''}, got {n}"
         )
 
     @property
     def tokens(self) -> int:
         """S·P, the number of tokens the transformer mixes."""
-        return self.cameras * self.tokens_per_image
+        return self.images_per_frame * self.tokens_per_image
 
     def to_dict(self) -> dict:
         """Plain-dict form (for checkpoints)."""
         return dataclasses.asdict(self)
 
     def with_overrides(self, items: tuple[str, ...] | list[str]) -> ModelConfig:
-        """A copy with ``field=value`` items applied (``tokens_per_image=36``, ``eta_pc=10``).
+        """A copy with ``field=value`` items applied (``tokens_per_image=36``, ``hidden=64``).
 
         Values are parsed as the field's type (tuples comma-separated: ``resnet_widths=16,32``;
         ``projected_stages=`` is the empty tuple);
@@ -248,7 +203,12 @@ class ModelConfig:
             if not sep:
                 raise ValueError(f"model override {item!r} is not FIELD=VALUE")
             if name not in names:
-                raise ValueError(f"unknown ModelConfig field {name!r} in override {item!r}")
+                hint = ""
+                if name in MOVED:
+                    hint = f" (a training option now: nmr train --{name.replace('_', '-')})"
+                elif name in RENAMED:
+                    hint = f" (renamed {RENAMED[name]})"
+                raise ValueError(f"unknown ModelConfig field {name!r} in override {item!r}{hint}")
             default = getattr(self, name)
             try:
                 if isinstance(default, tuple):  # elements parse as the default's (int, float)
@@ -286,10 +246,11 @@ class ModelConfig:
 
         A :data:`RETIRED` option is accepted with the value the code computes (configs stored
         before it was removed name it) and refused with any other; an :data:`ADDED` option a
-        config lacks takes the value the code computed before it was added.
+        config lacks takes the value the code computed before it was added; a :data:`MOVED`
+        option is dropped and a :data:`RENAMED` one takes its new name.
         """
-        d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-        d = {**ADDED, **d}
+        d = {RENAMED.get(k, k): tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        d = {**ADDED, **{k: v for k, v in d.items() if k not in MOVED}}
         for name, value in RETIRED.items():
             if name in d and d.pop(name) != value:
                 raise ValueError(
@@ -317,7 +278,6 @@ PRESETS: dict[str, ModelConfig] = {
         transformer_layers=4,
         transformer_heads=8,
         hidden=256,
-        queries_per_class=128,
     ),
 }
 

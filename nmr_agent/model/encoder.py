@@ -73,8 +73,10 @@ class Encoder(nn.Module):
         float32, camera-minor.
         """
         b, n, h, w, _ = images.shape
-        if n != self.cfg.cameras:
-            raise ValueError(f"images: expected S = {self.cfg.cameras} images per sample, got {n}")
+        if n != self.cfg.images_per_frame:
+            raise ValueError(
+                f"images: expected S = {self.cfg.images_per_frame} images per sample, got {n}"
+            )
         x = images.reshape(b * n, h, w, 3).permute(0, 3, 1, 2)
         x = x.float() / 255.0 if images.dtype == torch.uint8 else x.float()
         x = (x - self.mean) / self.std

@@ -97,7 +97,7 @@ class TokenSampler(nn.Module):
         ``(B·S, C_k, H_k, W_k)`` each.
         """
         b, q = points.shape[:2]
-        s, p = self.cfg.cameras, self.cfg.tokens_per_image
+        s, p = self.cfg.images_per_frame, self.cfg.tokens_per_image
         c = tokens.shape[-1]
         token_map = tokens[:, : s * p].reshape(b * s, self.side, self.side, c).permute(0, 3, 1, 2)
         grids = [token_map, *(maps or [])]

@@ -21,11 +21,13 @@ from expert.reader import FrameReader
 from nmr_agent.driving.queries import path_queries
 from nmr_agent.model.checkpoint import dataset_fingerprint
 from nmr_agent.model.config import ModelConfig
+from nmr_agent.training.config import QuerySampling
 from nmr_agent.training.sampling import sample_queries
 from nmr_env import bezier
 
 ARC_POINTS = 64  # random (u, v) per frame for the arc-length supervision
 IGNORE_CLASS = -100  # query class of the path priors: no class loss (cross-entropy's default)
+DEFAULT_SAMPLING = QuerySampling()
 
 
 class FrameAggregate:
@@ -70,8 +72,8 @@ class TrainingFrames(torch.utils.data.Dataset):
 
     Args:
         root: dataset directory, or a sequence of them (frame indices run through them in order).
-        cfg: the model configuration (K, M, coverage, edge scale).
-        sampler: ``"edge"`` or ``"uniform"``.
+        cfg: the model configuration (M, the heads).
+        sampling: how the queries are drawn (sampler, K, coverage, edge scale).
         seed: base seed of the query sampling (with :meth:`set_epoch`, samples are reproducible).
         episodes: restrict to these episode ids (one dataset only).
     """
@@ -80,14 +82,14 @@ class TrainingFrames(torch.utils.data.Dataset):
         self,
         root: Path | str | Sequence[Path | str],
         cfg: ModelConfig,
-        sampler: str = "edge",
+        sampling: QuerySampling = DEFAULT_SAMPLING,
         seed: int = 0,
         episodes: list[int] | None = None,
     ) -> None:
         self.frames = FrameAggregate(root, episodes)
         self.reader = self.frames.readers[0]
         self.cfg = cfg
-        self.sampler = sampler
+        self.sampling = sampling
         self.seed = seed
         self.epoch = 0
         cx, cy = bezier.cell_centres()
@@ -112,9 +114,10 @@ class TrainingFrames(torch.utils.data.Dataset):
         f = self.frame(index)
         rng = np.random.default_rng([self.seed, self.epoch, index])
         cfg = self.cfg
+        q = self.sampling
         ix, iy, t = sample_queries(f["semantics"], f["label_valid"], cfg.classes,
-                                   cfg.queries_per_class, rng, self.sampler, cfg.coverage,
-                                   cfg.edge_scale)  # fmt: skip
+                                   q.queries_per_class, rng, q.sampler, q.coverage,
+                                   q.edge_scale)  # fmt: skip
         points = np.stack([self.cell_x[ix, iy], self.cell_y[ix, iy], f["height"][ix, iy]], -1)
         ctrl = f["surface_ctrl"].astype(np.float64)
         query_class = f["semantics"][t, ix, iy].astype(np.int64)
@@ -148,9 +151,7 @@ class TrainingFrames(torch.utils.data.Dataset):
             **extra,
             "images": cfg.views(torch.from_numpy(f["images"])),
             "speed": torch.from_numpy(f["speed"]),
-            "target_point": torch.from_numpy(
-                cfg.target_input(f["target_point"], f["next_target_point"])
-            ),
+            "target_point": torch.from_numpy(f["target_point"]),
             "surface_ctrl": torch.from_numpy(f["surface_ctrl"]),
             "waypoints": torch.from_numpy(f["waypoints"]),
             "query_points": torch.from_numpy(points.astype(np.float32)),

@@ -16,35 +16,40 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from nmr_agent.model.config import ModelConfig
+from nmr_agent.training.config import LossWeights
+
+DEFAULT_WEIGHTS = LossWeights()
 
 
-def compute_losses(model, out: dict, batch: dict, cfg: ModelConfig) -> dict[str, torch.Tensor]:
-    """The weighted loss terms and their sum ``total`` for one batch."""
+def compute_losses(
+    model, out: dict, batch: dict, weights: LossWeights = DEFAULT_WEIGHTS
+) -> dict[str, torch.Tensor]:
+    """The weighted loss terms and their sum ``total`` for one batch of ``model``'s outputs."""
+    cfg, w = model.cfg, weights
     m = cfg.classes
     cls = batch["query_class"].reshape(-1)
     ce = torch.stack([F.cross_entropy(lg.reshape(-1, m), cls) for lg in out["logits"]]).mean()
     off = _masked_l1(out["offsets"], batch["offset_target_" + model.kind], batch["offset_mask"])
-    terms = {"ce": cfg.eta_ce * ce, "off": cfg.eta_off * off}
+    terms = {"ce": w.eta_ce * ce, "off": w.eta_off * off}
     if cfg.path_head:
         path = _masked_l1(
             out["path_offsets"], batch["path_target_" + model.kind], batch["path_mask"]
         )
-        terms["path"] = cfg.eta_path * path
+        terms["path"] = w.eta_path * path
     if model.kind == "nmr":
-        terms["pc"] = cfg.eta_pc * (out["ctrl"] - batch["surface_ctrl"]).abs().mean()
+        terms["pc"] = w.eta_pc * (out["ctrl"] - batch["surface_ctrl"]).abs().mean()
         s_pred = model.arc_length(batch["arc_uv"], batch["surface_ctrl"])
-        terms["arc"] = cfg.eta_arc * (s_pred - batch["arc_s"]).abs().mean()
+        terms["arc"] = w.eta_arc * (s_pred - batch["arc_s"]).abs().mean()
     if cfg.decision_heads:
-        weights = torch.tensor(cfg.light_weights, device=out["light_logits"].device)
+        weights = torch.tensor(w.light_weights, device=out["light_logits"].device)
         light_ce = F.cross_entropy(
             out["light_logits"].float(), batch["light_state"], weight=weights
         )
-        terms["light"] = cfg.eta_light * light_ce
+        terms["light"] = w.eta_light * light_ce
         governed = (batch["light_state"] > 0).float()
         dist = ((out["light_distance"] - batch["light_distance"]).abs() * governed).sum()
-        terms["light_distance"] = cfg.eta_light_distance * dist / governed.sum().clamp_min(1.0)
-        terms["brake"] = cfg.eta_brake * F.cross_entropy(out["brake_logits"], batch["brake_cause"])
+        terms["light_distance"] = w.eta_light_distance * dist / governed.sum().clamp_min(1.0)
+        terms["brake"] = w.eta_brake * F.cross_entropy(out["brake_logits"], batch["brake_cause"])
     terms["total"] = sum(terms.values())
     return terms
 

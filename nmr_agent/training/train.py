@@ -23,9 +23,9 @@ import torch
 import torch.distributed as dist
 
 from nmr_agent.model.checkpoint import load_checkpoint, save_checkpoint
-from nmr_agent.model.config import ADDED, HEAD_FIELDS, INPUT_FIELDS
+from nmr_agent.model.config import HEAD_FIELDS, ModelConfig
 from nmr_agent.model.networks import build_model
-from nmr_agent.training.config import TrainConfig
+from nmr_agent.training.config import LossWeights, TrainConfig
 from nmr_agent.training.data import TrainingFrames, model_inputs
 from nmr_agent.training.losses import compute_losses
 from nmr_agent.training.precision import apply as apply_precision
@@ -88,10 +88,10 @@ class _Run:
         self.dir = Path(cfg.out) / cfg.name
         self.last = self.dir / "last.pt"
         self.mcfg = cfg.model_config()
-        self.frames = TrainingFrames(cfg.data, self.mcfg, cfg.sampler, cfg.seed)
-        self.val = (
-            TrainingFrames(cfg.val, self.mcfg, cfg.sampler, cfg.seed + 1) if cfg.val else None
-        )
+        self.weights = cfg.loss_weights()
+        sampling = cfg.query_sampling()
+        self.frames = TrainingFrames(cfg.data, self.mcfg, sampling, cfg.seed)
+        self.val = TrainingFrames(cfg.val, self.mcfg, sampling, cfg.seed + 1) if cfg.val else None
         self.fingerprint = self.frames.fingerprint()
         if cfg.batch_size % world:
             raise ValueError(f"batch_size {cfg.batch_size} must be divisible by {world} ranks")
@@ -118,15 +118,13 @@ class _Run:
     def _initialise(self, path: Path) -> None:
         """Start from the weights of checkpoint ``path`` (fine-tuning): same model and config.
 
-        The configs may differ in :data:`~nmr_agent.model.config.INPUT_FIELDS` (what the model
-        is fed, not its weights) and in :data:`~nmr_agent.model.config.HEAD_FIELDS`, where the
-        model adds a head the checkpoint lacks: only that head's weights may be missing.
+        The configs may differ in :data:`~nmr_agent.model.config.HEAD_FIELDS`, where the model
+        adds a head the checkpoint lacks: only that head's weights may be missing.
         """
         ckpt = load_checkpoint(path, self.cfg.model)
-        theirs = {**ADDED, **(ckpt.get("config") or {})}
+        theirs = ModelConfig.from_dict(ckpt.get("config") or {}).to_dict()
         ours = self.mcfg.to_dict()
-        free = INPUT_FIELDS + HEAD_FIELDS
-        diff = sorted(k for k, v in ours.items() if k not in free and theirs.get(k) != v)
+        diff = sorted(k for k, v in ours.items() if k not in HEAD_FIELDS and theirs.get(k) != v)
         if diff:
             raise ValueError(f"{path}: --init checkpoint has another model config ({diff})")
         result = self.model.load_state_dict(ckpt["state_dict"], strict=False)
@@ -257,7 +255,7 @@ def train(
                 if run.step >= run.total or run.step % run.steps_per_epoch == 0:
                     break
             if rank == 0 and run.val is not None:
-                metrics = validate(run.model, run.val, run.mcfg, cfg.val_frames, cfg.batch_size)
+                metrics = validate(run.model, run.val, run.weights, cfg.val_frames, cfg.batch_size)
                 run.record(metrics)
             run.save(run.last)
     except KeyboardInterrupt:
@@ -274,7 +272,7 @@ def train(
 
 def _optimize(run, net, batch: dict) -> dict:
     """One optimizer step of ``run`` on ``batch`` (``net``: the model, DDP-wrapped or not)."""
-    terms = compute_losses(run.model, net(*model_inputs(batch)), batch, run.mcfg)
+    terms = compute_losses(run.model, net(*model_inputs(batch)), batch, run.weights)
     run.opt.zero_grad(set_to_none=True)
     terms["total"].backward()
     run.opt.step()
@@ -292,7 +290,9 @@ def _finish(run, metrics: dict) -> None:
 
 
 @torch.no_grad()
-def validate(model, val: TrainingFrames, cfg, max_frames: int, batch_size: int) -> dict:
+def validate(
+    model, val: TrainingFrames, weights: LossWeights, max_frames: int, batch_size: int
+) -> dict:
     """Mean validation loss terms over the first ``max_frames`` frames (fixed queries)."""
     model.eval()
     n = len(val) if not max_frames else min(max_frames, len(val))
@@ -302,7 +302,7 @@ def validate(model, val: TrainingFrames, cfg, max_frames: int, batch_size: int) 
     sums: dict[str, float] = {}
     count = 0
     for batch in loader:
-        terms = compute_losses(model, model(*model_inputs(batch)), batch, cfg)
+        terms = compute_losses(model, model(*model_inputs(batch)), batch, weights)
         b = batch["speed"].shape[0]
         for k, v in terms.items():
             sums[f"val/{k}"] = sums.get(f"val/{k}", 0.0) + v.item() * b

@@ -309,31 +309,6 @@ def test_light_stop_commits_to_go_on_a_yellow_inside_the_dilemma_zone():
     assert agent.decide(heads(red, zone - 4), "", None, v) == ("red_light", zone - 4)
 
 
-def test_a_route_target_about_to_be_reached_gives_way_to_the_next():
-    from types import SimpleNamespace
-
-    from nmr_agent.model.config import ModelConfig
-
-    cfg = ModelConfig(target_switch=7.5)
-    far, beyond = np.array([20.0, 1.0, 0.0], np.float32), np.array([48.0, -9.0, 0.5], np.float32)
-    near = np.array([6.0, -4.0, 0.0], np.float32)  # 7.2 m away
-    assert np.array_equal(cfg.target_input(far, beyond), far)
-    assert np.array_equal(cfg.target_input(near, beyond), beyond)
-    # without the next target (an older recording) the near one is kept; 0 switches nothing
-    assert np.array_equal(cfg.target_input(near, None), near)
-    assert np.array_equal(ModelConfig().target_input(near, beyond), near)
-    with pytest.raises(ValueError, match="target_switch"):
-        ModelConfig(target_switch=-1.0)
-    # the agent feeds its model (and steers for) what the model was trained on
-    from nmr_agent.driving.learned import LearnedAgent
-
-    agent = LearnedAgent.__new__(LearnedAgent)
-    agent.model = SimpleNamespace(cfg=cfg)
-    assert np.array_equal(
-        agent.route_target({"target_point": near, "next_target_point": beyond}), beyond
-    )
-
-
 def test_pure_pursuit_on_a_circular_path_steers_for_its_curvature():
     from expert.controllers import lookahead_distance
     from nmr_agent.driving.config import VEHICLE

@@ -10,12 +10,12 @@ from nmr_agent.training.losses import compute_losses
 from nmr_agent.training.sampling import boundary_distance, sample_queries
 
 #: The surround rig alone (the recipe before the narrow camera), for geometry tests.
-SURROUND = ["cameras=4", "narrow_camera=false"]
+SURROUND = ["images_per_frame=4", "narrow_camera=false"]
 
 
 def _inputs(cfg, b=2, q=10):
     torch.manual_seed(0)
-    images = torch.randint(0, 255, (b, cfg.cameras, cfg.image_height, cfg.image_width, 3))
+    images = torch.randint(0, 255, (b, cfg.images_per_frame, cfg.image_height, cfg.image_width, 3))
     points = torch.rand(b, q, 3) * torch.tensor([40.0, 40.0, 2.0]) + torch.tensor([-4, -20, -1])
     return (
         images.to(torch.uint8),
@@ -65,6 +65,12 @@ def test_stored_configs_may_name_retired_options_only_with_the_computed_value():
     stored = preset("cpu").to_dict()
     old = {**stored, **{k: list(v) if isinstance(v, tuple) else v for k, v in RETIRED.items()}}
     assert ModelConfig.from_dict(old) == preset("cpu")
+    # a file stored before the loss weights moved to training and ``cameras`` was renamed
+    older = {k: v for k, v in stored.items() if k != "images_per_frame"}
+    older.update(cameras=stored["images_per_frame"], eta_pc=10.0, light_weights=[1, 1, 8, 1])
+    assert ModelConfig.from_dict(older) == preset("cpu")
+    with pytest.raises(ValueError, match="removed option target_switch"):
+        ModelConfig.from_dict({**stored, "target_switch": 7.5})
     with pytest.raises(ValueError, match="removed option output_stride"):
         ModelConfig.from_dict({**stored, "output_stride": 8})
     with pytest.raises(ValueError, match="removed option surface_head"):
@@ -97,8 +103,8 @@ def test_resnet_has_output_stride_16():
 def test_batch_norm_folded_for_inference_computes_the_same_encoding():
     import copy
 
-    cfg = preset("cpu").with_overrides(["cameras=2", "resnet_layers=1,1", "resnet_widths=8,16",
-                                        "projected_stages=1"])  # fmt: skip
+    cfg = preset("cpu").with_overrides(["images_per_frame=2", "resnet_layers=1,1",
+                                        "resnet_widths=8,16", "projected_stages=1"])  # fmt: skip
     torch.manual_seed(0)
     model = build_model("nmr", cfg)
     for m in model.modules():  # statistics and affine parameters away from the identity
@@ -124,7 +130,7 @@ def test_decision_heads_see_the_speed_only_when_told(kind):
     """Speed-free by default: the light state and the brake cause come from the images."""
     torch.manual_seed(0)
     images = torch.randint(0, 256, (1, 2, 96, 128, 3), dtype=torch.uint8)
-    small = ["cameras=2", "resnet_layers=1,1", "resnet_widths=8,16", "projected_stages=1",
+    small = ["images_per_frame=2", "resnet_layers=1,1", "resnet_widths=8,16", "projected_stages=1",
              "decision_heads=true"]  # fmt: skip
     for speed_seen in (False, True):
         cfg = preset("cpu").with_overrides([*small, f"decision_speed={str(speed_seen).lower()}"])
@@ -186,7 +192,7 @@ def test_projected_stages_sample_the_finer_resnet_map_at_the_same_pixel():
     assert cfg.projected_tokens and cfg.projected_stages == (2,)
     stride, width, rig = 8, cfg.resnet_widths[2], model_rig(cfg)
     rows, cols = cfg.image_height // stride, cfg.image_width // stride
-    fine = torch.zeros(cfg.cameras, width, rows, cols)
+    fine = torch.zeros(cfg.images_per_frame, width, rows, cols)
     points, expected = [], []
     for cam, to_ego in enumerate(rig.extrinsics()):
         for row in range(rows):
@@ -205,7 +211,7 @@ def test_projected_stages_sample_the_finer_resnet_map_at_the_same_pixel():
     images, speed, target, pts, t = _inputs(cfg)
     nmr = build_model("nmr", cfg)
     enc = nmr.encode(images, speed)
-    assert [m.shape for m in enc["maps"]] == [(2 * cfg.cameras, width, rows, cols)]
+    assert [m.shape for m in enc["maps"]] == [(2 * cfg.images_per_frame, width, rows, cols)]
     nmr.query(enc, target, pts, t)["logits"].sum().backward()
     start = nmr.field.extra_columns.start + c  # the sampler's output: (tokens, stage map, flag)
     assert nmr.field.trunk[0].weight.grad[:, start : start + width].abs().sum() > 0
@@ -217,11 +223,13 @@ def test_projected_stages_sample_the_finer_resnet_map_at_the_same_pixel():
 
 def test_config_overrides_parse_as_the_field_types_and_name_bad_fields():
     cfg = preset("cpu").with_overrides(
-        ["tokens_per_image=36", "eta_pc=10", "resnet_widths=8,16,32,64"]
+        ["tokens_per_image=36", "hidden=64", "resnet_widths=8,16,32,64"]
     )
-    assert (cfg.tokens_per_image, cfg.eta_pc, cfg.resnet_widths) == (36, 10.0, (8, 16, 32, 64))
+    assert (cfg.tokens_per_image, cfg.hidden, cfg.resnet_widths) == (36, 64, (8, 16, 32, 64))
     assert cfg.resnet_layers == preset("cpu").resnet_layers  # the rest is the preset's
-    for bad, name in (("bogus=1", "bogus"), ("eta_pc", "FIELD=VALUE"), ("hidden=wide", "hidden")):
+    for bad, name in (("bogus=1", "bogus"), ("hidden", "FIELD=VALUE"), ("hidden=wide", "hidden"),
+                      ("eta_pc=10", "training option now: nmr train --eta-pc"),
+                      ("cameras=4", "renamed images_per_frame")):  # fmt: skip
         with pytest.raises(ValueError, match=name):
             preset("cpu").with_overrides([bad])
 
@@ -272,7 +280,7 @@ def test_edge_aware_samples_concentrate_near_boundaries_and_cover_the_region():
 
 
 def test_losses_have_every_term():
-    cfg = preset("cpu").with_overrides(["decision_heads=false"])  # heads: test_train.py
+    cfg = preset("cpu").with_overrides(["decision_heads=false", "path_head=false"])  # test_train
     for kind in ("nmr", "planar"):
         model = build_model(kind, cfg)
         images, speed, target, points, t = _inputs(cfg)
@@ -285,7 +293,7 @@ def test_losses_have_every_term():
             "arc_uv": torch.rand(2, 8, 2),
             "arc_s": torch.randn(2, 8, 2),
         }
-        terms = compute_losses(model, model(images, speed, target, points, t), batch, cfg)
+        terms = compute_losses(model, model(images, speed, target, points, t), batch)
         expected = {"ce", "off", "total"} | ({"pc", "arc"} if kind == "nmr" else set())
         assert set(terms) == expected
         assert torch.isfinite(terms["total"])
@@ -328,7 +336,7 @@ def test_token_sampler_pixels_are_the_rigs_projection():
 
 
 def test_views_select_the_surround_images_of_the_full_rig_and_refuse_others():
-    surround, full = ModelConfig(cameras=4, narrow_camera=False), ModelConfig()
+    surround, full = ModelConfig(images_per_frame=4, narrow_camera=False), ModelConfig()
     images = torch.arange(5).view(1, 5, 1, 1, 1).expand(1, 5, 2, 2, 3)
     assert surround.views(images)[0, :, 0, 0, 0].tolist() == [0, 1, 2, 3]
     assert full.views(images) is images
@@ -343,9 +351,9 @@ def test_overrides_from_a_base_rebuild_the_config():
     import dataclasses
 
     cpu, paper = preset("cpu"), preset("paper")
-    changed = dataclasses.replace(cpu, path_head=True, target_switch=7.5, projected_stages=())
+    changed = dataclasses.replace(cpu, path_head=False, hidden=64, projected_stages=())
     items = changed.overrides_from(cpu)
-    assert set(items) == {"path_head=true", "target_switch=7.5", "projected_stages="}
+    assert set(items) == {"path_head=false", "hidden=64", "projected_stages="}
     assert cpu.with_overrides(items) == changed
     assert cpu.with_overrides(paper.overrides_from(cpu)) == dataclasses.replace(paper, name="cpu")
     assert cpu.overrides_from(cpu) == ()

@@ -29,8 +29,8 @@ RUN_PLACES = {"data", "val", "out", "run_name", "workers", "threads", "log_every
 #: The training options of the shipped files that differ from the defaults on purpose: the
 #: seed of the draw and the precision ``auto`` picks on this machine's CPUs.
 CHOSEN = {"seed", "precision", "overrides"}
-#: The model options the shipped recipe sets over ``nmr train``'s defaults: its fine-tuning stage
-#: adds the path head (``scripts/reproduce.sh``).
+#: The model options the shipped files' fine-tuning stage passed (``scripts/reproduce.sh``): the
+#: path head, which is now ``ModelConfig``'s default, so they change nothing.
 SHIPPED_OVERRIDES = ("path_head=true",)
 
 
@@ -56,8 +56,9 @@ def _inputs(cameras: int = 4):
 def test_the_default_recipe_is_the_shipped_one(kind):
     ckpt = load_checkpoint(default_checkpoint(kind), kind)
     stored = ModelConfig.from_dict(ckpt["config"]).to_dict()
-    built = TrainConfig(model=kind, overrides=SHIPPED_OVERRIDES).model_config().to_dict()
+    built = TrainConfig(model=kind).model_config().to_dict()  # the defaults, no override
     assert stored == built and tuple(ckpt["train"]["overrides"]) == SHIPPED_OVERRIDES
+    assert TrainConfig(model=kind, overrides=SHIPPED_OVERRIDES).model_config().to_dict() == built
     defaults = TrainConfig(model=kind).__dict__
     trained = {k: v for k, v in ckpt["train"].items() if k not in RUN_PLACES | CHOSEN}
     if trained.get("init"):  # a DAgger round: fine-tuned by nmr dagger with its defaults
@@ -79,7 +80,7 @@ def test_shipped_checkpoints_give_the_same_outputs(kind):
     try:
         model, _ = model_from_checkpoint(default_checkpoint(kind), kind)
         with torch.no_grad():
-            out = model(*_inputs(model.cfg.cameras))
+            out = model(*_inputs(model.cfg.images_per_frame))
     finally:
         torch.set_num_threads(threads)
     outputs = {

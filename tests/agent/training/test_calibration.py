@@ -40,7 +40,7 @@ def test_class_bias_shifts_every_logit():
     cfg = preset("cpu").with_overrides(["tokens_per_image=4", "hidden=32"])
     torch.manual_seed(0)
     model = build_model("planar", cfg).eval()
-    images = torch.rand(1, cfg.cameras, cfg.image_height, cfg.image_width, 3)
+    images = torch.rand(1, cfg.images_per_frame, cfg.image_height, cfg.image_width, 3)
     points, t = torch.rand(1, 5, 3) * 10, torch.zeros(1, 5, dtype=torch.long)
     with torch.no_grad():
         enc = model.encode(images, torch.ones(1, 1))

@@ -4,14 +4,18 @@ import numpy as np
 import pytest
 
 from nmr_agent.model.config import preset
+from nmr_agent.training.config import QuerySampling
 from nmr_agent.training.data import ARC_POINTS, TrainingFrames
 from nmr_env import bezier
 
 
 @pytest.mark.parametrize("sampler", ["edge", "uniform"])
 def test_sample_targets_match_the_labels(tiny_dataset, sampler):
-    cfg = preset("cpu")
-    frames = TrainingFrames(tiny_dataset, cfg, sampler=sampler, seed=5)
+    import dataclasses
+
+    cfg = dataclasses.replace(preset("cpu"), path_head=False)  # the sampled queries alone
+    sampling = QuerySampling(sampler)
+    frames = TrainingFrames(tiny_dataset, cfg, sampling, seed=5)
     index = 17
     s, f = frames[index], frames.reader[index]
     pts = s["query_points"].numpy().astype(np.float64)
@@ -21,7 +25,10 @@ def test_sample_targets_match_the_labels(tiny_dataset, sampler):
     np.testing.assert_allclose(pts[:, 2], f["height"][ix, iy], atol=1e-6)
     np.testing.assert_array_equal(s["query_class"].numpy(), f["semantics"][t, ix, iy])
     # Each class's block of K queries lies on that class (edge: after its coverage share).
-    k_per, n_cover = cfg.queries_per_class, round(cfg.queries_per_class * cfg.coverage)
+    k_per, n_cover = (
+        sampling.queries_per_class,
+        round(sampling.queries_per_class * sampling.coverage),
+    )
     first = n_cover if sampler == "edge" else 0
     for k in range(cfg.classes):
         block = slice(k * k_per + first, (k + 1) * k_per)

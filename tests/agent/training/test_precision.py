@@ -14,8 +14,8 @@ def _batch(cfg, seed=0):
     g = torch.Generator().manual_seed(seed)
     b, q = 2, 24
     return {
-        "images": torch.randint(0, 256, (b, cfg.cameras, cfg.image_height, cfg.image_width, 3),
-                                generator=g, dtype=torch.uint8),
+        "images": torch.randint(0, 256, (b, cfg.images_per_frame, cfg.image_height,
+                                         cfg.image_width, 3), generator=g, dtype=torch.uint8),
         "speed": torch.rand(b, 1, generator=g) * 8,
         "target": torch.randn(b, 3, generator=g) * 10,
         "points": torch.rand(b, q, 3, generator=g) * 30,

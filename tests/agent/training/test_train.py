@@ -199,7 +199,7 @@ def test_decision_heads_train_and_their_losses_fall(tiny_dataset, tmp_path):
         assert 0 < long[f"val/{term}"] < short[f"val/{term}"]
     model, _ = model_from_checkpoint(tmp_path / "long" / "model.pt", "nmr")
     assert model.cfg.decision_heads
-    images = torch.zeros(2, model.cfg.cameras, 96, 128, 3, dtype=torch.uint8)
+    images = torch.zeros(2, model.cfg.images_per_frame, 96, 128, 3, dtype=torch.uint8)
     d = model.encode(images, torch.zeros(2, 1))["decision"]
     assert d["light_logits"].shape == (2, 4) and d["brake_logits"].shape == (2, 4)
     assert torch.all((d["light_distance"] >= 0) & (d["light_distance"] <= 40.0))
@@ -212,8 +212,8 @@ def test_decision_heads_train_and_their_losses_fall(tiny_dataset, tmp_path):
 
 @pytest.mark.slow
 def test_a_path_head_fine_tunes_from_a_file_without_one_and_learns_the_path(tiny_dataset, tmp_path):
-    small = ("tokens_per_image=4", "hidden=64")
-    path = (*small, "path_head=true")
+    small = ("tokens_per_image=4", "hidden=64", "path_head=false")
+    path = ("tokens_per_image=4", "hidden=64")  # the default: with the path head
     train(_cfg(tiny_dataset, tmp_path, overrides=small, max_steps=2, run_name="base"))
     base = str(tmp_path / "base" / "model.pt")
     short = train(
@@ -228,7 +228,7 @@ def test_a_path_head_fine_tunes_from_a_file_without_one_and_learns_the_path(tiny
 
     model, _ = model_from_checkpoint(tmp_path / "long" / "model.pt", "nmr")
     model.eval()
-    images = torch.zeros(1, model.cfg.cameras, 96, 128, 3, dtype=torch.uint8)
+    images = torch.zeros(1, model.cfg.images_per_frame, 96, 128, 3, dtype=torch.uint8)
     enc = model.encode(images, torch.full((1, 1), 5.0))
     out = plan(model, enc, torch.tensor([[30.0, 0.0, 0.0]]), 5.0)
     assert out["path"].shape == (1, 10, 3) and out["waypoints"].shape == (1, 4, 3)
