@@ -23,15 +23,15 @@ from expert.controllers import SpeedController, lookahead_distance, pure_pursuit
 from expert.hazards import Hazard, RouteWindow, actor_hazards, light_hazard
 from nmr_env.agent import Explanation
 from nmr_env.dynamics import VehicleParams, pitch_on
+from nmr_env.idm import IDMParams, idm_acceleration
 from nmr_env.snapshot import WorldSnapshot
 from nmr_env.town import CRUISE_SPEED, SPEED_LIMIT
 
 LATERAL_ACCEL = 2.0  # comfortable lateral acceleration in curves [m/s²]
 CURVE_DECEL = 2.0  # deceleration used to slow down ahead of a curve [m/s²]
 GRADE_PREVIEW = 0.6  # [s] of look-ahead for the grade feed-forward
-IDM_ACCEL = 2.0  # IDM maximum acceleration a [m/s²]
-IDM_DECEL = 2.5  # IDM comfortable deceleration b [m/s²]
-IDM_HEADWAY = 1.2  # IDM time headway T [s]
+#: The expert's car following (:mod:`nmr_env.idm`), behind any hazard it follows.
+EXPERT_IDM = IDMParams(accel=2.0, decel=2.5, headway=1.2, gap=3.0)
 STANDSTILL_GAP = {"vehicle": 3.0, "pedestrian": 4.0, "red_light": 1.5}  # IDM s0 per hazard [m]
 MAX_DECEL = 7.5  # hardest braking the expert commands [m/s²]
 BRAKE_ACCEL = -0.5  # [m/s²] a hazard-limited command below this is a decision to brake
@@ -45,15 +45,15 @@ HOLD_MARGIN = 1.0
 
 
 def idm_accel(speed: float, desired: float, hazard: Hazard | None) -> float:
-    """Intelligent Driver Model acceleration [m/s²] behind ``hazard`` (free road if ``None``)."""
-    free = IDM_ACCEL * (1.0 - (max(speed, 0.0) / max(desired, 0.1)) ** 4)
+    """The expert's IDM acceleration [m/s²] behind ``hazard`` (free road if ``None``).
+
+    The hazard is a leader at its distance and speed, with its kind's standstill gap
+    (:data:`STANDSTILL_GAP`).
+    """
     if hazard is None:
-        return free
-    closing = speed - hazard.speed
-    s_star = STANDSTILL_GAP[hazard.kind] + max(
-        0.0, speed * IDM_HEADWAY + speed * closing / (2 * math.sqrt(IDM_ACCEL * IDM_DECEL))
-    )
-    return free - IDM_ACCEL * (s_star / max(hazard.distance, 0.1)) ** 2
+        return idm_acceleration(EXPERT_IDM, speed, desired)
+    return idm_acceleration(EXPERT_IDM, speed, desired, hazard.distance, hazard.speed,
+                            STANDSTILL_GAP[hazard.kind])  # fmt: skip
 
 
 class Autopilot:

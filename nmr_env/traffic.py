@@ -6,7 +6,7 @@ its lane and its planned next lanes for the nearest obstacle: another vehicle, t
 line of a red or yellow light, or a pedestrian in its path. The ego counts both as an occupant
 of the lane it is located on and by its body wherever it lies across a vehicle's path (off its
 lane, inside a junction, drifting over a lane line), as a driver brakes for a car in the way.
-The IDM (Treiber et al., 2000) turns the gap to it into an acceleration. MOBIL (Kesting et al.,
+The IDM (:mod:`nmr_env.idm`) turns the gap to it into an acceleration. MOBIL (Kesting et al.,
 2007) decides lane changes between parallel lanes of a road. Vehicles are drawn on the terrain
 by the caller (``surface_frames``); their motion along the lane is the IDM's, independent of the
 grade.
@@ -19,16 +19,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nmr_env.idm import IDMParams, idm_acceleration
 from nmr_env.pedestrians import EgoBody
 from nmr_env.town import LANE_WIDTH, LaneKey, Town
 
-# IDM parameters (bumper-to-bumper gaps).
-IDM_ACC = 2.0  # maximum acceleration a [m/s²]
-IDM_DECEL = 3.0  # comfortable deceleration b [m/s²]
-IDM_DELTA = 4.0  # acceleration exponent
-IDM_GAP = 2.5  # jam distance s0 [m]
-IDM_HEADWAY = 1.4  # desired time headway T [s]
-MAX_DECEL = 8.0  # physical braking limit [m/s²]
+#: The traffic's car following (bumper-to-bumper gaps); it brakes at most at its physical limit.
+TRAFFIC_IDM = IDMParams(accel=2.0, decel=3.0, headway=1.4, gap=2.5, delta=4.0, max_decel=8.0)
 LOOKAHEAD = 60.0  # how far ahead obstacles are searched [m]
 # MOBIL parameters.
 POLITENESS = 0.3
@@ -90,17 +86,13 @@ class LaneOccupant:
     actor_id: int
 
 
-def idm_acceleration(speed: float, desired: float, gap: float, leader_speed: float) -> float:
-    """IDM acceleration [m/s²] for a bumper ``gap`` [m] to a leader at ``leader_speed`` [m/s]."""
-    free = 1.0 - (max(speed, 0.0) / max(desired, 0.1)) ** IDM_DELTA
-    if not np.isfinite(gap):
-        return IDM_ACC * free
-    s_star = IDM_GAP + max(
-        0.0,
-        speed * IDM_HEADWAY + speed * (speed - leader_speed) / (2 * np.sqrt(IDM_ACC * IDM_DECEL)),
-    )
-    acc = IDM_ACC * (free - (s_star / max(gap, 0.1)) ** 2)
-    return max(acc, -MAX_DECEL)
+def traffic_acceleration(speed: float, desired: float, gap: float, leader_speed: float) -> float:
+    """The traffic's IDM acceleration [m/s²] behind a leader.
+
+    For a bumper ``gap`` [m] to a leader at ``leader_speed`` [m/s]:
+    :func:`nmr_env.idm.idm_acceleration` with :data:`TRAFFIC_IDM`.
+    """
+    return idm_acceleration(TRAFFIC_IDM, speed, desired, gap, leader_speed)
 
 
 class Traffic:
@@ -217,7 +209,9 @@ class Traffic:
                 state = light_state[aid]
                 gap = base + lane.length - v.length / 2 - STOP_LINE_MARGIN
                 # On yellow, go if stopping comfortably is impossible (dilemma zone).
-                must_stop = state == 2 or (state == 1 and gap > v.speed**2 / (2 * IDM_DECEL))
+                must_stop = state == 2 or (
+                    state == 1 and gap > v.speed**2 / (2 * TRAFFIC_IDM.decel)
+                )
                 if must_stop and gap > -1.0 and gap < best_gap:
                     best_gap, best_speed = max(gap, 0.0), 0.0
             base += lane.length
@@ -289,7 +283,7 @@ class Traffic:
                 body_gap = self._body_gap(v, ego_body)
                 if body_gap < gap:
                     gap, lead_speed = body_gap, 0.0
-            accels.append(idm_acceleration(v.speed, v.desired_speed, gap, lead_speed))
+            accels.append(traffic_acceleration(v.speed, v.desired_speed, gap, lead_speed))
             if time >= v.next_decision:
                 v.next_decision = time + MOBIL_PERIOD
                 self._mobil(v, occ, light_state, accels[-1])
@@ -325,15 +319,15 @@ class Traffic:
             if any(abs(o.s - s_new) < (o.length + v.length) / 2 + 2.0 for o in others):
                 continue
             acc_new, _ = self._leader_gap(v, [key_new], s_new, occ, light_state)
-            a_self_new = idm_acceleration(v.speed, v.desired_speed, acc_new, 0.0)
+            a_self_new = traffic_acceleration(v.speed, v.desired_speed, acc_new, 0.0)
             follower_gain = 0.0
             if behind:
                 f = max(behind, key=lambda o: o.s)
                 gap_f = s_new - f.s - (v.length + f.length) / 2
-                a_f_new = idm_acceleration(f.speed, 10.0, gap_f, v.speed)
+                a_f_new = traffic_acceleration(f.speed, 10.0, gap_f, v.speed)
                 if a_f_new < -SAFE_DECEL:
                     continue
-                follower_gain = a_f_new - idm_acceleration(f.speed, 10.0, np.inf, 0.0)
+                follower_gain = a_f_new - traffic_acceleration(f.speed, 10.0, np.inf, 0.0)
             if a_self_new - acc_now + POLITENESS * follower_gain > LANE_CHANGE_THRESHOLD:
                 side = 1.0 if k_new < k else -1.0  # lane k_new < k lies to the right
                 v.lateral = side * LANE_WIDTH

@@ -3,7 +3,9 @@ import pytest
 
 from nmr_env.pedestrians import YIELD_LOOKAHEAD, YIELD_MARGIN, YIELD_PATIENCE, Crowd, EgoBody
 from nmr_env.town import LANE_WIDTH, generate_town
-from nmr_env.traffic import IDM_GAP, STOP_LINE_MARGIN, Traffic, idm_acceleration
+from nmr_env.traffic import STOP_LINE_MARGIN, TRAFFIC_IDM, Traffic, traffic_acceleration
+
+IDM_GAP = TRAFFIC_IDM.gap
 
 
 @pytest.fixture(scope="module")
@@ -67,9 +69,9 @@ def test_vehicle_stops_for_ego_body_across_its_lane(town):
 
 
 def test_idm_free_road_and_standstill():
-    assert idm_acceleration(0.0, 10.0, np.inf, 0.0) == pytest.approx(2.0)
-    assert idm_acceleration(10.0, 10.0, np.inf, 0.0) == pytest.approx(0.0)
-    assert idm_acceleration(5.0, 10.0, 3.0, 0.0) < -3.0  # closing fast on a stopped leader
+    assert traffic_acceleration(0.0, 10.0, np.inf, 0.0) == pytest.approx(2.0)
+    assert traffic_acceleration(10.0, 10.0, np.inf, 0.0) == pytest.approx(0.0)
+    assert traffic_acceleration(5.0, 10.0, 3.0, 0.0) < -3.0  # closing fast on a stopped leader
 
 
 def _crossing_walker(town):
