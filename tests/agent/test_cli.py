@@ -55,8 +55,8 @@ def test_perf_model_applies_set_to_every_measured_preset():
     from nmr_agent.model import build_model, preset
 
     expected = build_model("nmr", preset("cpu").with_overrides(small)).parameter_count()
-    assert figures["models"]["nmr"]["cpu"]["params"] == expected == 959_860
-    assert build_model("nmr", preset("cpu")).parameter_count() == 1_358_360  # the shipped NMR
+    assert figures["models"]["nmr"]["cpu"]["params"] == expected == 980_086
+    assert build_model("nmr", preset("cpu")).parameter_count() == 1_378_586  # the shipped NMR
     bad = runner.invoke(app, ["perf", "model", "--presets", "cpu,huge"])
     assert bad.exit_code != 0 and "--presets" in bad.output and "huge" in bad.output
     bad = runner.invoke(app, ["perf", "model", "--presets", "paper", "--set", "hidden=wide"])
@@ -83,7 +83,10 @@ def test_train_and_collect_options_are_their_configs_fields():
         for f in dataclasses.fields(cls):
             if f.name in skip:
                 continue
-            assert params[f.name].default == f.default, (name, f.name)
+            default = f.default
+            if isinstance(default, tuple):  # a variadic tuple: comma-separated text
+                default = ",".join(str(v) for v in default)
+            assert params[f.name].default == default, (name, f.name)
             assert helps[f.name] and helps[f.name] in params[f.name].help, (name, f.name)
     data = {p.name: p for p in typer.main.get_command(app).commands["train"].params}["data"]
     assert tuple(data.default) == TrainConfig().data and data.multiple

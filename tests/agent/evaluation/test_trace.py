@@ -29,7 +29,7 @@ def test_trace_cli_prints_the_rows_and_the_score_and_checks_its_arguments():
     assert result.exit_code == 0, result.output
     lines = result.output.strip().splitlines()
     assert lines[0].split()[:2] == ["t", "s"] and len(lines) == 4
-    assert lines[-1].startswith("route 1 of graded") and "end max_steps" in lines[-1]
+    assert lines[-1].startswith("route 1 of graded") and "end step_limit" in lines[-1]
     bad = runner.invoke(app, ["trace", "--route", "3", "--routes", "2"])
     assert bad.exit_code != 0 and "--route" in bad.output
 

@@ -43,7 +43,7 @@ def test_resolve_names_the_option_and_auto_follows_the_cpu():
 
 @pytest.mark.parametrize("kind", ["nmr", "planar"])
 def test_bf16_encoder_keeps_float32_outputs_and_gradients_close_to_float32(kind):
-    cfg = preset("cpu").with_overrides(["decision_heads=false"])  # _batch has no decision labels
+    cfg = preset("cpu").with_overrides(["decision_heads=false", "path_head=false"])  # as _batch
     torch.manual_seed(0)
     model = build_model(kind, cfg)
     b = _batch(cfg)
@@ -53,7 +53,7 @@ def test_bf16_encoder_keeps_float32_outputs_and_gradients_close_to_float32(kind)
         assert precision.apply(model, mode) == mode
         model.zero_grad()
         out = model(*inputs)
-        compute_losses(model, out, b, cfg)["total"].backward()
+        compute_losses(model, out, b)["total"].backward()
         outs[mode] = out
         grads[mode] = torch.cat(
             [p.grad.flatten() for p in model.parameters() if p.grad is not None]
