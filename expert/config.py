@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 from nmr_env.config import ROUTE_LENGTHS
 from nmr_env.splits import split_seeds
-from nmr_env.suites import GRADED_MAX_GRADE, MAX_GRADE_LIMIT
+from nmr_env.suites import GRADED_MAX_GRADE, MAX_GRADE_LIMIT, ROUTE_LENGTH
 from nmr_env.terrain import relief_shape
 
 #: Who can drive a collection: the expert, or a learned agent labelled by the expert.
@@ -49,7 +49,7 @@ class CollectConfig:
     flat_fraction: float = 0.25
     perturb_fraction: float = 0.3
     seed: int = 0
-    route_length: float = 300.0
+    route_length: float = ROUTE_LENGTH
     max_grade: float = GRADED_MAX_GRADE
     relief: str = "rolling"
     cameras: int = 4

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Collection, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -11,6 +12,7 @@ import typer
 
 from expert.config import CollectConfig
 from nmr_agent.cli_options import config_options
+from nmr_agent.evaluation.config import BenchConfig, DriveConfig, ResultsConfig, TraceConfig
 from nmr_agent.training.config import TrainConfig
 from nmr_agent.training.dagger import DaggerConfig
 from nmr_agent.training.paths import TRAIN_DATA, VAL_DATA
@@ -101,20 +103,6 @@ def perf_signals(
     verdict = "met" if ok else "NOT met"
     typer.echo(f"criterion (p10 >= {MIN_LAMP_PIXELS} px in every bin): {verdict}")
     _write_json(json_path, {"rows": rows, "bins": bins, "town_seeds": seeds})
-
-
-def _agent_option(default: str):
-    return typer.Option(
-        default, help="driver: nmr | planar (shipped checkpoints by default) | expert"
-    )
-
-
-def _suite_option():
-    return typer.Option("graded", help="graded | flat | steep | crest")
-
-
-def _suite_seed_option():
-    return typer.Option(0, help="draws the suite's towns and episode seeds")
 
 
 def _agent_set_option():
@@ -338,33 +326,17 @@ def calibrate(
 
 
 @app.command()
-def results(
-    out: Path = typer.Option(Path("results"), help="directory for results.{json,md,png}"),
-    routes: int = typer.Option(20, min=1, help="routes per suite"),
-    seed: int = typer.Option(0, help="draws the suites' routes"),
-    route_length: float = typer.Option(300.0, min=20.0, help="route length [m]"),
-    agents: str = typer.Option("expert,nmr,planar", help="comma-separated agents"),
-    suites: str = typer.Option("graded,flat,steep,crest", help="comma-separated suites"),
-    workers: int = typer.Option(0, min=0, help="worker processes (0: all cores)"),
-    nmr_ckpt: Path = typer.Option(None, help="NMR checkpoint (default: shipped)"),
-    planar_ckpt: Path = typer.Option(None, help="planar checkpoint (default: shipped)"),
-    max_steps: int = typer.Option(0, min=0, help="cap on steps per route (0: none; smoke runs)"),
-    across_machines: bool = typer.Option(
-        False, help="pair earlier runs in --out from another machine (not bit-exact)"
-    ),
-) -> None:
+@config_options(ResultsConfig)
+def results(fields: dict) -> None:
     """Expert, NMR and planar on the Graded, Flat, Steep and Crest suites: table, JSON, plot."""
-    from nmr_agent.driving.registry import AGENTS
     from nmr_agent.evaluation.results import report, run_results
-    from nmr_env.suites import SUITES
 
-    chosen = _names(agents, AGENTS, "agent", "--agents")
-    names = _names(suites, SUITES, "suite", "--suites")
-    ckpts = {k: str(v) for k, v in (("nmr", nmr_ckpt), ("planar", planar_ckpt)) if v}
+    cfg = _config(ResultsConfig, fields)
+    out = Path(cfg.out)
     try:
         payload = run_results(
-            out, routes, seed, route_length, workers or None, chosen, names, ckpts, max_steps,
-            across_machines,
+            out, cfg.routes, cfg.seed, cfg.route_length, cfg.workers or None, cfg.agents,
+            cfg.suites, cfg.ckpts(), cfg.max_steps, cfg.across_machines,
         )  # fmt: skip
     except ValueError as err:
         raise typer.BadParameter(str(err), param_hint="--out") from None
@@ -400,40 +372,25 @@ def figures(
 
 
 @app.command()
+@config_options(DriveConfig)
 def drive(
-    seed: int = typer.Option(0, help="episode seed (route, traffic, lights)"),
-    town_seed: int = typer.Option(907, help="town seed (default: one of the test towns)"),
+    fields: dict,
     flat: bool = typer.Option(False, "--flat/--graded", help="flat or graded town"),
-    agent: str = _agent_option("nmr"),
-    ckpt: Path = typer.Option(None, help="checkpoint of a learned agent"),
-    out: Path = typer.Option(Path("runs/drive.mp4"), help="MP4 video of the drive"),
-    route_length: float = typer.Option(300.0, min=20.0, help="route length [m]"),
-    max_steps: int = typer.Option(
-        0, min=0, help="stop after this many steps (0: until the route ends)"
-    ),
     json_path: Path = typer.Option(
         None, "--json", help="write the route's score to this JSON file"
     ),
-    still: Path = typer.Option(None, help="also write the video's last frame as this PNG"),
 ) -> None:
     """The main job: the shipped NMR agent drives one graded route; score and video."""
     from nmr_agent.evaluation.bench import RouteSpec, run_route
     from nmr_env.suites import SUITES
 
-    _check_agent(agent, ckpt)
+    cfg = _config(DriveConfig, fields)
     terrain = SUITES["flat" if flat else "graded"]
-    spec = RouteSpec(0, town_seed, seed, route_length, terrain.max_grade, terrain.flat)
-    r = run_route(
-        spec,
-        agent,
-        str(ckpt) if ckpt else None,
-        str(out),
-        max_steps,
-        progress=True,
-        still=str(still) if still else None,
-    )
+    spec = RouteSpec(0, cfg.town_seed, cfg.seed, cfg.route_length, terrain.max_grade, terrain.flat)
+    r = run_route(spec, cfg.agent, cfg.ckpt or None, cfg.out, cfg.max_steps, progress=True,
+                  still=cfg.still or None)  # fmt: skip
     typer.echo(
-        f"route: town {town_seed} seed {seed} {'flat' if flat else 'graded'}, "
+        f"route: town {cfg.town_seed} seed {cfg.seed} {'flat' if flat else 'graded'}, "
         f"{r['length']:.0f} m, ended: {r['end_reason'] or 'step limit'}"
     )
     typer.echo(
@@ -442,8 +399,22 @@ def drive(
     )
     for i in r["infraction_log"]:
         typer.echo(f"  {i['time']:6.1f} s  {i['kind']:22s} actor {i['actor_id']}")
-    typer.echo(f"video: {out}")
-    _write_json(json_path, {"agent": agent, **r})
+    typer.echo(f"video: {cfg.out}")
+    _write_json(json_path, {"agent": cfg.agent, **r})
+
+
+def _config(cls, fields: dict):
+    """``cls(**fields)``; its ``ValueError`` becomes a ``BadParameter`` naming the option.
+
+    The option is the field the message starts with (the configs' messages do).
+    """
+    try:
+        return cls(**fields)
+    except ValueError as err:
+        first = re.match(r"\w+", str(err))
+        name = first.group(0) if first and first.group(0) in fields else None
+        hint = f"--{name.replace('_', '-')}" if name else None
+        raise typer.BadParameter(str(err), param_hint=hint) from None
 
 
 def _agent_settings(agent: str, pairs: list[str]) -> dict[str, object]:
@@ -467,97 +438,44 @@ def _agent_settings(agent: str, pairs: list[str]) -> dict[str, object]:
         raise typer.BadParameter(str(err), param_hint="--agent-set") from None
 
 
-def _check_agent(agent: str, ckpt: Path | None) -> None:
-    from nmr_agent.driving.registry import AGENTS
-
-    if agent not in AGENTS:
-        raise typer.BadParameter(
-            f"unknown agent {agent!r}; available: {', '.join(AGENTS)}", param_hint="--agent"
-        )
-    if ckpt is not None and not ckpt.is_file():
-        raise typer.BadParameter(f"checkpoint {ckpt} does not exist", param_hint="--ckpt")
-
-
-def _check_suite(suite: str) -> None:
-    from nmr_env.suites import SUITES
-
-    if suite not in SUITES:
-        raise typer.BadParameter(
-            f"unknown suite {suite!r}; available: {', '.join(SUITES)}", param_hint="--suite"
-        )
-
-
 @app.command()
+@config_options(BenchConfig)
 def bench(
-    agent: str = _agent_option("expert"),
-    ckpt: Path = typer.Option(None, help="checkpoint of a learned agent"),
-    suite: str = _suite_option(),
-    routes: int = typer.Option(20, min=1, help="routes in the suite"),
-    seed: int = _suite_seed_option(),
-    max_grade: float = typer.Option(None, help="override the suite's max_grade [m/m]"),
-    route_length: float = typer.Option(300.0, min=20.0, help="route length [m]"),
-    workers: int = typer.Option(0, min=0, help="worker processes (0: all cores)"),
-    video: Path = typer.Option(None, help="write videos of chosen routes into this folder"),
-    video_routes: str = typer.Option("0", help="comma-separated route indices for --video"),
+    fields: dict,
     json_path: Path = typer.Option(None, "--json", help="write the results to this JSON file"),
     agent_set: list[str] = _agent_set_option(),
 ) -> None:
     """Closed-loop benchmark of an agent on a route suite, scored like the CARLA Leaderboard."""
-    from nmr_agent.evaluation.bench import Suite, format_table, run_suite
+    from nmr_agent.evaluation.bench import format_table, run_suite
 
-    _check_agent(agent, ckpt)
-    _check_suite(suite)
-    try:
-        chosen = tuple(int(v) for v in video_routes.split(",") if v.strip())
-    except ValueError:
-        raise typer.BadParameter(
-            f"expected comma-separated integers, got {video_routes!r}", param_hint="--video-routes"
-        ) from None
-    try:
-        s = Suite(suite, routes, seed, route_length, max_grade)
-        s.specs()
-    except ValueError as err:
-        raise typer.BadParameter(str(err)) from None
-    settings = _agent_settings(agent, agent_set)
-    result = run_suite(
-        s, agent, str(ckpt) if ckpt else None, workers or None, video, chosen, settings=settings
-    )
+    cfg = _config(BenchConfig, fields)
+    s = cfg.suite_of()
+    settings = _agent_settings(cfg.agent, agent_set)
+    video = Path(cfg.video) if cfg.video else None
+    result = run_suite(s, cfg.agent, cfg.ckpt or None, cfg.workers or None, video,
+                       cfg.video_routes, settings=settings)  # fmt: skip
     typer.echo(format_table(result))
     _write_json(json_path, result)
 
 
 @app.command()
-def trace(
-    agent: str = _agent_option("nmr"),
-    ckpt: Path = typer.Option(None, help="checkpoint of a learned agent"),
-    suite: str = _suite_option(),
-    route: int = typer.Option(0, min=0, help="the route's index in the suite"),
-    routes: int = typer.Option(20, min=1, help="routes in the suite (as drawn by nmr bench)"),
-    seed: int = _suite_seed_option(),
-    every: int = typer.Option(3, min=1, help="steps between printed rows (0.1 s each)"),
-    start: float = typer.Option(0.0, help="first simulation time printed [s]"),
-    stop: float = typer.Option(1e9, help="last simulation time printed [s]"),
-    max_steps: int = typer.Option(0, min=0, help="cap on the route's steps (0: none)"),
-    agent_set: list[str] = _agent_set_option(),
-) -> None:
+@config_options(TraceConfig)
+def trace(fields: dict, agent_set: list[str] = _agent_set_option()) -> None:
     """One bench route step by step: offset from the route, action, hazard, target, plan."""
     from nmr_agent.evaluation.bench import Suite
     from nmr_agent.evaluation.trace import HEADER, trace_route
 
-    _check_agent(agent, ckpt)
-    _check_suite(suite)
-    if route >= routes:
-        raise typer.BadParameter(
-            f"must be < --routes ({routes}), got {route}", param_hint="--route"
-        )
-    settings = _agent_settings(agent, agent_set)
-    spec = Suite(suite, routes, seed).specs()[route]
-    rows, score = trace_route(spec, agent, ckpt, settings, every, start, stop, max_steps)
+    cfg = _config(TraceConfig, fields)
+    settings = _agent_settings(cfg.agent, agent_set)
+    spec = Suite(cfg.suite, cfg.routes, cfg.seed).specs()[cfg.route]
+    ckpt = Path(cfg.ckpt) if cfg.ckpt else None
+    rows, score = trace_route(spec, cfg.agent, ckpt, settings, cfg.every, cfg.start, cfg.stop,
+                              cfg.max_steps)  # fmt: skip
     typer.echo(HEADER)
     for row in rows:
         typer.echo(row.line())
     typer.echo(
-        f"route {route} of {suite}: RC {score['route_completion']:.1f}  "
+        f"route {cfg.route} of {cfg.suite}: RC {score['route_completion']:.1f}  "
         f"IP {score['infraction_penalty']:.3f}  DS {score['driving_score']:.1f}  "
         f"end {score['end_reason']} at {score['time']:.1f} s  infractions {score['infractions']}"
     )

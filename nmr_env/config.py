@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from nmr_env.dynamics import VehicleParams
-from nmr_env.suites import GRADED_MAX_GRADE
+from nmr_env.suites import GRADED_MAX_GRADE, ROUTE_LENGTH
 from nmr_env.terrain import RELIEFS
 
 ROUTE_LENGTHS = (20.0, 5000.0)  # [m] the range of ``route_length``
@@ -54,7 +54,7 @@ class EnvConfig:
     town_pool: int = 1000
     grid: tuple[int, int] = (3, 3)
     lanes_per_direction: int = 2
-    route_length: float = 300.0
+    route_length: float = ROUTE_LENGTH
     target_spacing: float = 30.0
     traffic_density: float = 4.0
     num_walkers: int = 10

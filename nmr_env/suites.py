@@ -17,6 +17,10 @@ from dataclasses import dataclass
 GRADED_MAX_GRADE = 0.12  # [m/m] gradient bound of graded towns (training, Graded suite)
 STEEP_MAX_GRADE = 0.18  # [m/m] gradient bound of the Steep suite
 MAX_GRADE_LIMIT = 0.5  # [m/m] beyond this no town is generated for a suite or a collection
+#: [m] the length of a benchmark route, and the env's and a collection's default.
+ROUTE_LENGTH = 300.0
+#: Routes per suite of ``nmr bench`` and ``nmr results`` (the quick loop; figures use 40+).
+SUITE_ROUTES = 20
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ from nmr_env.records import machine
 from nmr_env.rollout import Transition, rollout
 from nmr_env.scoring import PENALTIES, RouteScore, suite_summary
 from nmr_env.splits import split_seeds
-from nmr_env.suites import MAX_GRADE_LIMIT, suite_terrain
+from nmr_env.suites import MAX_GRADE_LIMIT, ROUTE_LENGTH, SUITE_ROUTES, suite_terrain
 from nmr_env.terrain import profile_stats
 
 
@@ -55,9 +55,9 @@ class Suite:
     """A route suite: ``routes`` routes drawn by ``seed`` from the test towns."""
 
     name: str
-    routes: int = 20
+    routes: int = SUITE_ROUTES
     seed: int = 0
-    route_length: float = 300.0
+    route_length: float = ROUTE_LENGTH
     max_grade: float | None = None
 
     def terrain(self) -> dict:

@@ -25,6 +25,7 @@ import torch
 
 from nmr_env import bezier
 from nmr_env.rollout import Transition, rollout
+from nmr_env.suites import ROUTE_LENGTH
 
 MIN_DIST, MAX_DIST = 5.0, 38.0  # [m] objects used for the measured points
 RAY_NEWTON = 12  # iterations of the ray-surface intersection
@@ -78,7 +79,7 @@ def measure(
     from nmr_agent.evaluation.bench import Suite
 
     rows = []
-    for spec in Suite(suite, routes, seed, 300.0).specs():
+    for spec in Suite(suite, routes, seed, ROUTE_LENGTH).specs():
         env = gym.make(
             "NMR-Graded-v0",
             town_seed=spec.town_seed,

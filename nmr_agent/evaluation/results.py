@@ -22,6 +22,7 @@ import numpy as np
 
 from nmr_agent.evaluation.bench import Suite, run_suite
 from nmr_env.records import machine, same_rounding, write_json_atomic
+from nmr_env.suites import ROUTE_LENGTH, SUITE_ROUTES
 
 AGENTS = ("expert", "nmr", "planar")
 SUITE_NAMES = ("graded", "flat", "steep", "crest")
@@ -29,9 +30,9 @@ SUITE_NAMES = ("graded", "flat", "steep", "crest")
 
 def run_results(
     out: Path,
-    routes: int = 20,
+    routes: int = SUITE_ROUTES,
     seed: int = 0,
-    route_length: float = 300.0,
+    route_length: float = ROUTE_LENGTH,
     workers: int | None = None,
     agents: tuple[str, ...] = AGENTS,
     suites: tuple[str, ...] = SUITE_NAMES,

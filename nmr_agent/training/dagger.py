@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from nmr_agent.training.paths import TRAIN_DATA, VAL_DATA
+from nmr_env.suites import ROUTE_LENGTH, SUITE_ROUTES
 
 
 @dataclass(frozen=True)
@@ -67,13 +68,13 @@ class DaggerConfig:
     episodes: int = 40
     beta: float = 0.2
     episode_steps: int = 700
-    route_length: float = 300.0
+    route_length: float = ROUTE_LENGTH
     seed: int = 1
     train_steps: int = 3000
     lr: float = 3e-4
     calibrate_frames: int = 200
     suite: str = "graded"
-    routes: int = 20
+    routes: int = SUITE_ROUTES
     out: str = "runs/dagger"
     workers: int = 0
     threads: int = 2

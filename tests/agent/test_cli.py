@@ -71,11 +71,16 @@ def test_train_and_collect_options_are_their_configs_fields():
 
     from expert.collect import CollectConfig
     from nmr_agent.cli_options import field_help
+    from nmr_agent.evaluation.config import BenchConfig, DriveConfig, ResultsConfig, TraceConfig
     from nmr_agent.training.config import TrainConfig
 
     for name, cls, skip in (
         ("train", TrainConfig, {"overrides", "data"}),
         ("collect", CollectConfig, {"checkpoint_sha256"}),
+        ("bench", BenchConfig, set()),
+        ("trace", TraceConfig, set()),
+        ("results", ResultsConfig, set()),
+        ("drive", DriveConfig, set()),
     ):
         command = typer.main.get_command(app).commands[name]
         params = {p.name: p for p in command.params}
@@ -93,3 +98,14 @@ def test_train_and_collect_options_are_their_configs_fields():
     assert field_help(TrainConfig)["max_steps"].startswith("stop after this many optimizer steps")
     bad = runner.invoke(app, ["collect", "--out", "x", "--max-grade", "0.9"])
     assert bad.exit_code != 0 and "max_grade" in bad.output
+
+
+def test_bench_help_lists_every_agent_it_accepts():
+    from nmr_agent.driving.registry import AGENTS
+    from nmr_agent.evaluation.config import BenchConfig
+
+    for agent in AGENTS:
+        assert agent in BenchConfig.__doc__
+        BenchConfig(agent=agent)  # accepted
+    text = runner.invoke(app, ["bench", "--help"], terminal_width=200).output
+    assert "nmr-oracle-surface" in text and "planar-oracle-obstacles" in text
