@@ -312,7 +312,7 @@ def test_overfits_one_small_batch_of_real_labels(kind, tiny_dataset):
     opt = torch.optim.Adam(model.parameters(), 2e-3)
     losses = []
     for _ in range(150):
-        terms = compute_losses(model, model(*model_inputs(batch)), batch, cfg)
+        terms = compute_losses(model, model(*model_inputs(batch)), batch)
         opt.zero_grad()
         terms["total"].backward()
         opt.step()
