@@ -10,6 +10,7 @@ atomically (:mod:`expert.dataset`).
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -263,8 +264,6 @@ def record_episode(
     env = episode_env(cfg, plan.flat)
     labels = label_recording(buf, env.unwrapped.config.policy_dt, _LABELLER)
     if workers.orphaned():  # the collector is gone: write nothing
-        import os
-
         os._exit(1)
     batch = buf.batch(labels, ds.camera_names(env))
     meta = {

@@ -212,12 +212,15 @@ class DrivingConfig:
 
     def changes(self) -> dict[str, object]:
         """The fields that differ from the defaults (what an experiment changed), JSON-ready."""
-        default = DrivingConfig()
         return {
             f.name: (list(v) if isinstance(v, tuple) else v)
             for f in fields(self)
-            if (v := getattr(self, f.name)) != getattr(default, f.name)
+            if (v := getattr(self, f.name)) != getattr(DEFAULT, f.name)
         }
+
+
+#: The shipped driving stack: every field at its default.
+DEFAULT = DrivingConfig()
 
 
 def _parse(name: str, kind: str, value: object) -> object:

@@ -32,8 +32,7 @@ import numpy as np
 from expert.autopilot import idm_accel
 from expert.controllers import lookahead_distance, pure_pursuit_steer
 from expert.hazards import Hazard
-from nmr_agent.driving.config import VEHICLE, DrivingConfig
-from nmr_agent.driving.queries import DEFAULT
+from nmr_agent.driving.config import DEFAULT, VEHICLE, DrivingConfig
 from nmr_env.agent import ControlTerms
 from nmr_env.dynamics import GRAVITY
 from nmr_env.labels import LABEL_DT, PATH_SPACING

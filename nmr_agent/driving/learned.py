@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nmr_agent.driving.config import DrivingConfig
+from nmr_agent.driving.config import DEFAULT, DrivingConfig
 from nmr_agent.driving.controller import WaypointController
 from nmr_agent.driving.planner import plan
 from nmr_agent.driving.queries import cell_points, lift_to_surface
@@ -26,13 +26,6 @@ from nmr_agent.model.checkpoint import default_checkpoint, model_from_checkpoint
 from nmr_env import bezier
 from nmr_env.agent import BeliefMap, Explanation
 from nmr_env.snapshot import WorldSnapshot
-
-
-def driving_config(changes: DrivingConfig | dict | None = None) -> DrivingConfig:
-    """The driving stack's config: the defaults with ``changes`` (``ValueError`` if bad)."""
-    if isinstance(changes, DrivingConfig):
-        return changes
-    return DrivingConfig().with_changes(changes)
 
 
 class LearnedAgent:
@@ -56,11 +49,12 @@ class LearnedAgent:
         dt: float = 0.1,
         settings: DrivingConfig | dict | None = None,
     ) -> None:
-        self.cfg = driving_config(settings)
+        self.cfg = (
+            settings if isinstance(settings, DrivingConfig) else DEFAULT.with_changes(settings)
+        )
         self.model, self.meta = model_from_checkpoint(ckpt or default_checkpoint(kind), kind)
         self.model.for_inference()
         self.kind = kind
-        self.dt = dt
         self.controller = WaypointController(dt, self.cfg)
         self.rules = StopRules(self.cfg, dt)
         self.creep = Creep(self.cfg, dt)

@@ -13,9 +13,8 @@ from __future__ import annotations
 
 import torch
 
-from nmr_agent.driving.config import DrivingConfig
+from nmr_agent.driving.config import DEFAULT, DrivingConfig
 from nmr_agent.driving.queries import (
-    DEFAULT,
     lift_to_surface,
     path_checks,
     path_queries,

@@ -20,14 +20,13 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from nmr_agent.driving.config import DrivingConfig
+from nmr_agent.driving.config import DEFAULT, DrivingConfig
 from nmr_env import bezier
 from nmr_env.labels import LABEL_DT, PATH_POINTS, PATH_SPACING
 
 #: The waypoint priors' grid (the model's query contract, fixed by training).
 PRIOR_SPACING = 2.0  # [m]
 MIN_PRIOR_SPEED = 2.0  # priors assume at least this speed [m/s]
-DEFAULT = DrivingConfig()
 
 
 def stopping_reach(speed: float, margin: float, cfg: DrivingConfig = DEFAULT) -> float:

@@ -30,9 +30,12 @@ def _check_suite(suite: str, name: str = "suite") -> None:
         raise ValueError(f"{name}: unknown suite {suite!r}; available: {', '.join(SUITES)}")
 
 
-def _check_route(routes: int, route_length: float) -> None:
+def _check_routes(routes: int) -> None:
     if routes < 1:
         raise ValueError(f"routes must be >= 1, got {routes}")
+
+
+def _check_route_length(route_length: float) -> None:
     low, high = ROUTE_LENGTHS
     if not low <= route_length <= high:
         raise ValueError(f"route_length must be in [{low:g}, {high:g}] m, got {route_length}")
@@ -71,7 +74,8 @@ class BenchConfig:
     def __post_init__(self) -> None:
         _check_agent(self.agent, self.ckpt)
         _check_suite(self.suite)
-        _check_route(self.routes, self.route_length)
+        _check_routes(self.routes)
+        _check_route_length(self.route_length)
         if self.max_grade and not 0 < self.max_grade < MAX_GRADE_LIMIT:
             raise ValueError(f"max_grade must be in (0, {MAX_GRADE_LIMIT:g}), got {self.max_grade}")
         if self.workers < 0:
@@ -115,7 +119,7 @@ class TraceConfig:
     def __post_init__(self) -> None:
         _check_agent(self.agent, self.ckpt)
         _check_suite(self.suite)
-        _check_route(self.routes, ROUTE_LENGTH)
+        _check_routes(self.routes)
         if not 0 <= self.route < self.routes:
             raise ValueError(f"route must be in [0, routes = {self.routes}), got {self.route}")
         if self.every < 1:
@@ -161,7 +165,8 @@ class ResultsConfig:
             _check_agent(agent, "", "agents")
         for suite in self.suites:
             _check_suite(suite, "suites")
-        _check_route(self.routes, self.route_length)
+        _check_routes(self.routes)
+        _check_route_length(self.route_length)
         for kind in ("nmr", "planar"):
             path = getattr(self, f"{kind}_ckpt")
             if path and not Path(path).is_file():
@@ -198,6 +203,6 @@ class DriveConfig:
 
     def __post_init__(self) -> None:
         _check_agent(self.agent, self.ckpt)
-        _check_route(1, self.route_length)
+        _check_route_length(self.route_length)
         if self.town_seed < 0 or self.max_steps < 0:
             raise ValueError("town_seed and max_steps must be >= 0")
