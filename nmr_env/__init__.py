@@ -5,6 +5,8 @@ Registered ids (options are ``gym.make`` keywords, see :class:`nmr_env.config.En
 * ``NMR-Graded-v0``: roads over a heightfield with grades up to ``max_grade = 0.12``.
 * ``NMR-Flat-v0``: the same layouts with ``h ≡ 0`` (the paired control).
 * ``NMR-Crest-v0``: the same grade bound over shorter crests and sags (``relief="crest"``).
+* ``NMR-Hills-v0``: a steep street grid, blocks up to 30 % between tabled junctions
+  (``relief="hills"``, ``max_grade = 0.30``).
 
 Importing the package registers the ids and loads neither pybullet nor highway-env: the
 environment class is imported when ``gym.make`` (or ``nmr_env.NMRDrivingEnv``) needs it.
@@ -27,6 +29,12 @@ register(
     id="NMR-Crest-v0",
     entry_point=ENTRY_POINT,
     kwargs={"max_grade": SUITES["crest"].max_grade, "relief": SUITES["crest"].relief},
+)
+
+register(
+    id="NMR-Hills-v0",
+    entry_point=ENTRY_POINT,
+    kwargs={"max_grade": SUITES["hills"].max_grade, "relief": SUITES["hills"].relief},
 )
 
 __all__ = ["EnvConfig", "NMRDrivingEnv"]

@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 
 from nmr_env.dynamics import VehicleParams
-from nmr_env.suites import GRADED_MAX_GRADE, ROUTE_LENGTH
-from nmr_env.terrain import RELIEFS
+from nmr_env.suites import GRADED_MAX_GRADE, ROUTE_LENGTH, check_hills_grade
+from nmr_env.terrain import RELIEF_NAMES
 
 ROUTE_LENGTHS = (20.0, 5000.0)  # [m] the range of ``route_length``
 
@@ -25,8 +25,9 @@ class EnvConfig:
     Attributes:
         max_grade: bound of the terrain gradient, hence of every lane's grade [m/m].
         flat: zero terrain height (same layout as the graded town of the same seed).
-        relief: the terrain's wave shape: ``rolling`` (every default, training included) or
-            ``crest`` (vertical curves; :data:`nmr_env.terrain.RELIEFS`).
+        relief: the terrain's shape: ``rolling`` (every default), ``crest`` (vertical curves;
+            :data:`nmr_env.terrain.RELIEFS`) or ``hills`` (a steep street grid with tabled
+            junctions, ``max_grade`` up to 0.35; :mod:`nmr_env.streets`).
         town_seed: fix the town; ``None`` draws one per reset from the episode's seed.
         town_pool: with ``town_seed=None``, towns are drawn from ``range(town_pool)``.
         grid: junctions per side of the town.
@@ -84,11 +85,12 @@ class EnvConfig:
             "policy_dt": 0.0 < self.policy_dt <= 1.0,
             "physics_substeps": self.physics_substeps >= 1,
             "lanes_per_direction": self.lanes_per_direction >= 1,
-            "relief": self.relief in RELIEFS,
+            "relief": self.relief in RELIEF_NAMES,
         }
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(f"invalid value for {name!r}: {getattr(self, name)!r}")
+        check_hills_grade(self.max_grade, self.relief)
         if self.cameras is not None and self.cameras < 1:
             raise ValueError(
                 f"invalid value for 'cameras': {self.cameras!r}; use cameras=None to turn "

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from nmr_env.terrain import Terrain
+from nmr_env.terrain import Heightfield
 
 GRAVITY = 9.81  # [m/s²]
 STANDSTILL = 0.05  # below this speed [m/s] static friction may hold the car
@@ -70,7 +70,7 @@ class EgoState:
     speed: float = 0.0
 
 
-def pitch_on(terrain: Terrain, x: float, y: float, yaw: float) -> float:
+def pitch_on(terrain: Heightfield, x: float, y: float, yaw: float) -> float:
     """Pitch [rad] of a car heading ``yaw`` at ``(x, y)``: positive nose-up."""
     hx, hy = terrain.gradient(x, y)
     grade = float(hx) * math.cos(yaw) + float(hy) * math.sin(yaw)
@@ -101,7 +101,7 @@ def step_ego(
     steer: float,
     throttle: float,
     brake: float,
-    terrain: Terrain,
+    terrain: Heightfield,
     params: VehicleParams,
     dt: float,
 ) -> EgoState:

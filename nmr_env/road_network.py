@@ -16,12 +16,15 @@ import numpy as np
 from highway_env.road.road import RoadNetwork
 
 from nmr_env.lanes import SampledLane, offset_polyline, resample_polyline
-from nmr_env.suites import GRADED_MAX_GRADE
-from nmr_env.terrain import relief_shape
+from nmr_env.suites import GRADED_MAX_GRADE, check_hills_grade
+from nmr_env.terrain import STREET_RELIEFS, check_relief
 
 LaneKey = tuple[str, str, int]
 
 LANE_WIDTH = 3.5  # [m]
+#: A street relief's roads bow this share of ``max_bow`` and never snake: steep grids run
+#: straight, and a lane on the inside of a bend is steeper than its road's centreline.
+STREET_BOW_SHARE = 0.4
 SIDEWALK_WIDTH = 3.0  # [m]
 
 
@@ -34,11 +37,12 @@ class TownConfig:
         spacing: mean distance between neighbouring junctions [m].
         jitter: uniform jitter of junction positions [m].
         lanes_per_direction: lanes in each direction of every road.
-        max_bow: largest lateral deviation of a road from the chord between its junctions [m].
+        max_bow: largest lateral deviation of a road from the chord between its junctions [m]
+            (a street relief's roads bow :data:`STREET_BOW_SHARE` of it and do not snake).
         drop_edges: number of grid edges removed (keeps connectivity, no dead ends).
         max_grade: bound of the terrain gradient, hence of every lane's grade [m/m].
         flat: use ``h ≡ 0`` regardless of ``max_grade``.
-        relief: the terrain's wave shape, a key of :data:`nmr_env.terrain.RELIEFS`.
+        relief: the terrain's shape, one of :data:`nmr_env.terrain.RELIEF_NAMES`.
     """
 
     grid: tuple[int, int] = (3, 3)
@@ -58,7 +62,8 @@ class TownConfig:
             raise ValueError(f"lanes_per_direction must be >= 1, got {self.lanes_per_direction}")
         if self.max_grade < 0:
             raise ValueError(f"max_grade must be >= 0, got {self.max_grade}")
-        relief_shape(self.relief)  # validates
+        check_relief(self.relief)
+        check_hills_grade(self.max_grade, self.relief)
         if self.spacing < 60:
             raise ValueError(f"spacing must be >= 60 m, got {self.spacing}")
 
@@ -211,10 +216,12 @@ def lay_roads(
         start, end = pa + r_j * d, pb - r_j * d
         length = float(np.linalg.norm(end - start))
         s = np.linspace(0.0, length, max(2, int(length) + 1))
+        straight = config.relief in STREET_RELIEFS
         bow = rng.uniform(-config.max_bow, config.max_bow)
+        bow *= STREET_BOW_SHARE if straight else 1.0
         # sin^2 bows to one side, sin·sin^2 snakes; both leave the ends straight.
         shape = np.sin(np.pi * s / length) ** 2
-        if rng.random() < 0.5:
+        if rng.random() < 0.5 and not straight:
             shape = shape * np.sin(2 * np.pi * s / length) * 1.5
         left = np.array([-d[1], d[0]])
         centre = resample_polyline(start + s[:, None] * d + (bow * shape)[:, None] * left)

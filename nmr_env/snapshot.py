@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nmr_env.route import Route
-from nmr_env.terrain import Terrain
+from nmr_env.terrain import Heightfield
 from nmr_env.town import LaneKey, Town
 
 ACTOR_KINDS = ("vehicle", "pedestrian", "static")
@@ -120,7 +120,7 @@ class WorldSnapshot:
     town: Town
 
     @property
-    def terrain(self) -> Terrain:
+    def terrain(self) -> Heightfield:
         """The heightfield ``h(x, y)``."""
         return self.town.terrain
 

@@ -23,7 +23,9 @@ Two reliefs (:data:`RELIEFS`) share the construction and differ in their waves:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -51,12 +53,59 @@ RELIEFS: dict[str, Relief] = {
 }
 
 
+#: Reliefs built on the town's street grid rather than from waves (:mod:`nmr_env.streets`):
+#: ``hills``, steep blocks between tabled junctions.
+STREET_RELIEFS = ("hills",)
+#: Every relief a town, an env or a collection accepts.
+RELIEF_NAMES = (*RELIEFS, *STREET_RELIEFS)
+
+
+def check_relief(name: str) -> str:
+    """``name`` if it is a relief (:data:`RELIEF_NAMES`); ``ValueError`` naming the valid ones."""
+    if name not in RELIEF_NAMES:
+        raise ValueError(f"unknown relief {name!r}; valid: {', '.join(RELIEF_NAMES)}")
+    return name
+
+
 def relief_shape(name: str) -> Relief:
-    """The wave shape of relief ``name``; ``ValueError`` naming the valid reliefs."""
-    try:
-        return RELIEFS[name]
-    except KeyError:
-        raise ValueError(f"unknown relief {name!r}; valid: {', '.join(RELIEFS)}") from None
+    """The wave shape of wave relief ``name``; ``ValueError`` naming the valid reliefs."""
+    check_relief(name)
+    if name in STREET_RELIEFS:
+        raise ValueError(f"relief {name!r} is built on a street grid (nmr_env.streets), not waves")
+    return RELIEFS[name]
+
+
+class Heightfield(Protocol):
+    """A terrain ``h(x, y)`` [m] over the world plan: what roads, actors and labels sit on.
+
+    :class:`Terrain` (wave reliefs) and :class:`nmr_env.streets.StreetTerrain` (``hills``)
+    implement it.
+    """
+
+    @property
+    def is_flat(self) -> bool:
+        """Whether this is the plane ``h ≡ 0``."""
+        ...
+
+    def height(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
+        """Height [m] at world plan positions [m] (broadcasting)."""
+        ...
+
+    def gradient(
+        self, x: np.ndarray | float, y: np.ndarray | float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(∂h/∂x, ∂h/∂y)`` [m/m] at world plan positions [m]."""
+        ...
+
+    def height_and_gradient(
+        self, x: np.ndarray | float, y: np.ndarray | float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(h, ∂h/∂x, ∂h/∂y)`` at world plan positions [m]."""
+        ...
+
+    def max_grade_on(self, bounds: tuple[float, float, float, float]) -> float:
+        """Largest ``|∇h|`` [m/m] over ``bounds = (x0, y0, x1, y1)`` [m]."""
+        ...
 
 
 #: Along-route window of :func:`profile_stats`'s grade change [m].
@@ -187,43 +236,86 @@ class Terrain:
         return float(np.sqrt(hx**2 + hy**2).max())
 
 
-def profile_stats(terrain: Terrain, points: np.ndarray) -> dict[str, float]:
+def profile_stats(
+    terrain: Heightfield, points: np.ndarray, blocks: Sequence[np.ndarray] = ()
+) -> dict[str, float]:
     """The vertical profile of a plan polyline on the terrain (a route's, 1 m apart).
 
     Args:
         terrain: the heightfield.
         points: ``(M, 2)`` plan polyline [m], world frame.
+        blocks: plan polylines ``(K, 2)`` [m] of the blocks (road lanes, junction to junction)
+            the polyline drives along; each gives one :func:`block_grade`.
 
     Returns:
         ``max_abs_grade``: the largest ``|dh/ds|`` along it [m/m]; ``max_grade_change``: the
         largest difference between two grades within :data:`GRADE_CHANGE_WINDOW` of each other
         along it [m/m] (0.10 is a crest or sag that turns a 5 % climb into a 5 % descent);
-        ``mean_rel_inclination``: the mean ``|θ(s + d) − θ(s)|`` of the road's inclination
-        ``θ = atan(dh/ds)`` :data:`INCLINATION_LOOKAHEAD` ahead against here [rad] (what a plane
-        through the car gets wrong about the road ahead; 0 where the polyline is shorter).
+        ``mean_rel_inclination`` and ``p90_rel_inclination``: the mean and 90th percentile of
+        ``|θ(s + d) − θ(s)|``, the road's inclination ``θ = atan(dh/ds)``
+        :data:`INCLINATION_LOOKAHEAD` ahead against here [rad] (what a plane through the car
+        gets wrong about the road ahead; 0 where the polyline is shorter);
+        ``median_block_grade``: the median of the blocks' grades [m/m] (0 without blocks).
     """
     pts = np.asarray(points, float).reshape(-1, 2)
+    grades = [block_grade(terrain, b) for b in blocks]
+    out = {
+        "max_abs_grade": 0.0,
+        "max_grade_change": 0.0,
+        "mean_rel_inclination": 0.0,
+        "p90_rel_inclination": 0.0,
+        "median_block_grade": float(np.median(grades)) if grades else 0.0,
+    }
     if len(pts) < 2:
-        return {"max_abs_grade": 0.0, "max_grade_change": 0.0, "mean_rel_inclination": 0.0}
+        return out
+    s, grade = _grades_along(terrain, pts)
+    end = np.searchsorted(s, s + GRADE_CHANGE_WINDOW, side="right")
+    change = max(float(np.ptp(grade[i:j])) for i, j in enumerate(end)) if len(grade) else 0.0
+    rel = relative_inclination(s, grade)
+    out["max_abs_grade"] = float(np.abs(grade).max(initial=0.0))
+    out["max_grade_change"] = change
+    if rel.size:
+        out["mean_rel_inclination"] = float(rel.mean())
+        out["p90_rel_inclination"] = float(np.percentile(rel, 90))
+    return out
+
+
+def _grades_along(terrain: Heightfield, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Arc length [m] of each segment's start and its grade ``dh/ds`` [m/m] along ``pts``."""
     ds = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     keep = ds > 1e-9
     grade = np.diff(terrain.height(pts[:, 0], pts[:, 1]))[keep] / ds[keep]
     s = np.concatenate([[0.0], np.cumsum(ds[keep])])[:-1]
-    end = np.searchsorted(s, s + GRADE_CHANGE_WINDOW, side="right")
-    change = max(float(np.ptp(grade[i:j])) for i, j in enumerate(end)) if len(grade) else 0.0
+    return s, grade
+
+
+def relative_inclination(s: np.ndarray, grade: np.ndarray) -> np.ndarray:
+    """``|θ(s + d) − θ(s)|`` [rad] at each point with one :data:`INCLINATION_LOOKAHEAD` ahead.
+
+    Args:
+        s: ``(M,)`` increasing arc lengths [m].
+        grade: ``(M,)`` grades ``dh/ds`` there [m/m].
+    """
     ahead = np.searchsorted(s, s + INCLINATION_LOOKAHEAD)
     has = ahead < len(s)
     theta = np.arctan(grade)
-    rel = np.abs(theta[ahead[has]] - theta[has])
-    return {
-        "max_abs_grade": float(np.abs(grade).max(initial=0.0)),
-        "max_grade_change": change,
-        "mean_rel_inclination": float(rel.mean()) if rel.size else 0.0,
-    }
+    return np.abs(theta[ahead[has]] - theta[has])
+
+
+def block_grade(terrain: Heightfield, polyline: np.ndarray) -> float:
+    """A block's grade [m/m]: the median ``|dh/ds|`` along its plan polyline ``(K, 2)`` [m].
+
+    On a street grid (``hills``) this is the block's constant grade; on waves, its typical grade.
+    """
+    pts = np.asarray(polyline, float).reshape(-1, 2)
+    if len(pts) < 2:
+        return 0.0
+    _, grade = _grades_along(terrain, pts)
+    return float(np.median(np.abs(grade))) if grade.size else 0.0
 
 
 def surface_frames(
-    terrain: Terrain, xy: np.ndarray, yaw: np.ndarray
+    terrain: Heightfield, xy: np.ndarray, yaw: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Body frames of vehicles resting on the terrain.
 

@@ -48,8 +48,9 @@ from nmr_env.road_network import (
     junction_graph,
     lay_roads,
 )
+from nmr_env.streets import TABLE_MARGIN, StreetTerrain, road_axis
 from nmr_env.suites import grade_bound
-from nmr_env.terrain import Terrain
+from nmr_env.terrain import STREET_RELIEFS, Heightfield, Terrain
 
 MARGIN = 45.0  # [m] of countryside around the outermost junctions
 SPEED_LIMIT = 13.9  # [m/s], 50 km/h, urban
@@ -92,7 +93,7 @@ class Town:
 
     seed: int
     config: TownConfig
-    terrain: Terrain
+    terrain: Heightfield
     junctions: dict[str, np.ndarray]
     degree: dict[str, int]
     roads: list[Road]
@@ -142,7 +143,8 @@ def generate_town(seed: int, config: TownConfig | None = None) -> Town:
 
     Two random streams: the layout (``[seed, 0]``: junction jitter, dropped edges, road bows,
     buildings, drawn in that order) and the terrain (``[seed, 1]``), so a flat and a graded
-    town of one seed share their layout.
+    town of one seed share their layout, whatever their relief. A street relief (``hills``)
+    is drawn over the laid roads; a wave relief over the town's bounds.
     """
     config = config or TownConfig()
     rng = np.random.default_rng([seed, 0])  # layout stream
@@ -156,9 +158,9 @@ def generate_town(seed: int, config: TownConfig | None = None) -> Town:
     )
     terrain_rng = np.random.default_rng([seed, 1])  # terrain stream, independent of the layout
     grade = grade_bound(config.max_grade, config.flat)
-    terrain = Terrain.generate(terrain_rng, bounds, grade, config.relief)
     network = RoadNetwork()
     roads, road_of_lane = lay_roads(rng, config, nodes, edges, network)
+    terrain = _terrain(terrain_rng, config, nodes, roads, bounds, grade)
     links = connect_junctions(
         network, nodes, roads, config.lanes_per_direction, config.junction_radius
     )
@@ -189,6 +191,26 @@ def generate_town(seed: int, config: TownConfig | None = None) -> Town:
         bounds=bounds,
         road_of_lane=road_of_lane,
     )
+
+
+def _terrain(
+    rng: np.random.Generator,
+    config: TownConfig,
+    nodes: dict[str, np.ndarray],
+    roads: list[Road],
+    bounds: tuple[float, float, float, float],
+    grade: float,
+) -> Heightfield:
+    """The town's heightfield: waves over ``bounds``, or streets over ``roads`` (``hills``)."""
+    if config.relief not in STREET_RELIEFS or grade == 0:
+        return Terrain.generate(rng, bounds, grade, "rolling" if grade == 0 else config.relief)
+    axes = [
+        road_axis(r.junctions, (nodes[r.junctions[0]], nodes[r.junctions[1]]), r.centreline)
+        for r in roads
+    ]
+    corridor = config.road_half_width + SIDEWALK_WIDTH
+    table = config.junction_radius + TABLE_MARGIN
+    return StreetTerrain.generate(rng, nodes, axes, corridor, table, bounds, grade)
 
 
 def _place_buildings(
