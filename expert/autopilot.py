@@ -4,7 +4,8 @@ It reads the privileged :class:`~nmr_env.snapshot.WorldSnapshot`, never the pixe
 
 * **lateral**: pure pursuit on the dense route polyline (lane centres, junction connectors);
 * **target speed**: a cruise speed under the town's limit, lowered ahead of curves so the lateral
-  acceleration stays below :data:`LATERAL_ACCEL`;
+  acceleration stays below :data:`LATERAL_ACCEL`, and ahead of blind crests so that it can stop
+  within the sight distance (:mod:`expert.crest`);
 * **hazards** (:mod:`expert.hazards`): the nearest of a lead vehicle, a pedestrian in or entering
   the path (seen through crests: the snapshot is privileged) and a stop line it must stop at
   becomes the leader of an Intelligent Driver Model, which gives the desired acceleration;
@@ -20,6 +21,7 @@ import math
 import numpy as np
 
 from expert.controllers import SpeedController, lookahead_distance, pure_pursuit_steer
+from expert.crest import CrestSpeed
 from expert.hazards import Hazard, RouteWindow, actor_hazards, light_hazard
 from nmr_env.agent import Explanation
 from nmr_env.dynamics import VehicleParams, pitch_on
@@ -81,6 +83,7 @@ class Autopilot:
         self.dt = dt
         self.cruise_speed = cruise_speed
         self.speed = SpeedController(self.params, dt)
+        self.crest = CrestSpeed()
         self.last_hazard: Hazard | None = None
         self.brake_cause = ""
 
@@ -118,7 +121,8 @@ class Autopilot:
         ego = snap.ego
         steer = self._steer(snap)
         window = RouteWindow(snap)
-        target = min(self.cruise_speed, self._curve_speed(snap))
+        crest = self.crest.limit(snap.route, snap.terrain, snap.route_progress)
+        target = min(self.cruise_speed, self._curve_speed(snap), crest)
         hazards = actor_hazards(snap, window)
         light = light_hazard(snap, ego.speed)
         if light is not None:

@@ -22,6 +22,8 @@ from nmr_env.config import EnvConfig
 
 SURROUND_TILT = float(np.radians(6.0))  # [rad] downward pitch of the surround cameras
 SURROUND_NAMES = ("front", "left", "right", "rear")  # of the surround rig of up to four
+#: ``(x, y, z)`` [m] of the rig's optical centre in the ego frame (above the car's roof).
+RIG_MOUNT = (0.4, 0.0, 1.6)
 
 
 #: The narrow forward camera (``EnvConfig.narrow_camera``): horizontal field of view and
@@ -53,7 +55,7 @@ class CameraRig:
     width: int = 128
     height: int = 96
     fovs: tuple[float, ...] = ()
-    mount: tuple[float, float, float] = (0.4, 0.0, 1.6)
+    mount: tuple[float, float, float] = RIG_MOUNT
     tilts: tuple[float, ...] = ()
     near: float = 0.3
     far: float = 120.0

@@ -1,0 +1,96 @@
+"""Sight distance over crests and stopping distance on grades, along a route's vertical profile.
+
+Sight distance (the AASHTO notion): from an eye :data:`EYE_HEIGHT` above the road, the distance
+along the road to the nearest point where an object :data:`OBJECT_HEIGHT` tall on the road is
+hidden by the road surface between. It is computed on the route's vertical profile
+``h(s)`` (arc length ``s`` along the route [m], height [m]), so it is the crest's limit; bends,
+buildings and vehicles do not enter. For a crest of grade break ``A`` [%] and vertical-curve
+length ``L`` [m] the closed form is, with ``c = 200 (√h1 + √h2)²``::
+
+    S = sqrt(L c / A)          if S <= L
+    S = (L + c / A) / 2        if S > L
+
+Stopping distance: a reaction time at constant speed, then braking at :data:`SIGHT_DECEL` less
+the gravity a descent adds along the road (``g sin θ``; a 30 % descent takes 2.8 m/s²).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from nmr_env.camera import RIG_MOUNT
+from nmr_env.dynamics import GRAVITY
+
+#: [m] eye height of the sight distance: the camera rig's optical centre above the road.
+EYE_HEIGHT = RIG_MOUNT[2]
+#: [m] height of the object that must be seen (AASHTO's 0.6 m: a tail light, a child's head).
+OBJECT_HEIGHT = 0.6
+#: [s] from the object coming into view to the brakes acting.
+REACTION_TIME = 1.0
+#: [m/s²] the firm braking a stop for a seen object uses on the level.
+SIGHT_DECEL = 5.0
+#: [m/s²] the least braking left on a descent: the stopping distance stays finite.
+MIN_DECEL = 0.5
+#: [m] how far ahead sight is looked for: beyond it the road counts as open.
+SIGHT_RANGE = 120.0
+
+
+def sight_distance(
+    s: np.ndarray,
+    h: np.ndarray,
+    at: float,
+    eye_height: float = EYE_HEIGHT,
+    object_height: float = OBJECT_HEIGHT,
+    max_range: float = SIGHT_RANGE,
+) -> float:
+    """Sight distance [m] from arc length ``at`` [m] along the profile ``(s, h)`` [m].
+
+    The object at profile point ``j`` is visible when its top lies on or above the line from the
+    eye to every road point between: ``(h_j + object_height − h_eye) / d_j >= max_k<j slope_k``.
+    Returns the distance to the first hidden object point, ``max_range`` if none is hidden.
+    """
+    s = np.asarray(s, float)
+    h = np.asarray(h, float)
+    eye = float(np.interp(at, s, h)) + eye_height
+    lo = int(np.searchsorted(s, at, side="right"))
+    hi = int(np.searchsorted(s, at + max_range, side="right"))
+    d = s[lo:hi] - at
+    keep = d > 1e-6
+    d, hh = d[keep], h[lo:hi][keep]
+    if d.size == 0:
+        return max_range
+    ground = (hh - eye) / d
+    blocking = np.maximum.accumulate(np.concatenate([[-np.inf], ground[:-1]]))
+    hidden = (hh + object_height - eye) / d < blocking
+    return float(d[np.argmax(hidden)]) if hidden.any() else max_range
+
+
+def braking_decel(grade: float, decel: float = SIGHT_DECEL) -> float:
+    """Deceleration [m/s²] a stop gets on a road of ``grade`` [m/m] (negative descends)."""
+    return max(decel + GRAVITY * math.sin(math.atan(grade)), MIN_DECEL)
+
+
+def stopping_distance(speed: float, grade: float, reaction: float = REACTION_TIME) -> float:
+    """Distance [m] to stop from ``speed`` [m/s] on ``grade`` [m/m]: reaction, then braking."""
+    v = max(speed, 0.0)
+    return v * reaction + v * v / (2 * braking_decel(grade))
+
+
+def sight_speed(distance: float, grade: float, reaction: float = REACTION_TIME) -> float:
+    """The highest speed [m/s] whose :func:`stopping_distance` on ``grade`` is ``distance`` [m]."""
+    a = braking_decel(grade)
+    return a * (-reaction + math.sqrt(reaction**2 + 2 * max(distance, 0.0) / a))
+
+
+def aashto_sight_distance(
+    break_pct: float,
+    curve_length: float,
+    eye_height: float = EYE_HEIGHT,
+    object_height: float = OBJECT_HEIGHT,
+) -> float:
+    """Closed-form sight distance [m] over a crest: grade break ``break_pct`` [%], length [m]."""
+    c = 200 * (math.sqrt(eye_height) + math.sqrt(object_height)) ** 2
+    short = math.sqrt(curve_length * c / break_pct)
+    return short if short <= curve_length else (curve_length + c / break_pct) / 2
