@@ -28,14 +28,14 @@ class CrestSpeed:
     """The speed limit [m/s] from sight over crests along one route (its profile cached)."""
 
     def __init__(self) -> None:
-        self._route: Route | None = None
+        self._of: tuple[Route, Heightfield] | None = None
         self._h = np.zeros(0)
         self._grade = np.zeros(0)
 
     def _profile(self, route: Route, terrain: Heightfield) -> None:
-        if self._route is route:
+        if self._of is not None and self._of[0] is route and self._of[1] is terrain:
             return
-        self._route = route
+        self._of = (route, terrain)
         self._h = np.asarray(terrain.height(route.points[:, 0], route.points[:, 1]), float)
         ds = np.maximum(np.diff(route.s), 1e-9)
         self._grade = np.append(np.diff(self._h) / ds, 0.0)

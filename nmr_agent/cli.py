@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 from collections.abc import Collection, Iterator
@@ -369,6 +370,61 @@ def figures(
     for k, v in summary.items():
         typer.echo(f"{k:28s} {v}")
     typer.echo(f"written: {png}")
+
+
+@app.command()
+def relief(
+    suites: str = typer.Option("graded,crest,hills", help="comma-separated suites with terrain"),
+    routes: int = typer.Option(20, min=1, help="routes per suite (the benchmark's first N)"),
+    seed: int = typer.Option(0, help="the suites' seed (as nmr bench --seed)"),
+    json_path: Path = typer.Option(None, "--json", help="write the figures to this JSON file"),
+) -> None:
+    """The suites' road profiles: inclination of the road ahead, block grades, crest sight."""
+    from nmr_agent.evaluation.relief import suite_profile
+    from nmr_env.suites import SUITES
+
+    names = [n.strip() for n in suites.split(",") if n.strip()]
+    for n in names:
+        if n not in SUITES or SUITES[n].flat:
+            graded = ", ".join(k for k, t in SUITES.items() if not t.flat)
+            raise typer.BadParameter(f"{n!r} is not a suite with terrain ({graded})",
+                                     param_hint="--suites")  # fmt: skip
+    report: dict = {}
+    typer.echo(
+        f"{'suite':8s} {'routes':>6s} {'mean|dθ|°':>9s} {'p90|dθ|°':>8s} {'block g':>7s} "
+        f"{'crests':>6s} {'sight m':>7s} {'S<stop@lim':>10s} {'S<stop@cru':>10s}"
+    )
+    tables = {}
+    for n in names:
+        prof = suite_profile(n, routes, seed)
+        row = prof.summary()
+        tables[n] = prof.crest_table()
+        report[n] = {**row, "crest_table": tables[n]}
+        typer.echo(
+            f"{n:8s} {row['routes']:6d} {row['mean_rel_inclination_deg']:9.2f} "
+            f"{row['p90_rel_inclination_deg']:8.2f} {row['median_block_grade']:7.3f} "
+            f"{row['crests']:6d} {row['median_crest_sight_m']:7.1f} "
+            f"{row['share_sight_below_stop_at_limit']:10.0%} "
+            f"{row['share_sight_below_stop_at_cruise']:10.0%}"
+        )
+    for n, table in tables.items():
+        typer.echo(f"\ncrests of {n} by grade break (medians; stop: at the speed limit "
+                   f"13.9 m/s and at the cruise speed 9 m/s, on the descent beyond)")  # fmt: skip
+        typer.echo(
+            f"{'break':>9s} {'crests':>6s} {'curve m':>7s} {'descent':>7s} "
+            f"{'sight m':>7s} {'stop@lim':>8s} {'stop@cru':>8s} {'S<lim':>6s} {'S<cru':>6s}"
+        )
+        for r in table:
+            typer.echo(
+                f"{r['break_lo']:4.2f}-{r['break_hi']:4.2f} {r['crests']:6d} {r['curve_m']:7.1f} "
+                f"{r['descent']:7.3f} {r['sight_m']:7.1f} {r['stop_limit_m']:8.1f} "
+                f"{r['stop_cruise_m']:8.1f} {r['share_below_limit']:6.0%} "
+                f"{r['share_below_cruise']:6.0%}"
+            )
+    if json_path:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(report, indent=1))
+        typer.echo(f"written: {json_path}")
 
 
 @app.command()

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nmr_env.polyline import interp_at, segment_index
+from nmr_env.terrain import STREET_RELIEFS
 from nmr_env.town import SIDEWALK_WIDTH, Town
 
 PEDESTRIAN_SIZE = (0.5, 0.6, 1.75)  # (length, width, height) [m]
@@ -139,9 +140,12 @@ def crest_crossings(town: Town, route_lanes: list, rng: np.random.Generator, cou
         z = town.terrain.height(line[:, 0], line[:, 1])
         if not forward:
             z = z[::-1]
-        # Local maxima over a +-15 m window, away from the junctions.
-        for i in range(15, len(z) - 15):
-            if z[i] >= z[i - 15 : i + 16].max() and z[i] > z[i - 15] + 0.05:
+        # Local maxima over a +-15 m window, away from the junctions; on a street grid the crest
+        # of a block that descends is its first table's edge, where the centreline starts.
+        first = 0 if town.config.relief in STREET_RELIEFS else 15
+        for i in range(first, len(z) - 15):
+            climbed = z[i] > z[i - 15] + 0.05 if i >= 15 else z[i] > z[i + 15] + 0.05
+            if z[i] >= z[max(i - 15, 0) : i + 16].max() and climbed:
                 past = s[i] + rng.uniform(6.0, 14.0)
                 if past < s[-1] - 10.0:
                     picks.append((rid, past if forward else s[-1] - past))

@@ -17,6 +17,7 @@ the gravity a descent adds along the road (``g sin θ``; a 30 % descent takes 2.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -94,3 +95,67 @@ def aashto_sight_distance(
     c = 200 * (math.sqrt(eye_height) + math.sqrt(object_height)) ** 2
     short = math.sqrt(curve_length * c / break_pct)
     return short if short <= curve_length else (curve_length + c / break_pct) / 2
+
+
+#: [1/m] a profile bends over (a crest) where its grade falls faster than this per metre.
+CREST_CURVATURE = 0.002
+#: [m/m] a crest's grade break is at least this (a 5 % climb into the level).
+MIN_CREST_BREAK = 0.05
+#: [m] from where the sight over a crest is checked: this far before the crest to its end.
+CREST_APPROACH = 40.0
+
+
+@dataclass(frozen=True)
+class Crest:
+    """A crest of a vertical profile and the sight over it.
+
+    Attributes:
+        start: arc length where the profile starts to bend over [m].
+        length: the vertical curve's length [m].
+        grade_in: grade before it [m/m]; grade_out: grade after it [m/m].
+        sight: the least sight distance from the eye points approaching it [m].
+        descent: the steepest grade within the sight distance beyond it [m/m] (<= 0 descends).
+    """
+
+    start: float
+    length: float
+    grade_in: float
+    grade_out: float
+    sight: float
+    descent: float
+
+    @property
+    def grade_break(self) -> float:
+        """``grade_in − grade_out`` [m/m]."""
+        return self.grade_in - self.grade_out
+
+
+def find_crests(s: np.ndarray, h: np.ndarray, min_break: float = MIN_CREST_BREAK) -> list[Crest]:
+    """The crests of the profile ``(s, h)`` [m] (1 m apart) whose grade break is ``>= min_break``.
+
+    A crest is a stretch where the grade falls by more than :data:`CREST_CURVATURE` per metre
+    (stretches less than 3 m apart are one); its sight is the least :func:`sight_distance` from
+    :data:`CREST_APPROACH` before it to its end. Crests within :data:`CREST_APPROACH` of the
+    profile's end are left out (the road beyond them is not in the profile).
+    """
+    s = np.asarray(s, float)
+    h = np.asarray(h, float)
+    grade = np.diff(h) / np.maximum(np.diff(s), 1e-9)
+    bend = np.diff(grade) / np.maximum(np.diff(s[:-1]), 1e-9) < -CREST_CURVATURE
+    idx = np.flatnonzero(bend)
+    crests: list[Crest] = []
+    if idx.size == 0:
+        return crests
+    groups = np.split(idx, np.flatnonzero(np.diff(idx) > 3) + 1)
+    for g in groups:
+        i0, i1 = int(g[0]), min(int(g[-1]) + 2, len(grade) - 1)
+        g_in = float(grade[max(i0 - 2, 0)])
+        g_out = float(grade[min(i1 + 1, len(grade) - 1)])
+        if g_in - g_out < min_break or s[i1] + CREST_APPROACH > s[-1]:
+            continue  # too gentle, or too near the profile's end to see beyond
+        eyes = np.arange(max(s[i0] - CREST_APPROACH, s[0]), s[i1], 1.0)
+        sight = min((sight_distance(s, h, e) for e in eyes), default=SIGHT_RANGE)
+        hi = int(np.searchsorted(s, s[i1] + sight))
+        descent = float(grade[i1 : max(hi, i1 + 1)].min(initial=0.0))
+        crests.append(Crest(float(s[i0]), float(s[i1] - s[i0]), g_in, g_out, sight, descent))
+    return crests
