@@ -80,18 +80,26 @@ def perf_signals(
         "901,903,906,915,922,926", help="comma-separated Graded town seeds the expert drives"
     ),
     max_steps: int = typer.Option(500, min=1, help="steps driven per town"),
+    suite: str = typer.Option("graded", help="the towns' terrain: a suite's name"),
 ) -> None:
     """Pixels of the ego's own lit lamps per camera, 0-30 m before its stop line.
 
     The rig's criterion: the best camera's 10th percentile >= 4 px in every 5 m bin.
     """
+    from dataclasses import asdict
+
     from expert.autopilot import Autopilot
     from nmr_env.camera import CameraRig
     from nmr_env.config import EnvConfig
+    from nmr_env.suites import suite_terrain
     from nmr_env.visibility import MIN_LAMP_PIXELS, lamp_pixels_along_routes, summarise_visibility
 
+    try:
+        terrain = asdict(suite_terrain(suite))
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--suite") from None
     seeds = [int(v) for v in town_seeds.split(",") if v.strip()]
-    rows = lamp_pixels_along_routes(Autopilot(), seeds, max_steps=max_steps)
+    rows = lamp_pixels_along_routes(Autopilot(), seeds, max_steps=max_steps, **terrain)
     bins = summarise_visibility(rows, CameraRig.of(EnvConfig()).names)
     for b in bins:
         lo, hi = b["bin_m"]
@@ -103,7 +111,7 @@ def perf_signals(
     ok = all(b["best_p10"] >= MIN_LAMP_PIXELS for b in bins)
     verdict = "met" if ok else "NOT met"
     typer.echo(f"criterion (p10 >= {MIN_LAMP_PIXELS} px in every bin): {verdict}")
-    _write_json(json_path, {"rows": rows, "bins": bins, "town_seeds": seeds})
+    _write_json(json_path, {"rows": rows, "bins": bins, "town_seeds": seeds, "suite": suite})
 
 
 def _agent_set_option():

@@ -1,7 +1,8 @@
 """The camera rig: mount, intrinsics, extrinsics and projection, in pure numpy.
 
 Up to four surround cameras of one wide field of view (front, left, right, rear) and, by
-default, a narrow forward camera tilted up for the signal heads (:data:`NARROW_FOV_DEG`), all
+default, a narrow forward camera tilted up for the signal heads (:data:`NARROW_FOV_DEG`) and
+a signal camera of the same optics yawed right (:data:`SIGNAL_YAW_DEG`), all
 rendering images of one size so that ``images`` stays one array.
 
 One home for the rig's geometry, shared by the renderer (:mod:`nmr_env.world`) and the model
@@ -31,6 +32,12 @@ RIG_MOUNT = (0.4, 0.0, 1.6)
 #: line to the line itself (a real rig's telephoto forward camera, about 30°).
 NARROW_FOV_DEG = 34.0
 NARROW_PITCH_UP_DEG = 5.0
+#: The signal camera (``EnvConfig.signal_camera``): the narrow camera's field of view and pitch,
+#: yawed this far to the right [deg], after the narrow camera. On a road that bends right before
+#: its junction the signal heads (on the right kerb and across the junction on the right) lie
+#: 20–30° right of the car's axis 25–30 m before the line: outside the narrow camera (±17°) and a
+#: pixel or two in the wide front camera. A left bend brings them towards the axis.
+SIGNAL_YAW_DEG = 22.0
 
 
 @dataclass(frozen=True)
@@ -79,8 +86,9 @@ class CameraRig:
         fov: float,
         narrow: bool = False,
         tilt: float = SURROUND_TILT,
+        signal: bool = False,
     ) -> CameraRig:
-        """A rig of ``count`` surround cameras and, with ``narrow``, the narrow camera last.
+        """A rig of ``count`` surround cameras, then the narrow and the signal camera if asked.
 
         Front, left, right, rear for ``count <= 4`` (evenly spaced yaws otherwise), all of
         horizontal field of view ``fov`` [rad].
@@ -99,6 +107,11 @@ class CameraRig:
             fovs.append(float(np.radians(NARROW_FOV_DEG)))
             tilts.append(-float(np.radians(NARROW_PITCH_UP_DEG)))
             names.append("narrow")
+        if signal:
+            yaws.append(-float(np.radians(SIGNAL_YAW_DEG)))
+            fovs.append(float(np.radians(NARROW_FOV_DEG)))
+            tilts.append(-float(np.radians(NARROW_PITCH_UP_DEG)))
+            names.append("signal")
         return CameraRig(
             tuple(yaws), width, height, tuple(fovs), tilts=tuple(tilts), names=tuple(names)
         )
@@ -114,6 +127,7 @@ class CameraRig:
             cfg.camera_height,
             np.radians(cfg.camera_fov_deg),
             narrow=cfg.narrow_camera,
+            signal=cfg.signal_camera,
         )
 
     def __len__(self) -> int:

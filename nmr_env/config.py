@@ -43,6 +43,9 @@ class EnvConfig:
         camera_fov_deg: horizontal field of view of the surround cameras [deg].
         narrow_camera: add the narrow forward camera for the signal heads (the last image;
             :data:`nmr_env.camera.NARROW_FOV_DEG`).
+        signal_camera: add the signal camera, the narrow camera's optics yawed
+            :data:`nmr_env.camera.SIGNAL_YAW_DEG` to the right (after the narrow camera), so
+            that a light beyond a bend is seen from 30 m.
         policy_dt: duration of one ``step`` [s].
         physics_substeps: ego integration steps per ``step``.
         vehicle: physical parameters of the ego.
@@ -65,6 +68,7 @@ class EnvConfig:
     camera_height: int = 96
     camera_fov_deg: float = 100.0
     narrow_camera: bool = True
+    signal_camera: bool = True
     policy_dt: float = 0.1
     physics_substeps: int = 5
     vehicle: VehicleParams = field(default_factory=VehicleParams)

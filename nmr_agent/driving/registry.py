@@ -70,6 +70,18 @@ def make_agent(
     raise ValueError(f"unknown agent {name!r}; available: {', '.join(AGENTS)}")
 
 
+def camera_options(agent: Agent) -> dict[str, bool]:
+    """The env's camera options ``agent`` needs beyond ``cameras``: ``{"signal_camera": …}``.
+
+    The signal camera renders only for a model that reads them (the shipped files read the
+    surround rig and the narrow camera); the others' images are the same either way.
+    """
+    from nmr_agent.driving.learned import LearnedAgent
+
+    reads = isinstance(agent, LearnedAgent) and agent.model.cfg.signal_camera
+    return {"signal_camera": bool(reads)}
+
+
 def learner_factory(name: str, ckpt: Path | None = None) -> tuple[Callable[..., Agent], str]:
     """The learned agent ``name`` driving ``ckpt`` (default: the shipped file) for a collection.
 

@@ -38,7 +38,7 @@ class RouteSpec:
         route_length: [m].
         max_grade: terrain gradient bound [m/m].
         flat: flat terrain.
-        relief: the terrain's wave shape (:data:`nmr_env.terrain.RELIEFS`).
+        relief: the terrain's shape (:data:`nmr_env.terrain.RELIEF_NAMES`).
     """
 
     index: int
@@ -99,7 +99,7 @@ def route_agent_and_env(
     video) asks for them.
     """
     import nmr_env  # noqa: F401  (registers the ids)
-    from nmr_agent.driving.registry import make_agent
+    from nmr_agent.driving.registry import camera_options, make_agent
     from nmr_env.config import EnvConfig
 
     agent = make_agent(
@@ -109,6 +109,7 @@ def route_agent_and_env(
         "NMR-Graded-v0",
         render_mode="rgb_array" if render else None,
         cameras=4 if (agent.needs_images or render) else None,
+        **camera_options(agent),
         max_grade=spec.max_grade,
         flat=spec.flat,
         relief=spec.relief,
@@ -170,7 +171,9 @@ def run_route(
         run = drive_route(spec, env, agent, max_steps, on_step)
         bar.close()
         score: RouteScore = env.unwrapped.score
-        profile = profile_stats(env.unwrapped.town.terrain, env.unwrapped.route.points)
+        town, route = env.unwrapped.town, env.unwrapped.route
+        blocks = [town.lane(k).points for k in route.lanes if k in town.road_of_lane]
+        profile = profile_stats(town.terrain, route.points, blocks)
     finally:
         if recorder is not None:
             recorder.close(still)

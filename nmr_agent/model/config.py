@@ -39,6 +39,7 @@ RENAMED = {"cameras": "images_per_frame"}
 #: Options added after checkpoints were stored, with the value those older files computed.
 ADDED: dict[str, object] = {
     "narrow_camera": False,  # surround cameras only
+    "signal_camera": False,  # no signal camera
     "decision_heads": False,  # no light-state / brake heads
     "decision_speed": True,  # the heads read the mixed tokens, speed included
     "path_head": False,  # no path
@@ -58,6 +59,9 @@ class ModelConfig:
             last is the narrow one); not the env's ``cameras``, its surround rig alone.
         narrow_camera: whether the images include the env's narrow forward camera, last
             (:attr:`nmr_env.config.EnvConfig.narrow_camera`); the others are the surround rig.
+        signal_camera: whether the images include the env's signal camera, after the narrow
+            camera (:attr:`nmr_env.config.EnvConfig.signal_camera`; needs
+            :attr:`narrow_camera`).
         image_height: input image height [px].
         image_width: input image width [px].
         resnet_layers: residual blocks per ResNet stage (output stride 16).
@@ -103,6 +107,7 @@ class ModelConfig:
     name: str = "cpu"
     images_per_frame: int = 5
     narrow_camera: bool = True
+    signal_camera: bool = False
     image_height: int = 96
     image_width: int = 128
     resnet_layers: tuple[int, ...] = (1, 1, 1, 1)
@@ -127,6 +132,8 @@ class ModelConfig:
     path_head: bool = True
 
     def __post_init__(self) -> None:
+        if self.signal_camera and not self.narrow_camera:
+            raise ValueError("signal_camera needs narrow_camera (the rig's order puts it first)")
         if self.surround_cameras < 1:
             raise ValueError(
                 f"images_per_frame must count at least one surround camera, got "
@@ -157,26 +164,32 @@ class ModelConfig:
 
     @property
     def surround_cameras(self) -> int:
-        """Images per frame from the surround rig (all but the narrow camera)."""
-        return self.images_per_frame - int(self.narrow_camera)
+        """Images per frame from the surround rig (all but the narrow and signal cameras)."""
+        return self.images_per_frame - int(self.narrow_camera) - int(self.signal_camera)
 
     def views(self, images):
         """The images this model reads from ``images`` ``(..., S_env, H, W, 3)``.
 
-        ``images`` come from an env or dataset with four surround cameras and, possibly, the
-        narrow camera last.
-        A surround-only model given the full rig reads its first :attr:`images_per_frame`
-        images;
-        ``ValueError`` when the images cannot be what the model was trained on.
+        ``images`` come from an env or dataset with four surround cameras, then possibly the
+        narrow camera, then possibly the signal camera. A model that reads fewer of them
+        than the images hold reads its first :attr:`images_per_frame` (its cameras are a
+        prefix of the rig's); ``ValueError`` when the images cannot be what the model was
+        trained on.
         """
         n = images.shape[-4]
         if n == self.images_per_frame:
             return images
-        if not self.narrow_camera and n == self.images_per_frame + 1:
+        extras = {1} if self.narrow_camera and not self.signal_camera else set()
+        if not self.narrow_camera:
+            extras = {1, 2}  # the narrow camera, the signal camera, or both
+        if n - self.images_per_frame in extras:
             return images[..., : self.images_per_frame, :, :, :]
+        kinds = " + the narrow camera" * self.narrow_camera + " + the signal camera" * (
+            self.signal_camera
+        )
         raise ValueError(
-            f"images: the model reads {self.images_per_frame} images per frame"
-            f"{' (the narrow camera last)' if self.narrow_camera else ''}, got {n}"
+            f"images: the model reads {self.images_per_frame} images per frame "
+            f"(surround{kinds}), got {n}"
         )
 
     @property

@@ -39,6 +39,7 @@ def model_rig(cfg: ModelConfig) -> CameraRig:
         EnvConfig(),
         cameras=cfg.surround_cameras,
         narrow_camera=cfg.narrow_camera,
+        signal_camera=cfg.signal_camera,
         camera_width=cfg.image_width,
         camera_height=cfg.image_height,
     )

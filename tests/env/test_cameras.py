@@ -20,7 +20,7 @@ def test_ground_footprint_is_the_projected_trapezoid():
 
 
 def test_ground_footprint_of_the_surround_rig_is_symmetric_and_shrinks_with_distance():
-    rig = CameraRig.of(EnvConfig(narrow_camera=False))
+    rig = CameraRig.of(EnvConfig(narrow_camera=False, signal_camera=False))
     edges = np.arange(-20.0, 20.5, 0.5)
     x0 = rig.mount[0]  # the cameras' common centre is x0 ahead of the ego origin
     area = rig.ground_footprint(x0 + edges, edges)

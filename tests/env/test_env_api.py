@@ -78,7 +78,7 @@ def test_async_vector_env():
     )
     try:
         obs, _ = envs.reset(seed=[0, 1])
-        assert obs["images"].shape == (2, 5, 24, 32, 3)  # four surround + the narrow camera
+        assert obs["images"].shape == (2, 6, 24, 32, 3)  # four surround, narrow, signal
         obs, reward, term, trunc, info = envs.step(
             np.tile([0.0, 0.5, 0.0], (2, 1)).astype(np.float32)
         )
@@ -130,7 +130,7 @@ def test_observation_matches_design():
     env = gym.make("NMR-Graded-v0", town_seed=4)
     try:
         obs, info = env.reset(seed=0)
-        assert obs["images"].shape == (5, 96, 128, 3) and obs["images"].dtype == np.uint8
+        assert obs["images"].shape == (6, 96, 128, 3) and obs["images"].dtype == np.uint8
         assert obs["speed"].shape == (1,) and obs["target_point"].shape == (3,)
         assert obs["images"].std() > 5  # a rendered scene, not a blank image
         # The first target lies ahead on the route, tens of metres away; the next one is the

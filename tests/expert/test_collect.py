@@ -49,7 +49,7 @@ def test_reader_matches_minari_and_the_label_format(tiny, monkeypatch):
     assert len(reader) == 50  # final observations carry no action and are not frames
     frame = reader[25 + 7]
     assert reader.locate(32) == (1, 7)
-    names = ["front", "left", "right", "rear", "narrow"]
+    names = ["front", "left", "right", "rear", "narrow", "signal"]
     assert sorted(ep.observations["images"]) == sorted(names)  # gymnasium sorts Dict keys
     for k, name in enumerate(names):
         assert np.array_equal(frame["images"][k], ep.observations["images"][name][7])

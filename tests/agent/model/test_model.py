@@ -345,6 +345,19 @@ def test_views_select_the_surround_images_of_the_full_rig_and_refuse_others():
     assert model_rig(full).names == ("front", "left", "right", "rear", "narrow")
     old = {k: v for k, v in surround.to_dict().items() if k != "narrow_camera"}
     assert ModelConfig.from_dict(old) == surround  # files stored before the field: no narrow
+    # the env's rig now ends with the signal camera: a model of the narrow rig reads its prefix
+    rig6 = torch.arange(6).view(1, 6, 1, 1, 1).expand(1, 6, 2, 2, 3)
+    assert full.views(rig6)[0, :, 0, 0, 0].tolist() == [0, 1, 2, 3, 4]
+    assert surround.views(rig6)[0, :, 0, 0, 0].tolist() == [0, 1, 2, 3]
+    signal = ModelConfig(images_per_frame=6, signal_camera=True)
+    assert signal.views(rig6) is rig6
+    assert model_rig(signal).names == ("front", "left", "right", "rear", "narrow", "signal")
+    with pytest.raises(ValueError, match="signal camera"):
+        signal.views(images)
+    with pytest.raises(ValueError, match="needs narrow_camera"):
+        ModelConfig(images_per_frame=5, narrow_camera=False, signal_camera=True)
+    no_signal = {k: v for k, v in full.to_dict().items() if k != "signal_camera"}
+    assert ModelConfig.from_dict(no_signal) == full  # stored before the field: no signal camera
 
 
 def test_overrides_from_a_base_rebuild_the_config():
