@@ -30,7 +30,9 @@ from expert.recording import drive_episode, episode_env, record_episode
 from expert.workers import RUN_LOCK, lock, wait_for_strays, worker_init
 
 #: Fields of :class:`CollectConfig` added after the first datasets were collected.
-NEW_PLAN_FIELDS = ("driver", "beta", "checkpoint_sha256", "counterfactual", "relief")
+NEW_PLAN_FIELDS = (
+    "driver", "beta", "checkpoint_sha256", "counterfactual", "relief", "hills_fraction",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -42,6 +44,7 @@ class EpisodePlan:
     seed: int
     flat: bool
     perturbed: bool
+    hills: bool = False  # a Hills town (CollectConfig.hills_fraction), unless flat
 
 
 def make_plan(cfg: CollectConfig) -> list[EpisodePlan]:
@@ -52,10 +55,18 @@ def make_plan(cfg: CollectConfig) -> list[EpisodePlan]:
     seeds = rng.integers(0, 2**31 - 1, cfg.episodes)
     flat = rng.random(cfg.episodes) < cfg.flat_fraction
     perturbed = rng.random(cfg.episodes) < cfg.perturb_fraction
+    hills = rng.random(cfg.episodes) < cfg.hills_fraction  # drawn last: older plans stay
     if cfg.on_policy:  # the learner's own errors are the perturbation
         perturbed[:] = False
     return [
-        EpisodePlan(k, int(picks[k]), int(seeds[k]), bool(flat[k]), bool(perturbed[k]))
+        EpisodePlan(
+            k,
+            int(picks[k]),
+            int(seeds[k]),
+            bool(flat[k]),
+            bool(perturbed[k]),
+            bool(hills[k] and not flat[k]),
+        )  # fmt: skip
         for k in range(cfg.episodes)
     ]
 
@@ -93,7 +104,7 @@ def prepare(out: Path, cfg: CollectConfig) -> tuple[Path, list[EpisodePlan], dic
     else:
         if out.exists() and any(out.iterdir()) and not data_dir.exists():
             raise ValueError(f"{out} exists and is not an NMR dataset; choose another --out")
-        probe = episode_env(cfg, False)
+        probe = episode_env(cfg, cfg.terrain(False, False))
         ds.create_metadata(data_dir, dataset_id_of(out), probe, wanted)
     run_lock = lock(data_dir / RUN_LOCK, fcntl.LOCK_EX, blocking=False)
     if run_lock is None:

@@ -9,8 +9,14 @@ from dataclasses import dataclass
 
 from nmr_env.config import ROUTE_LENGTHS
 from nmr_env.splits import split_seeds
-from nmr_env.suites import GRADED_MAX_GRADE, MAX_GRADE_LIMIT, ROUTE_LENGTH
-from nmr_env.terrain import relief_shape
+from nmr_env.suites import (
+    GRADED_MAX_GRADE,
+    HILLS_MAX_GRADE,
+    MAX_GRADE_LIMIT,
+    ROUTE_LENGTH,
+    check_hills_grade,
+)
+from nmr_env.terrain import check_relief
 
 #: Who can drive a collection: the expert, or a learned agent labelled by the expert.
 DRIVERS = ("expert", "nmr", "planar")
@@ -29,8 +35,11 @@ class CollectConfig:
         seed: draws the plan.
         route_length: length of each episode's route [m].
         max_grade: terrain gradient bound of the graded towns [m/m].
-        relief: the graded towns' wave shape: ``rolling`` (training) or ``crest``
-            (:data:`nmr_env.terrain.RELIEFS`; for evaluation data).
+        relief: the graded towns' terrain: ``rolling`` (training), ``crest`` (for evaluation
+            data) or ``hills`` (:data:`nmr_env.terrain.RELIEF_NAMES`).
+        hills_fraction: share of the graded (not flat) episodes driven in Hills towns instead
+            (``relief="hills"`` at :data:`nmr_env.suites.HILLS_MAX_GRADE`): a rolling and Hills
+            mix for training.
         cameras: surround cameras (0: a state-only dataset).
         max_steps: cap on an episode's steps (0: until the route ends).
         driver: who drives: ``expert``, or a learned agent (``nmr``, ``planar``) whose states
@@ -52,6 +61,7 @@ class CollectConfig:
     route_length: float = ROUTE_LENGTH
     max_grade: float = GRADED_MAX_GRADE
     relief: str = "rolling"
+    hills_fraction: float = 0.0
     cameras: int = 4
     max_steps: int = 0
     driver: str = "expert"
@@ -62,7 +72,7 @@ class CollectConfig:
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
-        for name in ("flat_fraction", "perturb_fraction"):
+        for name in ("flat_fraction", "perturb_fraction", "hills_fraction"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {v}")
@@ -77,7 +87,8 @@ class CollectConfig:
             )
         if not 0.0 <= self.max_grade <= MAX_GRADE_LIMIT:
             raise ValueError(f"max_grade must be in [0, {MAX_GRADE_LIMIT:g}], got {self.max_grade}")
-        relief_shape(self.relief)  # validates
+        check_relief(self.relief)
+        check_hills_grade(self.max_grade, self.relief)
         if self.driver not in DRIVERS:
             raise ValueError(f"driver must be one of {DRIVERS}, got {self.driver!r}")
         if not 0.0 <= self.beta <= 1.0:
@@ -85,6 +96,12 @@ class CollectConfig:
         if self.driver != "expert" and not self.cameras:
             raise ValueError("a learned driver needs images: cameras must be >= 1")
         self.town_seed_list()  # validates
+
+    def terrain(self, flat: bool, hills: bool) -> dict:
+        """The env's terrain options of an episode: ``{"flat", "max_grade", "relief"}``."""
+        if hills and not flat:
+            return {"flat": False, "max_grade": HILLS_MAX_GRADE, "relief": "hills"}
+        return {"flat": flat, "max_grade": self.max_grade, "relief": self.relief}
 
     @property
     def on_policy(self) -> bool:

@@ -38,17 +38,15 @@ _LEARNERS: dict[tuple, Any] = {}
 _LABELLER: Labeller | None = None
 
 
-def episode_env(cfg: CollectConfig, flat: bool) -> gym.Env:
-    """This process's environment for the terrain ``flat`` (made once, reused)."""
+def episode_env(cfg: CollectConfig, terrain: dict) -> gym.Env:
+    """This process's environment for ``terrain`` (:meth:`CollectConfig.terrain`; made once)."""
     import nmr_env  # noqa: F401  (registers the ids)
 
-    key = (flat, cfg.max_grade, cfg.relief, cfg.route_length, cfg.cameras)
+    key = (tuple(sorted(terrain.items())), cfg.route_length, cfg.cameras)
     if key not in _ENVS:
         _ENVS[key] = gym.make(
             "NMR-Graded-v0",
-            flat=flat,
-            max_grade=cfg.max_grade,
-            relief=cfg.relief,
+            **terrain,
             route_length=cfg.route_length,
             cameras=cfg.cameras or None,
         )
@@ -165,7 +163,7 @@ def drive_episode(
     """
     from expert.autopilot import Autopilot
 
-    env = episode_env(cfg, plan.flat)
+    env = episode_env(cfg, cfg.terrain(plan.flat, plan.hills))
     expert = Autopilot(env.unwrapped.config.vehicle, env.unwrapped.config.policy_dt)
     driver = _driver(cfg, plan, env, expert, learner_factory)
     buf = EpisodeBuffer()
@@ -185,6 +183,7 @@ def drive_episode(
 
 def _summary(cfg: CollectConfig, plan: EpisodePlan, run, route) -> dict:
     """What one driven episode did (its metadata in the dataset)."""
+    terrain = cfg.terrain(plan.flat, plan.hills)
     return {
         "episode_id": plan.episode_id,
         "steps": run.steps,
@@ -194,8 +193,8 @@ def _summary(cfg: CollectConfig, plan: EpisodePlan, run, route) -> dict:
         "flat": plan.flat,
         "perturbed": plan.perturbed,
         "driver": cfg.driver,
-        "max_grade": grade_bound(cfg.max_grade, plan.flat),
-        "relief": cfg.relief,
+        "max_grade": grade_bound(terrain["max_grade"], plan.flat),
+        "relief": terrain["relief"],
         "route": {
             "lanes": ["|".join(map(str, k)) for k in route.lanes],
             "length": route.length,
@@ -261,7 +260,7 @@ def record_episode(
         _LABELLER = Labeller()
     t0 = time.perf_counter()
     summary, buf = drive_episode(cfg, plan, learner_factory=learner_factory)
-    env = episode_env(cfg, plan.flat)
+    env = episode_env(cfg, cfg.terrain(plan.flat, plan.hills))
     labels = label_recording(buf, env.unwrapped.config.policy_dt, _LABELLER)
     if workers.orphaned():  # the collector is gone: write nothing
         os._exit(1)

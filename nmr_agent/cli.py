@@ -337,7 +337,7 @@ def calibrate(
 @app.command()
 @config_options(ResultsConfig)
 def results(fields: dict) -> None:
-    """Expert, NMR and planar on the Graded, Flat, Steep and Crest suites: table, JSON, plot."""
+    """Expert, NMR and planar on the Graded, Flat, Steep, Crest and Hills suites: table, plot."""
     from nmr_agent.evaluation.results import report, run_results
 
     cfg = _config(ResultsConfig, fields)

@@ -151,7 +151,7 @@ class ResultsConfig:
     seed: int = 0
     route_length: float = ROUTE_LENGTH
     agents: tuple[str, ...] = ("expert", "nmr", "planar")
-    suites: tuple[str, ...] = ("graded", "flat", "steep", "crest")
+    suites: tuple[str, ...] = ("graded", "flat", "steep", "crest", "hills")
     workers: int = 0
     nmr_ckpt: str = ""
     planar_ckpt: str = ""

@@ -1,9 +1,10 @@
-"""``nmr results``: expert, NMR and planar on the Graded, Flat, Steep and Crest suites.
+"""``nmr results``: expert, NMR and planar on the Graded, Flat, Steep, Crest and Hills suites.
 
 Every agent drives the same routes of each suite (:class:`nmr_agent.evaluation.bench.Suite`, test
 towns, disjoint from the training and validation towns); the Steep suite's ``max_grade`` (0.18) is
 beyond anything in training (0.12), and the Crest suite's shorter crests and sags
-(:data:`nmr_env.terrain.RELIEFS`) are too. Writes ``results.json`` (every route), ``results.md``
+(:data:`nmr_env.terrain.RELIEFS`) are too, and so are the Hills suite's steep blocks between
+tabled junctions (:mod:`nmr_env.streets`). Writes ``results.json`` (every route), ``results.md``
 (the table) and ``results.png`` (DS / RC / IS bars per agent and suite).
 
 ``results.json`` is rewritten after every agent/suite run, and a rerun with the same parameters
@@ -25,7 +26,7 @@ from nmr_env.records import machine, same_rounding, write_json_atomic
 from nmr_env.suites import ROUTE_LENGTH, SUITE_ROUTES
 
 AGENTS = ("expert", "nmr", "planar")
-SUITE_NAMES = ("graded", "flat", "steep", "crest")
+SUITE_NAMES = ("graded", "flat", "steep", "crest", "hills")
 
 
 def run_results(

@@ -217,3 +217,23 @@ def test_a_crest_collection_records_its_relief_and_refuses_an_unknown_one(tmp_pa
     assert meta["relief"] == "crest" and meta["max_grade"] == 0.12
     bad = runner.invoke(app, [*args, "--relief", "alpine"])
     assert bad.exit_code != 0 and "relief" in bad.output
+
+
+def test_hills_fraction_mixes_hills_towns_into_the_graded_episodes():
+    from dataclasses import replace
+
+    from expert.collect import make_plan
+    from expert.config import CollectConfig
+
+    base = CollectConfig(episodes=40, seed=3)
+    mixed = replace(base, hills_fraction=0.5)
+    before, after = make_plan(base), make_plan(mixed)
+    strip = [(p.town_seed, p.seed, p.flat, p.perturbed) for p in before]
+    assert strip == [(p.town_seed, p.seed, p.flat, p.perturbed) for p in after]  # same draws
+    assert not any(p.hills for p in before)
+    hills = [p for p in after if p.hills]
+    assert 8 <= len(hills) <= 24 and not any(p.flat for p in hills)
+    assert mixed.terrain(False, True) == {"flat": False, "max_grade": 0.30, "relief": "hills"}
+    assert mixed.terrain(True, True)["flat"] and mixed.terrain(False, False)["relief"] == "rolling"
+    with pytest.raises(ValueError, match="hills_fraction"):
+        CollectConfig(hills_fraction=1.5)
