@@ -439,7 +439,7 @@ def relief(
 @config_options(DriveConfig)
 def drive(
     fields: dict,
-    flat: bool = typer.Option(False, "--flat/--graded", help="flat or graded town"),
+    flat: bool = typer.Option(False, "--flat/--graded", help="flat town (as --suite flat)"),
     json_path: Path = typer.Option(
         None, "--json", help="write the route's score to this JSON file"
     ),
@@ -449,12 +449,15 @@ def drive(
     from nmr_env.suites import SUITES
 
     cfg = _config(DriveConfig, fields)
-    terrain = SUITES["flat" if flat else "graded"]
-    spec = RouteSpec(0, cfg.town_seed, cfg.seed, cfg.route_length, terrain.max_grade, terrain.flat)
+    if flat and cfg.suite not in ("graded", "flat"):
+        raise typer.BadParameter(f"--flat and --suite {cfg.suite} disagree", param_hint="--flat")
+    name = "flat" if flat else cfg.suite
+    t = SUITES[name]
+    spec = RouteSpec(0, cfg.town_seed, cfg.seed, cfg.route_length, t.max_grade, t.flat, t.relief)
     r = run_route(spec, cfg.agent, cfg.ckpt or None, cfg.out, cfg.max_steps, progress=True,
                   still=cfg.still or None)  # fmt: skip
     typer.echo(
-        f"route: town {cfg.town_seed} seed {cfg.seed} {'flat' if flat else 'graded'}, "
+        f"route: town {cfg.town_seed} seed {cfg.seed} {name}, "
         f"{r['length']:.0f} m, ended: {r['end_reason'] or 'step limit'}"
     )
     typer.echo(

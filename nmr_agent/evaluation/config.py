@@ -13,7 +13,7 @@ from pathlib import Path
 
 from nmr_agent.driving.registry import AGENTS, learned_kind
 from nmr_env.config import ROUTE_LENGTHS
-from nmr_env.suites import MAX_GRADE_LIMIT, ROUTE_LENGTH, SUITE_ROUTES, SUITES
+from nmr_env.suites import MAX_GRADE_LIMIT, ROUTE_LENGTH, SUITE_ROUTES, SUITES, suite_terrain
 
 
 def _check_agent(agent: str, ckpt: str, name: str = "agent") -> None:
@@ -190,6 +190,7 @@ class DriveConfig:
         route_length: route length [m].
         max_steps: stop after this many steps (0: until the route ends).
         still: also write the video's last frame as this PNG (empty: none).
+        suite: the town's terrain, a suite's name (graded, flat, steep, crest, hills).
     """
 
     seed: int = 0
@@ -200,9 +201,11 @@ class DriveConfig:
     route_length: float = ROUTE_LENGTH
     max_steps: int = 0
     still: str = ""
+    suite: str = "graded"
 
     def __post_init__(self) -> None:
         _check_agent(self.agent, self.ckpt)
         _check_route_length(self.route_length)
+        suite_terrain(self.suite)  # validates
         if self.town_seed < 0 or self.max_steps < 0:
             raise ValueError("town_seed and max_steps must be >= 0")

@@ -109,3 +109,31 @@ def test_bench_help_lists_every_agent_it_accepts():
         BenchConfig(agent=agent)  # accepted
     text = runner.invoke(app, ["bench", "--help"], terminal_width=200).output
     assert "nmr-oracle-surface" in text and "planar-oracle-obstacles" in text
+
+
+def test_drive_on_a_hills_route_and_a_bad_suite(tmp_path):
+    score = tmp_path / "score.json"
+    args = ["drive", "--agent", "expert", "--suite", "hills", "--max-steps", "5"]
+    result = runner.invoke(app, [*args, "--out", str(tmp_path / "d.mp4"), "--json", str(score)])
+    assert result.exit_code == 0, result.output
+    assert "hills" in result.output
+    assert json.loads(score.read_text())["relief"] == "hills"
+    bad = runner.invoke(app, ["drive", "--suite", "alps", "--out", str(tmp_path / "x.mp4")])
+    assert bad.exit_code != 0 and "suite" in bad.output
+    clash = runner.invoke(app, ["drive", "--flat", "--suite", "hills"])
+    assert clash.exit_code != 0 and "--flat" in clash.output
+
+
+def test_relief_prints_the_profile_figures_and_the_crest_table(tmp_path):
+    out = tmp_path / "relief.json"
+    result = runner.invoke(app, ["relief", "--suites", "graded,hills", "--routes", "2",
+                                 "--json", str(out)])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    figures = json.loads(out.read_text())
+    hills, graded = figures["hills"], figures["graded"]
+    assert hills["routes"] == graded["routes"] == 2
+    assert hills["mean_rel_inclination_deg"] > 2 * graded["mean_rel_inclination_deg"]
+    assert hills["median_block_grade"] > 0.08 > graded["median_block_grade"]
+    assert hills["crests"] > 0 and "crests of hills by grade break" in result.output
+    bad = runner.invoke(app, ["relief", "--suites", "flat"])
+    assert bad.exit_code != 0 and "--suites" in bad.output

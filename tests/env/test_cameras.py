@@ -34,3 +34,21 @@ def test_ground_footprint_of_the_surround_rig_is_symmetric_and_shrinks_with_dist
 def test_rig_of_an_imageless_config_fails_clearly():
     with pytest.raises(ValueError, match="cameras"):
         CameraRig.of(EnvConfig(cameras=None))
+
+
+def test_the_signal_camera_shows_a_head_beyond_a_right_bend_the_narrow_one_misses():
+    rig = CameraRig.of(EnvConfig())
+    assert rig.names == ("front", "left", "right", "rear", "narrow", "signal")
+    # a lamp 2.4 m above the rig, 27 m away, 27° right of the axis (a bend before the line)
+    az, r = np.radians(-27.0), 27.0
+    lamp = np.array(rig.mount) + np.array([r * np.cos(az), r * np.sin(az), 2.4])
+    _, shown = rig.project(lamp)
+    names = dict(zip(rig.names, shown, strict=True))
+    assert names["signal"] and not names["narrow"]
+    f = rig.intrinsics()[:, 0, 0]
+    assert f[5] == f[4] > 3 * f[0]  # the narrow optics: a lamp ≥ 3× the front camera's width
+    # straight ahead the narrow camera shows it, and a left bend keeps it near the axis
+    for deg in (0.0, 12.0):
+        a = np.radians(deg)
+        p = np.array(rig.mount) + np.array([r * np.cos(a), r * np.sin(a), 2.4])
+        assert rig.project(p)[1][4]
