@@ -77,3 +77,19 @@ def test_positive_steer_turns_left_on_the_bicycle_circle():
     assert state.speed == v
     assert state.yaw == pytest.approx(yaw_rate * 50 * DT, rel=1e-9)
     assert state.y > 0
+
+
+def test_a_30_percent_descent_lengthens_braking_by_gravity_along_the_road():
+    # heading -x down a 30 % grade: gravity adds g·sin θ (2.8 m/s²) along the road
+    grade, v0 = 0.30, 10.0
+    terrain = Terrain(np.array([grade, 0.0]), np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+    theta = math.atan(grade)
+    start = EgoState(0.0, 0.0, math.pi, v0)
+    state = _run(terrain, 0.0, 1.0, 4.0, state=start)
+    assert state.speed == 0.0
+    decel = P.max_brake_decel + P.rolling_coeff * GRAVITY * math.cos(theta)
+    decel -= GRAVITY * math.sin(theta)
+    along = -state.x / math.cos(theta)  # plan distance back to the distance along the slope
+    assert along == pytest.approx(v0**2 / (2 * decel), rel=3e-2)
+    level = _run(Terrain.flat(), 0.0, 1.0, 3.0, state=EgoState(0.0, 0.0, 0.0, v0))
+    assert along > 1.4 * level.x
