@@ -18,14 +18,11 @@ import numpy as np
 import pybullet as p
 
 from nmr_env.camera import CameraRig
-from nmr_env.terrain import STREET_RELIEFS
 from nmr_env.town import LIGHT_POLE_SIZE, TEXTURE_RESOLUTION, Town, draw_ground
 
 LIGHT_POLE_HEIGHT = LIGHT_POLE_SIZE[2]  # [m]
 
 TERRAIN_MESH_STEP = 5.0  # [m] between heightfield vertices (rendering only)
-#: [m] the same on a street relief, whose 8-20 m vertical curves a 5 m mesh would cut by 0.1 m
-STREET_MESH_STEP = 2.5
 BODY_CLEARANCE = 0.3  # [m] from the ground to the underside of vehicle boxes
 LAMP_SIZE = 0.4  # [m] edge of a lamp cube (a signal head's lens housing)
 LAMP_GAP = 0.05  # [m] between two lamps of a head
@@ -161,16 +158,15 @@ class Scene:
 
     def _build_ground(self, town: Town) -> None:
         x0, y0, x1, y1 = town.bounds
-        step = STREET_MESH_STEP if town.config.relief in STREET_RELIEFS else TERRAIN_MESH_STEP
-        nx = int(np.ceil((x1 - x0) / step)) + 1
-        ny = int(np.ceil((y1 - y0) / step)) + 1
-        xs = x0 + step * np.arange(nx)
-        ys = y0 + step * np.arange(ny)
+        nx = int(np.ceil((x1 - x0) / TERRAIN_MESH_STEP)) + 1
+        ny = int(np.ceil((y1 - y0) / TERRAIN_MESH_STEP)) + 1
+        xs = x0 + TERRAIN_MESH_STEP * np.arange(nx)
+        ys = y0 + TERRAIN_MESH_STEP * np.arange(ny)
         gx, gy = np.meshgrid(xs, ys, indexing="xy")  # (ny, nx): pybullet's row-major layout
         z = town.terrain.height(gx, gy)
         shape = p.createCollisionShape(
             p.GEOM_HEIGHTFIELD,
-            meshScale=[step, step, 1.0],
+            meshScale=[TERRAIN_MESH_STEP, TERRAIN_MESH_STEP, 1.0],
             heightfieldData=z.ravel().tolist(),
             numHeightfieldRows=nx,
             numHeightfieldColumns=ny,
