@@ -30,6 +30,9 @@ from expert.recording import drive_episode, episode_env, record_episode
 from expert.workers import RUN_LOCK, lock, wait_for_strays, worker_init
 
 #: Fields of :class:`CollectConfig` added after the first datasets were collected.
+#: Plan fields added after datasets were stored, with the value those datasets were recorded
+#: with where it is not the field's default (a resumed old collection must say so).
+ADDED_PLAN_FIELDS = {"signal_camera": False}
 NEW_PLAN_FIELDS = (
     "driver", "beta", "checkpoint_sha256", "counterfactual", "relief", "hills_fraction",
 )  # fmt: skip
@@ -93,8 +96,8 @@ def prepare(out: Path, cfg: CollectConfig) -> tuple[Path, list[EpisodePlan], dic
     if (data_dir / ds.METADATA).is_file():
         stored = ds.read_metadata(data_dir).get("nmr", {}).get("plan")
         if isinstance(stored, dict):  # plans stored before a field existed hold its default
-            stored = {**{k: v for k, v in asdict(CollectConfig()).items() if k in NEW_PLAN_FIELDS},
-                      **stored}  # fmt: skip
+            defaults = {k: v for k, v in asdict(CollectConfig()).items() if k in NEW_PLAN_FIELDS}
+            stored = {**defaults, **ADDED_PLAN_FIELDS, **stored}
         if stored != wanted:
             diff = sorted(k for k in wanted if stored is None or stored.get(k) != wanted[k])
             raise ValueError(

@@ -41,6 +41,8 @@ class CollectConfig:
             (``relief="hills"`` at :data:`nmr_env.suites.HILLS_MAX_GRADE`): a rolling and Hills
             mix for training.
         cameras: surround cameras (0: a state-only dataset).
+        signal_camera: record the rig's signal camera too (``EnvConfig.signal_camera``; a
+            dataset recorded before it existed resumes only with it off).
         max_steps: cap on an episode's steps (0: until the route ends).
         driver: who drives: ``expert``, or a learned agent (``nmr``, ``planar``) whose states
             the expert labels with its counterfactual future (on-policy rows, DAgger; no
@@ -63,6 +65,7 @@ class CollectConfig:
     relief: str = "rolling"
     hills_fraction: float = 0.0
     cameras: int = 4
+    signal_camera: bool = True
     max_steps: int = 0
     driver: str = "expert"
     beta: float = 0.0

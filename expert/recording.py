@@ -42,13 +42,14 @@ def episode_env(cfg: CollectConfig, terrain: dict) -> gym.Env:
     """This process's environment for ``terrain`` (:meth:`CollectConfig.terrain`; made once)."""
     import nmr_env  # noqa: F401  (registers the ids)
 
-    key = (tuple(sorted(terrain.items())), cfg.route_length, cfg.cameras)
+    key = (tuple(sorted(terrain.items())), cfg.route_length, cfg.cameras, cfg.signal_camera)
     if key not in _ENVS:
         _ENVS[key] = gym.make(
             "NMR-Graded-v0",
             **terrain,
             route_length=cfg.route_length,
             cameras=cfg.cameras or None,
+            signal_camera=cfg.signal_camera,
         )
     return _ENVS[key]
 

@@ -63,6 +63,7 @@ def recording_rig(data: Path) -> CameraRig:
     """The camera rig that recorded the dataset ``data`` (its env spec's options, else defaults)."""
     spec = read_metadata(data_dir_of(Path(data))).get("env_spec")
     kwargs = json.loads(spec).get("kwargs", {}) if spec else {}
+    kwargs.setdefault("signal_camera", False)  # recorded before the camera existed
     return CameraRig.of(EnvConfig.from_kwargs(**kwargs))
 
 

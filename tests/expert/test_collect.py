@@ -237,3 +237,18 @@ def test_hills_fraction_mixes_hills_towns_into_the_graded_episodes():
     assert mixed.terrain(True, True)["flat"] and mixed.terrain(False, False)["relief"] == "rolling"
     with pytest.raises(ValueError, match="hills_fraction"):
         CollectConfig(hills_fraction=1.5)
+
+
+def test_a_dataset_from_before_the_signal_camera_resumes_only_without_it(tiny):
+    from expert.dataset import METADATA
+
+    path = tiny / "data" / METADATA
+    meta = json.loads(path.read_text())
+    plan = meta["nmr"]["plan"]
+    assert plan.pop("signal_camera") is True  # recorded with the rig's six cameras
+    path.write_text(json.dumps(meta))  # as a collection stored before the field
+    args = ["collect", "--out", str(tiny), "--episodes", "2", *TINY]
+    refused = runner.invoke(app, args)
+    assert refused.exit_code != 0 and "signal_camera" in refused.output
+    resumed = runner.invoke(app, [*args, "--no-signal-camera"])
+    assert resumed.exit_code == 0 and "2 already there" in resumed.output
