@@ -357,9 +357,12 @@ def results(fields: dict) -> None:
 def figures(
     out: Path = typer.Option(Path("docs/figures"), help="directory for the PNG and JSON"),
     routes: int = typer.Option(3, min=1, help="test routes sampled for measurements"),
-    suite: str = typer.Option("graded", help="a suite with terrain: graded | steep | crest"),
+    suite: str = typer.Option(
+        "graded", help="a suite with terrain: graded | steep | crest | hills"
+    ),
     ckpt: Path = typer.Option(None, help="NMR checkpoint for its error (default: shipped)"),
     no_model: bool = typer.Option(False, "--no-model", help="skip NMR's predicted surface"),
+    every: int = typer.Option(10, min=1, help="measure every N-th step of a route"),
 ) -> None:
     """The coplanarity analysis: flat-ground localisation error against road inclination."""
     from nmr_agent.evaluation.figures import make_figures
@@ -373,7 +376,7 @@ def figures(
             param_hint="--suite",
         )
     path = None if no_model else (ckpt or default_checkpoint("nmr"))
-    summary = make_figures(out, routes, path, suite)
+    summary = make_figures(out, routes, path, suite, every)
     png = summary.pop("png")
     for k, v in summary.items():
         typer.echo(f"{k:28s} {v}")

@@ -139,7 +139,7 @@ def _frame_rows(snap, images, obs, cam, half_fov, agent) -> list[dict]:
 
 
 def make_figures(
-    out: Path, routes: int = 3, ckpt: Path | None = None, suite: str = "graded"
+    out: Path, routes: int = 3, ckpt: Path | None = None, suite: str = "graded", every: int = 10
 ) -> dict:
     """Write ``coplanarity.png`` (+ ``.json``; ``coplanarity_<suite>.*`` for another suite).
 
@@ -155,7 +155,7 @@ def make_figures(
         from nmr_agent.driving.learned import LearnedAgent
 
         agent = LearnedAgent("nmr", ckpt)
-    data = measure(routes, agent=agent, suite=suite)
+    data = measure(routes, every=every, agent=agent, suite=suite)
     name = "coplanarity" if suite == "graded" else f"coplanarity_{suite}"
     png = out / f"{name}.png"
     rows = data["rows"]
@@ -178,6 +178,8 @@ def make_figures(
             axes[1].plot(np.degrees(theta), flat_error(theta, h, d) / d, style, lw=1,
                          label=f"analytic (flat) h = {h} m, d = {d:.0f} m")  # fmt: skip
         summary["flat_relative_error_mean"] = float(rel.mean())
+        summary["theta_min_deg"], summary["theta_max_deg"] = float(th.min()), float(th.max())
+        summary["beyond_10_deg"] = int((np.abs(th) > 10).sum())
         if "nmr_error" in rows[0]:
             nrel = np.array([r["nmr_error"] / r["distance"] for r in rows])
             axes[1].scatter(th, nrel, s=6, alpha=0.5, c="tab:blue", label="measured, NMR surface")
