@@ -357,9 +357,7 @@ def results(fields: dict) -> None:
 def figures(
     out: Path = typer.Option(Path("docs/figures"), help="directory for the PNG and JSON"),
     routes: int = typer.Option(3, min=1, help="test routes sampled for measurements"),
-    suite: str = typer.Option(
-        "graded", help="a suite with terrain: graded | steep | crest | hills"
-    ),
+    suite: str = typer.Option("graded", help="a suite with terrain (graded, steep, crest, hills)"),
     ckpt: Path = typer.Option(None, help="NMR checkpoint for its error (default: shipped)"),
     no_model: bool = typer.Option(False, "--no-model", help="skip NMR's predicted surface"),
     every: int = typer.Option(10, min=1, help="measure every N-th step of a route"),
