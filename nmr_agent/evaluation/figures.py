@@ -9,9 +9,10 @@ the viewing ray meets the ego plane::
 
 (``h = d = 1`` as in the paper). *Measured*: in the environment, the ground points of vehicles
 and pedestrians in view of the front camera, on graded test towns, with the rig's real mount;
-``θ = atan2(Z, |XY|)`` of the point in the ego frame. *NMR*: the same rays intersected with the
-manifold NMR predicts from the frame's images instead of the plane. Errors are divided by ``d``
-so different distances share one axis.
+``θ = atan2(Z, |XY|)`` of the point in the ego frame; and the route's own points every 3 m
+ahead (the road surface itself, where a plane through the car puts it). *NMR*: the same rays
+intersected with the manifold NMR predicts from the frame's images instead of the plane. Errors
+are divided by ``d`` so different distances share one axis.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from nmr_env.rollout import Transition, rollout
 from nmr_env.suites import ROUTE_LENGTH
 
 MIN_DIST, MAX_DIST = 5.0, 38.0  # [m] objects used for the measured points
+ROAD_STEP = 3.0  # [m] between the route points measured ahead of the ego
 RAY_NEWTON = 12  # iterations of the ray-surface intersection
 
 
@@ -105,17 +107,27 @@ def measure(
     return {"rows": rows}
 
 
+def _road_points(snap) -> np.ndarray:
+    """World points ``(K, 3)`` [m] of the route every :data:`ROAD_STEP` ahead of the ego."""
+    r = snap.route
+    s = snap.route_progress + np.arange(MIN_DIST, MAX_DIST + 1e-9, ROAD_STEP)
+    s = s[s <= r.s[-1]]
+    x, y = np.interp(s, r.s, r.points[:, 0]), np.interp(s, r.s, r.points[:, 1])
+    return np.stack([x, y, snap.terrain.height(x, y)], axis=1)
+
+
 def _frame_rows(snap, images, obs, cam, half_fov, agent) -> list[dict]:
     o, rot = snap.ego.position, snap.ego.rotation
-    pts = []
-    for a in snap.actors:
-        if a.kind == "static":
-            continue
-        p = rot.T @ (a.position - o)
+    pts, kinds = [], []
+    world = [(a.position, "actor") for a in snap.actors if a.kind != "static"]
+    world += [(p, "road") for p in _road_points(snap)]
+    for w, kind in world:
+        p = rot.T @ (w - o)
         d = float(np.linalg.norm(p[:2]))
         bearing = abs(np.arctan2(p[1], p[0] - cam[0]))
         if MIN_DIST <= d <= MAX_DIST and p[0] > 0 and bearing < 0.9 * half_fov:
             pts.append(p)
+            kinds.append(kind)
     if not pts:
         return []
     pts = np.array(pts)
@@ -128,6 +140,7 @@ def _frame_rows(snap, images, obs, cam, half_fov, agent) -> list[dict]:
     for i, p in enumerate(pts):
         d = float(np.linalg.norm(p[:2]))
         row = {
+            "kind": kinds[i],
             "distance": d,
             "theta": float(np.arctan2(p[2], d)),
             "flat_error": float(np.linalg.norm(flat[i] - p)),
@@ -172,7 +185,15 @@ def make_figures(
     if rows:
         th = np.degrees([r["theta"] for r in rows])
         rel = np.array([r["flat_error"] / r["distance"] for r in rows])
-        axes[1].scatter(th, rel, s=6, alpha=0.5, c="tab:red", label="measured, flat assumption")
+        actor = np.array([r.get("kind", "actor") == "actor" for r in rows])
+        axes[1].scatter(th[actor], rel[actor], s=6, alpha=0.5, c="tab:red",
+                        label="measured, flat assumption: actors")  # fmt: skip
+        axes[1].scatter(th[~actor], rel[~actor], s=4, alpha=0.3, c="tab:orange",
+                        label="measured, flat assumption: the route ahead")  # fmt: skip
+        summary["actor_samples"] = int(actor.sum())
+        if actor.any():
+            summary["actor_theta_min_deg"] = float(th[actor].min())
+            summary["actor_theta_max_deg"] = float(th[actor].max())
         h = 1.6
         for d, style in ((10.0, "k--"), (25.0, "k:")):
             axes[1].plot(np.degrees(theta), flat_error(theta, h, d) / d, style, lw=1,

@@ -108,6 +108,8 @@ def test_figures_command_writes_the_steep_sample_and_rejects_other_suites(tmp_pa
     data = json.loads((tmp_path / "coplanarity_steep.json").read_text())
     assert data["summary"]["samples"] == len(data["rows"]) > 0
     assert all(r["flat_error"] >= 0 for r in data["rows"])
+    assert {r["kind"] for r in data["rows"]} == {"actor", "road"}
+    assert data["summary"]["theta_min_deg"] <= data["summary"]["theta_max_deg"]
     assert (tmp_path / "coplanarity_steep.png").stat().st_size > 1000
     bad = runner.invoke(app, ["figures", "--suite", "flat", "--out", str(tmp_path)])
     assert bad.exit_code != 0 and "--suite" in bad.output
