@@ -361,6 +361,8 @@ def figures(
     ckpt: Path = typer.Option(None, help="NMR checkpoint for its error (default: shipped)"),
     no_model: bool = typer.Option(False, "--no-model", help="skip NMR's predicted surface"),
     every: int = typer.Option(10, min=1, help="measure every N-th step of a route"),
+    steps: int = typer.Option(300, min=1, help="steps driven per route"),
+    max_grade: float = typer.Option(None, help="override the suite's grade bound [m/m]"),
 ) -> None:
     """The coplanarity analysis: flat-ground localisation error against road inclination."""
     from nmr_agent.evaluation.figures import make_figures
@@ -374,7 +376,10 @@ def figures(
             param_hint="--suite",
         )
     path = None if no_model else (ckpt or default_checkpoint("nmr"))
-    summary = make_figures(out, routes, path, suite, every)
+    try:
+        summary = make_figures(out, routes, path, suite, every, steps, max_grade)
+    except ValueError as err:
+        raise typer.BadParameter(str(err), param_hint="--max-grade") from None
     png = summary.pop("png")
     for k, v in summary.items():
         typer.echo(f"{k:28s} {v}")

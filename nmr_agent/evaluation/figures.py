@@ -25,6 +25,8 @@ import numpy as np
 import torch
 
 from nmr_env import bezier
+from nmr_env.camera import CameraRig
+from nmr_env.config import EnvConfig
 from nmr_env.rollout import Transition, rollout
 from nmr_env.suites import ROUTE_LENGTH
 
@@ -75,21 +77,26 @@ def measure(
     agent=None,
     seed: int = 0,
     suite: str = "graded",
+    max_grade: float | None = None,
 ) -> dict:
-    """Measured flat-assumption errors (and NMR's, with ``agent``) on ``suite``'s test routes."""
+    """Measured flat-assumption errors (and NMR's, with ``agent``) on ``suite``'s test routes.
+
+    ``max_grade`` overrides the suite's grade bound (as ``nmr bench --max-grade``).
+    """
     from expert.autopilot import Autopilot
     from nmr_agent.evaluation.bench import Suite
 
     rows = []
-    for spec in Suite(suite, routes, seed, ROUTE_LENGTH).specs():
+    for spec in Suite(suite, routes, seed, ROUTE_LENGTH, max_grade).specs():
         env = gym.make(
             "NMR-Graded-v0",
             town_seed=spec.town_seed,
             max_grade=spec.max_grade,
             relief=spec.relief,
+            cameras=4 if agent is not None else None,  # images only for the model
         )
         u = env.unwrapped
-        rig = u.rig
+        rig = u.rig or CameraRig.of(EnvConfig())  # the rig's geometry, rendered or not
         cam = np.array(rig.mount)
         half_fov = rig.fovs[0] / 2  # the front camera's
         taken = 0
@@ -97,9 +104,7 @@ def measure(
         def measure(step: Transition, cam=cam, half_fov=half_fov) -> None:
             nonlocal taken, rows
             if taken % every == 0:
-                rows += _frame_rows(
-                    step.snapshot, step.obs["images"], step.obs, cam, half_fov, agent
-                )
+                rows += _frame_rows(step.snapshot, step.obs, cam, half_fov, agent)
             taken += 1
 
         rollout(env, Autopilot(), seed=spec.seed, max_steps=steps, on_step=measure)
@@ -116,7 +121,7 @@ def _road_points(snap) -> np.ndarray:
     return np.stack([x, y, snap.terrain.height(x, y)], axis=1)
 
 
-def _frame_rows(snap, images, obs, cam, half_fov, agent) -> list[dict]:
+def _frame_rows(snap, obs, cam, half_fov, agent) -> list[dict]:
     o, rot = snap.ego.position, snap.ego.rotation
     pts, kinds = [], []
     world = [(a.position, "actor") for a in snap.actors if a.kind != "static"]
@@ -152,7 +157,13 @@ def _frame_rows(snap, images, obs, cam, half_fov, agent) -> list[dict]:
 
 
 def make_figures(
-    out: Path, routes: int = 3, ckpt: Path | None = None, suite: str = "graded", every: int = 10
+    out: Path,
+    routes: int = 3,
+    ckpt: Path | None = None,
+    suite: str = "graded",
+    every: int = 10,
+    steps: int = 300,
+    max_grade: float | None = None,
 ) -> dict:
     """Write ``coplanarity.png`` (+ ``.json``; ``coplanarity_<suite>.*`` for another suite).
 
@@ -168,8 +179,10 @@ def make_figures(
         from nmr_agent.driving.learned import LearnedAgent
 
         agent = LearnedAgent("nmr", ckpt)
-    data = measure(routes, every=every, agent=agent, suite=suite)
+    data = measure(routes, steps, every, agent=agent, suite=suite, max_grade=max_grade)
     name = "coplanarity" if suite == "graded" else f"coplanarity_{suite}"
+    if max_grade is not None:
+        name += f"_grade{round(100 * max_grade)}"
     png = out / f"{name}.png"
     rows = data["rows"]
     out.mkdir(parents=True, exist_ok=True)
