@@ -121,9 +121,21 @@ def _road_points(snap) -> np.ndarray:
     return np.stack([x, y, snap.terrain.height(x, y)], axis=1)
 
 
+def _relative_inclination(snap, world: np.ndarray) -> np.ndarray:
+    """The road's relative inclination [rad] at world points ``(K, 3)`` [m].
+
+    Its inclination there along the ego's heading against the ego's pitch: the road there
+    against the road under the car (as :func:`nmr_env.terrain.profile_stats` measures it 25 m
+    ahead along the route).
+    """
+    hx, hy = snap.terrain.gradient(world[:, 0], world[:, 1])
+    grade = hx * np.cos(snap.ego.yaw) + hy * np.sin(snap.ego.yaw)
+    return np.arctan(grade) - snap.ego.pitch
+
+
 def _frame_rows(snap, obs, cam, half_fov, agent) -> list[dict]:
     o, rot = snap.ego.position, snap.ego.rotation
-    pts, kinds = [], []
+    pts, kinds, kept = [], [], []
     world = [(a.position, "actor") for a in snap.actors if a.kind != "static"]
     world += [(p, "road") for p in _road_points(snap)]
     for w, kind in world:
@@ -133,9 +145,11 @@ def _frame_rows(snap, obs, cam, half_fov, agent) -> list[dict]:
         if MIN_DIST <= d <= MAX_DIST and p[0] > 0 and bearing < 0.9 * half_fov:
             pts.append(p)
             kinds.append(kind)
+            kept.append(w)
     if not pts:
         return []
     pts = np.array(pts)
+    rel_incl = _relative_inclination(snap, np.array(kept))
     flat = ray_plane(cam, pts)
     nmr = None
     if agent is not None:  # the surface NMR predicts from this frame, as the agent reads it
@@ -149,6 +163,7 @@ def _frame_rows(snap, obs, cam, half_fov, agent) -> list[dict]:
             "distance": d,
             "theta": float(np.arctan2(p[2], d)),
             "flat_error": float(np.linalg.norm(flat[i] - p)),
+            "rel_inclination": float(rel_incl[i]),
         }
         if nmr is not None:
             row["nmr_error"] = float(np.linalg.norm(nmr[i] - p))
@@ -187,7 +202,7 @@ def make_figures(
     rows = data["rows"]
     out.mkdir(parents=True, exist_ok=True)
     theta = np.radians(np.linspace(-20, 20, 401))
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 3.6))
     axes[0].plot(np.degrees(theta), flat_error(theta), "k-", label="analytic, h = d = 1")
     axes[0].set_xlabel("road inclination θ [deg]")
     axes[0].set_ylabel("localisation error [m]")
@@ -213,16 +228,28 @@ def make_figures(
                          label=f"analytic (flat) h = {h} m, d = {d:.0f} m")  # fmt: skip
         summary["flat_relative_error_mean"] = float(rel.mean())
         summary["theta_min_deg"], summary["theta_max_deg"] = float(th.min()), float(th.max())
+        ri = np.degrees([r["rel_inclination"] for r in rows])
+        summary["rel_inclination_min_deg"] = float(ri.min())
+        summary["rel_inclination_max_deg"] = float(ri.max())
+        axes[2].scatter(ri[actor], rel[actor], s=6, alpha=0.5, c="tab:red", label="actors")
+        axes[2].scatter(ri[~actor], rel[~actor], s=4, alpha=0.3, c="tab:orange",
+                        label="the route ahead")  # fmt: skip
         summary["beyond_10_deg"] = int((np.abs(th) > 10).sum())
         if "nmr_error" in rows[0]:
             nrel = np.array([r["nmr_error"] / r["distance"] for r in rows])
             axes[1].scatter(th, nrel, s=6, alpha=0.5, c="tab:blue", label="measured, NMR surface")
             summary["nmr_relative_error_mean"] = float(nrel.mean())
+            axes[2].scatter(ri, nrel, s=6, alpha=0.5, c="tab:blue", label="NMR surface")
         axes[1].set_ylim(0, 1.0)
     axes[1].set_xlabel("inclination of the object's ground point θ [deg]")
     axes[1].set_ylabel("error / distance")
     axes[1].set_title(f"in the environment (front camera, {suite} routes)")
     axes[1].legend(fontsize=7)
+    axes[2].set_ylim(0, 1.0)
+    axes[2].set_xlabel("relative inclination: the road at the point against the car's [deg]")
+    axes[2].set_ylabel("error / distance")
+    axes[2].set_title("the same errors by the road's relative inclination")
+    axes[2].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(png, dpi=120)
     plt.close(fig)
