@@ -209,49 +209,60 @@ def make_figures(
     axes[0].set_title("flat-ground assumption (paper's setting)")
     axes[0].set_ylim(0, 1.0)
     axes[0].legend()
-    summary = {"samples": len(rows)}
-    if rows:
-        th = np.degrees([r["theta"] for r in rows])
-        rel = np.array([r["flat_error"] / r["distance"] for r in rows])
-        actor = np.array([r.get("kind", "actor") == "actor" for r in rows])
-        axes[1].scatter(th[actor], rel[actor], s=6, alpha=0.5, c="tab:red",
-                        label="measured, flat assumption: actors")  # fmt: skip
-        axes[1].scatter(th[~actor], rel[~actor], s=4, alpha=0.3, c="tab:orange",
-                        label="measured, flat assumption: the route ahead")  # fmt: skip
-        summary["actor_samples"] = int(actor.sum())
-        if actor.any():
-            summary["actor_theta_min_deg"] = float(th[actor].min())
-            summary["actor_theta_max_deg"] = float(th[actor].max())
-        h = 1.6
-        for d, style in ((10.0, "k--"), (25.0, "k:")):
-            axes[1].plot(np.degrees(theta), flat_error(theta, h, d) / d, style, lw=1,
-                         label=f"analytic (flat) h = {h} m, d = {d:.0f} m")  # fmt: skip
-        summary["flat_relative_error_mean"] = float(rel.mean())
-        summary["theta_min_deg"], summary["theta_max_deg"] = float(th.min()), float(th.max())
-        ri = np.degrees([r["rel_inclination"] for r in rows])
-        summary["rel_inclination_min_deg"] = float(ri.min())
-        summary["rel_inclination_max_deg"] = float(ri.max())
-        axes[2].scatter(ri[actor], rel[actor], s=6, alpha=0.5, c="tab:red", label="actors")
-        axes[2].scatter(ri[~actor], rel[~actor], s=4, alpha=0.3, c="tab:orange",
-                        label="the route ahead")  # fmt: skip
-        summary["beyond_10_deg"] = int((np.abs(th) > 10).sum())
-        if "nmr_error" in rows[0]:
-            nrel = np.array([r["nmr_error"] / r["distance"] for r in rows])
-            axes[1].scatter(th, nrel, s=6, alpha=0.5, c="tab:blue", label="measured, NMR surface")
-            summary["nmr_relative_error_mean"] = float(nrel.mean())
-            axes[2].scatter(ri, nrel, s=6, alpha=0.5, c="tab:blue", label="NMR surface")
-        axes[1].set_ylim(0, 1.0)
-    axes[1].set_xlabel("inclination of the object's ground point θ [deg]")
-    axes[1].set_ylabel("error / distance")
-    axes[1].set_title(f"in the environment (front camera, {suite} routes)")
-    axes[1].legend(fontsize=7)
-    axes[2].set_ylim(0, 1.0)
-    axes[2].set_xlabel("relative inclination: the road at the point against the car's [deg]")
-    axes[2].set_ylabel("error / distance")
-    axes[2].set_title("the same errors by the road's relative inclination")
-    axes[2].legend(fontsize=7)
+    summary = {"samples": len(rows), **_plot_measured(axes, rows, theta)}
+    _label_measured(axes, suite)
     fig.tight_layout()
     fig.savefig(png, dpi=120)
     plt.close(fig)
     (out / f"{name}.json").write_text(json.dumps({"summary": summary, **data}, indent=1))
     return {**summary, "png": str(png)}
+
+
+def _plot_measured(axes, rows: list[dict], theta: np.ndarray) -> dict:
+    """Scatter the measured errors by θ (``axes[1]``) and relative inclination (``axes[2]``).
+
+    Returns the summary figures (ranges in degrees, errors over distance).
+    """
+    summary: dict = {}
+    if not rows:
+        return summary
+    th = np.degrees([r["theta"] for r in rows])
+    rel = np.array([r["flat_error"] / r["distance"] for r in rows])
+    actor = np.array([r.get("kind", "actor") == "actor" for r in rows])
+    ri = np.degrees([r["rel_inclination"] for r in rows])
+    for ax, x in ((axes[1], th), (axes[2], ri)):
+        ax.scatter(x[actor], rel[actor], s=6, alpha=0.5, c="tab:red",
+                   label="measured, flat assumption: actors")  # fmt: skip
+        ax.scatter(x[~actor], rel[~actor], s=4, alpha=0.3, c="tab:orange",
+                   label="measured, flat assumption: the route ahead")  # fmt: skip
+    summary["actor_samples"] = int(actor.sum())
+    if actor.any():
+        summary["actor_theta_min_deg"] = float(th[actor].min())
+        summary["actor_theta_max_deg"] = float(th[actor].max())
+    h = 1.6
+    for d, style in ((10.0, "k--"), (25.0, "k:")):
+        axes[1].plot(np.degrees(theta), flat_error(theta, h, d) / d, style, lw=1,
+                     label=f"analytic (flat) h = {h} m, d = {d:.0f} m")  # fmt: skip
+    summary["flat_relative_error_mean"] = float(rel.mean())
+    summary["theta_min_deg"], summary["theta_max_deg"] = float(th.min()), float(th.max())
+    summary["rel_inclination_min_deg"] = float(ri.min())
+    summary["rel_inclination_max_deg"] = float(ri.max())
+    summary["beyond_10_deg"] = int((np.abs(th) > 10).sum())
+    if "nmr_error" in rows[0]:
+        nrel = np.array([r["nmr_error"] / r["distance"] for r in rows])
+        for ax, x in ((axes[1], th), (axes[2], ri)):
+            ax.scatter(x, nrel, s=6, alpha=0.5, c="tab:blue", label="measured, NMR surface")
+        summary["nmr_relative_error_mean"] = float(nrel.mean())
+    return summary
+
+
+def _label_measured(axes, suite: str) -> None:
+    """Axes, titles and legends of the two measured panels."""
+    axes[1].set_xlabel("inclination of the object's ground point θ [deg]")
+    axes[1].set_title(f"in the environment (front camera, {suite} routes)")
+    axes[2].set_xlabel("relative inclination: the road at the point against the car's [deg]")
+    axes[2].set_title("the same errors by the road's relative inclination")
+    for ax in axes[1:]:
+        ax.set_ylim(0, 1.0)
+        ax.set_ylabel("error / distance")
+        ax.legend(fontsize=7)

@@ -20,7 +20,7 @@ def test_own_light_covers_enough_pixels_at_every_distance():
 @pytest.mark.slow
 def test_lamp_pixels_count_only_the_lit_lamps_of_that_approach():
     rows = lamp_pixels_along_routes(Autopilot(), [901], every=5, max_steps=150)
-    assert rows and all(len(r["pixels"]) == 5 for r in rows)
+    assert rows and all(len(r["pixels"]) == 6 for r in rows)  # surround, narrow, signal
     # far from its line the wide front camera shows the lamp smaller than the narrow one
     far = [r for r in rows if r["distance"] > 15 and r["best"] > 0]
     assert far and np.median([r["pixels"][4] for r in far]) > np.median(

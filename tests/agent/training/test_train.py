@@ -124,9 +124,10 @@ def test_cli_train_then_eval_writes_every_key(tiny_dataset, tmp_path, cli_eval):
                 assert iou == (b if a is None else a)
             else:
                 assert min(a, b) - 1e-12 <= iou <= max(a, b) + 1e-12  # the pooled mediant
-    # the default rig (four 128 × 96 cameras of 100° and the narrow one of 34°) shows 2250 of
-    # the 9216 cells at ≥ 1 px² (1590 without the narrow camera)
-    assert metrics["resolved_cell_share"] == pytest.approx(2250 / 9216, abs=1e-12)
+    # the default rig (four 128 × 96 cameras of 100°, the narrow one of 34° and the signal
+    # camera, its optics yawed 22° right) shows 2685 of the 9216 cells at ≥ 1 px² (2250
+    # without the signal camera, 1590 without either)
+    assert metrics["resolved_cell_share"] == pytest.approx(2685 / 9216, abs=1e-12)
     # planar's surface is the ego plane z = 0: its height error is the true height itself
     reader = FrameReader(tiny_dataset)
     picks = np.linspace(0, len(reader) - 1, 3).round().astype(int)
