@@ -23,7 +23,13 @@ from nmr_env.records import machine
 from nmr_env.rollout import Transition, rollout
 from nmr_env.scoring import PENALTIES, RouteScore, suite_summary
 from nmr_env.splits import split_seeds
-from nmr_env.suites import MAX_GRADE_LIMIT, ROUTE_LENGTH, SUITE_ROUTES, suite_terrain
+from nmr_env.suites import (
+    MAX_GRADE_LIMIT,
+    ROUTE_LENGTH,
+    SUITE_ROUTES,
+    check_hills_grade,
+    suite_terrain,
+)
 from nmr_env.terrain import profile_stats
 
 
@@ -69,6 +75,7 @@ class Suite:
                     f"max_grade must be in (0, {MAX_GRADE_LIMIT:g}), got {self.max_grade}"
                 )
             terrain["max_grade"] = self.max_grade
+            check_hills_grade(self.max_grade, terrain["relief"])
         return terrain
 
     def specs(self) -> list[RouteSpec]:

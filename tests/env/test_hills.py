@@ -90,6 +90,10 @@ def test_hills_options_and_the_grade_limit():
         EnvConfig(relief="hills", max_grade=0.36)
     with pytest.raises(ValueError, match="'max_grade'"):
         TownConfig(relief="hills", max_grade=0.36)
+    from nmr_agent.evaluation.bench import Suite
+
+    with pytest.raises(ValueError, match="'max_grade'"):  # before any worker starts
+        Suite("hills", max_grade=0.4).terrain()
 
 
 def test_hills_routes_incline_the_road_ahead_as_steep_streets_do():
