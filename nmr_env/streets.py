@@ -226,37 +226,45 @@ class StreetTerrain:
         """Whether this is the plane ``h ≡ 0`` (never: a street terrain has grades)."""
         return False
 
-    def _eval(self, x, y, dx: int = 0, dy: int = 0) -> np.ndarray:
+    def _eval(self, x, y, *orders: tuple[int, int]) -> tuple[np.ndarray, ...]:
+        """The spline's derivatives ``orders`` (``(dx, dy)`` each) at plan positions [m].
+
+        Positions are broadcast and clipped to the sampled region once for all orders; beyond
+        it the height is constant (its edge's) and the gradient 0.
+        """
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
         shape = np.broadcast(x, y).shape
         xb = np.broadcast_to(x, shape).ravel()
         yb = np.broadcast_to(y, shape).ravel()
-        inside = (
-            (xb >= self._xs[0]) & (xb <= self._xs[-1]) & (yb >= self._ys[0]) & (yb <= self._ys[-1])
-        )
         xc = np.clip(xb, self._xs[0], self._xs[-1])
         yc = np.clip(yb, self._ys[0], self._ys[-1])
-        out = self._spline.ev(xc, yc, dx=dx, dy=dy)
-        if dx or dy:
-            out = np.where(inside, out, 0.0)  # constant beyond the sampled region
-        return out.reshape(shape)
+        inside = (xc == xb) & (yc == yb)
+        out = []
+        for dx, dy in orders:
+            v = self._spline.ev(xc, yc, dx=dx, dy=dy)
+            if dx or dy:
+                v = np.where(inside, v, 0.0)
+            out.append(v.reshape(shape))
+        return tuple(out)
 
     def height(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
         """Terrain height ``h(x, y)`` [m] at world plan positions [m] (broadcasting)."""
-        return self._eval(x, y)
+        return self._eval(x, y, (0, 0))[0]
 
     def gradient(
         self, x: np.ndarray | float, y: np.ndarray | float
     ) -> tuple[np.ndarray, np.ndarray]:
         """``(∂h/∂x, ∂h/∂y)`` [m/m] at world plan positions [m]."""
-        return self._eval(x, y, dx=1), self._eval(x, y, dy=1)
+        hx, hy = self._eval(x, y, (1, 0), (0, 1))
+        return hx, hy
 
     def height_and_gradient(
         self, x: np.ndarray | float, y: np.ndarray | float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(h, ∂h/∂x, ∂h/∂y)`` at world plan positions [m]."""
-        return self._eval(x, y), self._eval(x, y, dx=1), self._eval(x, y, dy=1)
+        h, hx, hy = self._eval(x, y, (0, 0), (1, 0), (0, 1))
+        return h, hx, hy
 
     def max_grade_on(self, bounds: tuple[float, float, float, float]) -> float:
         """Largest ``|∇h|`` [m/m] on a 2 m grid over ``bounds`` (off-road ground included)."""

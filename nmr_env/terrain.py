@@ -268,7 +268,7 @@ def profile_stats(
     }
     if len(pts) < 2:
         return out
-    s, grade = _grades_along(terrain, pts)
+    s, grade = grades_along(terrain, pts)
     end = np.searchsorted(s, s + GRADE_CHANGE_WINDOW, side="right")
     change = max(float(np.ptp(grade[i:j])) for i, j in enumerate(end)) if len(grade) else 0.0
     rel = relative_inclination(s, grade)
@@ -280,8 +280,11 @@ def profile_stats(
     return out
 
 
-def _grades_along(terrain: Heightfield, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Arc length [m] of each segment's start and its grade ``dh/ds`` [m/m] along ``pts``."""
+def grades_along(terrain: Heightfield, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Arc length [m] of each segment's start and its grade ``dh/ds`` [m/m] along plan ``pts``.
+
+    Segments of zero length are left out.
+    """
     ds = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     keep = ds > 1e-9
     grade = np.diff(terrain.height(pts[:, 0], pts[:, 1]))[keep] / ds[keep]
@@ -310,7 +313,7 @@ def block_grade(terrain: Heightfield, polyline: np.ndarray) -> float:
     pts = np.asarray(polyline, float).reshape(-1, 2)
     if len(pts) < 2:
         return 0.0
-    _, grade = _grades_along(terrain, pts)
+    _, grade = grades_along(terrain, pts)
     return float(np.median(np.abs(grade))) if grade.size else 0.0
 
 

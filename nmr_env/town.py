@@ -202,8 +202,10 @@ def _terrain(
     grade: float,
 ) -> Heightfield:
     """The town's heightfield: waves over ``bounds``, or streets over ``roads`` (``hills``)."""
-    if config.relief not in STREET_RELIEFS or grade == 0:
-        return Terrain.generate(rng, bounds, grade, "rolling" if grade == 0 else config.relief)
+    if grade == 0:
+        return Terrain.flat()
+    if config.relief not in STREET_RELIEFS:
+        return Terrain.generate(rng, bounds, grade, config.relief)
     axes = [
         road_axis(r.junctions, (nodes[r.junctions[0]], nodes[r.junctions[1]]), r.centreline)
         for r in roads

@@ -19,7 +19,7 @@ import numpy as np
 
 from nmr_agent.evaluation.bench import Suite
 from nmr_env.sight import Crest, find_crests, stopping_distance
-from nmr_env.terrain import block_grade, relative_inclination
+from nmr_env.terrain import block_grade, grades_along, relative_inclination
 from nmr_env.town import CRUISE_SPEED, SPEED_LIMIT
 
 #: Grade-break bins [m/m] of the crest table.
@@ -104,8 +104,7 @@ def suite_profile(name: str, routes: int, seed: int = 0) -> SuiteProfile:
             env.reset(seed=spec.seed, options={"town_seed": spec.town_seed})
             town, route = env.unwrapped.town, env.unwrapped.route
             h = np.asarray(town.terrain.height(route.points[:, 0], route.points[:, 1]))
-            grade = np.diff(h) / np.maximum(np.diff(route.s), 1e-9)
-            rel.append(relative_inclination(route.s[:-1], grade))
+            rel.append(relative_inclination(*grades_along(town.terrain, route.points)))
             blocks += [
                 block_grade(town.terrain, town.lane(k).points)
                 for k in route.lanes
