@@ -22,7 +22,10 @@ import numpy as np
 
 from expert.controllers import SpeedController, lookahead_distance, pure_pursuit_steer
 from expert.crest import CrestSpeed
+from expert.give_way import junction_hazards
 from expert.hazards import Hazard, RouteWindow, actor_hazards, light_hazard
+from expert.overtake import PASS_SPEED, Overtake
+from expert.sight_gate import EventSight
 from nmr_env.agent import Explanation
 from nmr_env.dynamics import VehicleParams, pitch_on
 from nmr_env.idm import IDMParams, idm_acceleration
@@ -84,12 +87,16 @@ class Autopilot:
         self.cruise_speed = cruise_speed
         self.speed = SpeedController(self.params, dt)
         self.crest = CrestSpeed()
+        self.sight = EventSight()
+        self.overtake = Overtake()
         self.last_hazard: Hazard | None = None
         self.brake_cause = ""
 
     def reset(self) -> None:
         """Start a new route."""
         self.speed.reset()
+        self.sight.reset()
+        self.overtake.reset()
         self.last_hazard = None
         self.brake_cause = ""
 
@@ -119,11 +126,21 @@ class Autopilot:
         hazard holding the command :data:`HOLD_MARGIN` under the free road's; else ``""``).
         """
         ego = snap.ego
-        steer = self._steer(snap)
-        window = RouteWindow(snap)
+        snap = self.sight.filter(snap)  # event actors only once a camera could see them
+        self.overtake.update(snap, snap.actors)
+        plan = self.overtake.plan
+        offset = plan.offset if plan is not None else None
+        steer = self._steer(snap, offset)
+        window = RouteWindow(snap, offset)
         crest = self.crest.limit(snap.route, snap.terrain, snap.route_progress)
         target = min(self.cruise_speed, self._curve_speed(snap), crest)
+        if plan is not None:
+            target = min(target, PASS_SPEED)
         hazards = actor_hazards(snap, window)
+        if snap.events:  # give way in junctions (events make the conflicts)
+            hazards += junction_hazards(snap, snap.actors)
+        if self.overtake.waiting is not None:
+            hazards.append(self.overtake.waiting)
         light = light_hazard(snap, ego.speed)
         if light is not None:
             hazards.append(light)
@@ -141,10 +158,15 @@ class Autopilot:
         throttle, brake = self.speed.command(ego.speed, accel, self._preview_pitch(snap))
         return np.array([steer, throttle, brake], np.float32)
 
-    def _steer(self, snap: WorldSnapshot) -> float:
+    def _steer(self, snap: WorldSnapshot, offset=None) -> float:
         ego, route = snap.ego, snap.route
         s_aim = min(snap.route_progress + lookahead_distance(ego.speed), route.length)
         aim = np.array([np.interp(s_aim, route.s, route.points[:, k]) for k in (0, 1)])
+        if offset is not None:  # a pass: aim beside the route
+            i = min(int(np.searchsorted(route.s, s_aim)), len(route.points) - 1)
+            d = route.points[i] - route.points[max(i - 1, 0)]
+            n = np.array([-d[1], d[0]]) / max(float(np.hypot(*d)), 1e-9)
+            aim = aim + float(offset(np.array([s_aim]))[0]) * n
         rel = aim - ego.position[:2]
         c, s = math.cos(ego.yaw), math.sin(ego.yaw)
         return pure_pursuit_steer(self.params, c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1])

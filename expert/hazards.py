@@ -14,19 +14,19 @@ import numpy as np
 
 from nmr_env.lights import governing_light
 from nmr_env.snapshot import ActorSnapshot, WorldSnapshot
-from nmr_env.town import CRUISE_SPEED
+from nmr_env.timing import time_to_cover
 
 HORIZON = 70.0  # route distance ahead that is searched [m]
 PREDICTION_TIMES = tuple(0.5 * k for k in range(11))  # constant-velocity look-ahead [s]
 VEHICLE_PREDICTION = 1.0  # [s] of look-ahead for vehicles crossing the route
+MERGE_ANGLE = np.radians(4.0)  # a moving vehicle this far off the route heading may merge
+MERGE_PREDICTION = 2.0  # [s] of look-ahead for a merging vehicle
 ARRIVAL_SLACK = 10.0  # a predicted entry counts if the ego can be there this much sooner [m]
 VEHICLE_MARGIN = 0.4  # lateral clearance kept from vehicles [m]
 PEDESTRIAN_MARGIN = 1.0  # lateral clearance kept from pedestrians [m]
 CROSSING_ANGLE = np.radians(30.0)  # a vehicle this far off the route heading is crossing it
 PASS_MARGIN = 1.0  # pass ahead of an actor entering the path only with this much time [s]
 COMMIT_MARGIN = 0.5  # pass a changing light only with this much time to spare [s]
-REACH_ACCEL = 1.5  # acceleration assumed when timing the way to a stop line [m/s²]
-REACH_SPEED = CRUISE_SPEED  # top speed assumed when timing it [m/s]
 COMFORT_STOP = 3.5  # deceleration the expert accepts to stop for a changing light [m/s²]
 
 
@@ -46,9 +46,13 @@ class Hazard:
 
 
 class RouteWindow:
-    """The part of the route ahead of the ego, for projecting points onto it."""
+    """The part of the route ahead of the ego, for projecting points onto it.
 
-    def __init__(self, snap: WorldSnapshot) -> None:
+    ``offset`` maps route arcs [m] to a lateral shift [m] (left positive) of the path the ego
+    drives (a pass, :mod:`expert.overtake`); ``None``: the route itself.
+    """
+
+    def __init__(self, snap: WorldSnapshot, offset=None) -> None:
         r = snap.route
         self.front = snap.route_progress + snap.ego.size[0] / 2
         self.ego_length = snap.ego.size[0]
@@ -59,6 +63,10 @@ class RouteWindow:
         d = np.diff(self.points, axis=0)
         d = np.concatenate([d, d[-1:]]) if len(d) else np.array([[1.0, 0.0]])
         self.heading = np.arctan2(d[:, 1], d[:, 0])
+        if offset is not None:
+            shift = offset(self.s)
+            left = np.stack([-np.sin(self.heading), np.cos(self.heading)], axis=1)
+            self.points = self.points + shift[:, None] * left
 
     def project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Route distance [m], lateral distance [m] and route heading [rad] nearest to ``xy``."""
@@ -106,8 +114,11 @@ def _actor_hazard(
     if not pedestrian:
         _, _, head = window.project(a.position[None, :2])
         off = abs(np.angle(np.exp(1j * (a.yaw - head[0]))))
+        moving = float(np.linalg.norm(a.velocity[:2])) > 0.5
         if CROSSING_ANGLE < off < np.pi - CROSSING_ANGLE:
             times = times[times <= VEHICLE_PREDICTION]  # crossing: near-term prediction only
+        elif moving and MERGE_ANGLE < off < CROSSING_ANGLE:
+            times = times[times <= MERGE_PREDICTION]  # merging into the lane: where it heads
         else:
             times = times[:1]  # along or against the lane: where it is now
     xy = a.position[None, :2] + times[:, None] * a.velocity[None, :2]
@@ -133,19 +144,6 @@ def _actor_hazard(
     else:
         along = 0.0  # entering the path: treat it as standing where it will be
     return Hazard(max(float(gap[k]), 0.0), max(along, 0.0), a.kind)
-
-
-def time_to_cover(distance: float, speed: float) -> float:
-    """Time [s] to drive ``distance`` [m] from ``speed`` [m/s].
-
-    The ego is assumed to accelerate at :data:`REACH_ACCEL` up to :data:`REACH_SPEED`.
-    """
-    v0 = min(max(speed, 0.0), REACH_SPEED)
-    distance = max(distance, 0.0)
-    ramp = (REACH_SPEED**2 - v0**2) / (2 * REACH_ACCEL)  # distance to reach REACH_SPEED [m]
-    if distance <= ramp:
-        return (np.sqrt(v0 * v0 + 2 * REACH_ACCEL * distance) - v0) / REACH_ACCEL
-    return (REACH_SPEED - v0) / REACH_ACCEL + (distance - ramp) / REACH_SPEED
 
 
 def _passes_first(gap: float, length: float, speed: float, arrival: float) -> bool:

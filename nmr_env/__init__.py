@@ -12,12 +12,13 @@ Importing the package registers the ids and loads neither pybullet nor highway-e
 environment class is imported when ``gym.make`` (or ``nmr_env.NMRDrivingEnv``) needs it.
 """
 
+from dataclasses import asdict
 from typing import Any
 
 from gymnasium.envs.registration import register
 
 from nmr_env.config import EnvConfig
-from nmr_env.suites import SUITES
+from nmr_env.suites import SUITE_WORLDS, SUITES
 
 ENTRY_POINT = "nmr_env.env:NMRDrivingEnv"
 
@@ -36,6 +37,13 @@ register(
     entry_point=ENTRY_POINT,
     kwargs={"max_grade": SUITES["hills"].max_grade, "relief": SUITES["hills"].relief},
 )
+
+register(
+    id="NMR-Hard-v0",
+    entry_point=ENTRY_POINT,
+    kwargs={"max_grade": SUITES["hard"].max_grade, "relief": SUITES["hard"].relief,
+            **asdict(SUITE_WORLDS["hard"])},
+)  # fmt: skip
 
 __all__ = ["EnvConfig", "NMRDrivingEnv"]
 

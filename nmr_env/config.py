@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from nmr_env.dynamics import VehicleParams
+from nmr_env.events import EVENT_KINDS
 from nmr_env.suites import GRADED_MAX_GRADE, ROUTE_LENGTH, check_hills_grade
 from nmr_env.terrain import RELIEF_NAMES
 
@@ -46,6 +47,9 @@ class EnvConfig:
         signal_camera: add the signal camera, the narrow camera's optics yawed
             :data:`nmr_env.camera.SIGNAL_YAW_DEG` to the right (after the narrow camera), so
             that a light beyond a bend is seen from 30 m.
+        event_spacing: mean route distance between scenario events [m]; 0 turns them off
+            (:mod:`nmr_env.events`).
+        event_kinds: the scenario kinds drawn (:data:`nmr_env.events.EVENT_KINDS`).
         policy_dt: duration of one ``step`` [s].
         physics_substeps: ego integration steps per ``step``.
         vehicle: physical parameters of the ego.
@@ -69,6 +73,8 @@ class EnvConfig:
     camera_fov_deg: float = 100.0
     narrow_camera: bool = True
     signal_camera: bool = True
+    event_spacing: float = 0.0
+    event_kinds: tuple[str, ...] = EVENT_KINDS
     policy_dt: float = 0.1
     physics_substeps: int = 5
     vehicle: VehicleParams = field(default_factory=VehicleParams)
@@ -90,10 +96,14 @@ class EnvConfig:
             "physics_substeps": self.physics_substeps >= 1,
             "lanes_per_direction": self.lanes_per_direction >= 1,
             "relief": self.relief in RELIEF_NAMES,
+            "event_spacing": self.event_spacing == 0 or 60.0 <= self.event_spacing <= 5000.0,
+            "event_kinds": len(self.event_kinds) > 0
+            and set(self.event_kinds) <= set(EVENT_KINDS),
         }
         for name, ok in checks.items():
             if not ok:
-                raise ValueError(f"invalid value for {name!r}: {getattr(self, name)!r}")
+                hint = f"; valid kinds: {', '.join(EVENT_KINDS)}" if name == "event_kinds" else ""
+                raise ValueError(f"invalid value for {name!r}: {getattr(self, name)!r}{hint}")
         check_hills_grade(self.max_grade, self.relief)
         if self.cameras is not None and self.cameras < 1:
             raise ValueError(
@@ -108,8 +118,9 @@ class EnvConfig:
         unknown = sorted(set(kwargs) - names)
         if unknown:
             raise ValueError(f"unknown option(s) {unknown} for the NMR env; valid: {sorted(names)}")
-        if "grid" in kwargs:
-            kwargs["grid"] = tuple(kwargs["grid"])
+        for name in ("grid", "event_kinds"):
+            if isinstance(kwargs.get(name), list):
+                kwargs[name] = tuple(kwargs[name])
         return cls(**kwargs)
 
 
@@ -128,6 +139,8 @@ def _accepts(kind: Any, value: object) -> bool:
         return any(_accepts(k, value) for k in typing.get_args(kind))
     if origin is tuple:
         args = typing.get_args(kind)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return isinstance(value, tuple) and all(_accepts(args[0], v) for v in value)
         return (
             isinstance(value, tuple)
             and len(value) == len(args)

@@ -17,6 +17,7 @@ from nmr_env.camera import CameraRig
 from nmr_env.config import EnvConfig
 from nmr_env.dynamics import EgoState, step_ego
 from nmr_env.episode_state import WorldState
+from nmr_env.events import Events, build_events
 from nmr_env.infractions import CollisionMemory, collision_label, red_light_crossings
 from nmr_env.lights import SignalPlan
 from nmr_env.pedestrians import PEDESTRIAN_SIZE, Crowd, EgoBody, crest_crossings
@@ -179,10 +180,18 @@ class NMRDrivingEnv(EnvViews, gym.Env):
         first += len(self.traffic.vehicles)
         crossings = crest_crossings(town, list(self.route.lanes), rng, self.config.num_jaywalkers)
         self.crowd = Crowd(town, rng, self.config.num_walkers, crossings, first)
+        first += len(self.crowd.people)
+        self.events = Events()
+        if self.config.event_spacing > 0:  # drawn last: an episode without events is unchanged
+            cfg = self.config
+            self.events = build_events(
+                town, self.route, rng, cfg.event_spacing, cfg.event_kinds, first
+            )
+        self._vehicle_ids = {v.actor_id for v in self.traffic.vehicles} | self.events.vehicle_ids
         self.scene.load_town(town, [a.actor_id for a in self._statics])
         moving = [(v.actor_id, v.size, v.colour) for v in self.traffic.vehicles]
         moving += [(q.actor_id, PEDESTRIAN_SIZE, (0.9, 0.45, 0.15, 1.0)) for q in self.crowd.people]
-        self.scene.spawn(self.config.vehicle.size, moving)
+        self.scene.spawn(self.config.vehicle.size, moving + self.events.bodies())
         self.tracker = RouteTracker(self.route)
         self.score = RouteScore(self.route.length)
         self._collision_memory = CollisionMemory()
@@ -260,6 +269,7 @@ class NMRDrivingEnv(EnvViews, gym.Env):
         gain = self.tracker.update(ego_xy)
         self.score.progress = self.tracker.progress
         end_reason = self._end_reason()
+        self.events.update(self._front(), infractions, end_reason)
         terminated = end_reason in ("completed", "route_deviation")
         truncated = end_reason in ("blocked", "timeout")
         rewards = step_rewards(gain, moved, off_road, infractions)
@@ -279,6 +289,7 @@ class NMRDrivingEnv(EnvViews, gym.Env):
             )
         self.time += dt
         self._light_state, self._light_ttc = self.signals.states(self.time)
+        self.events.stage(self, self._front())
         ego_xy = np.array([self.ego.x, self.ego.y])
         self._ego_lane = locate_lane(
             self.town, ego_xy, self.ego.yaw, self._ego_lane[0] if self._ego_lane else None
@@ -293,6 +304,10 @@ class NMRDrivingEnv(EnvViews, gym.Env):
         )
         self.crowd.step(dt, self.time, body)
         self._sync_scene()
+
+    def _front(self) -> float:
+        """The route arc of the ego's front bumper [m] (its progress plus half its length)."""
+        return float(self.tracker.progress + self.config.vehicle.size[0] / 2)
 
     def _end_reason(self) -> str | None:
         """How the episode ends after this step (:data:`~nmr_env.scoring.END_REASONS`), if so."""
@@ -370,10 +385,9 @@ class NMRDrivingEnv(EnvViews, gym.Env):
         if contacts:
             self.ego = EgoState(before.x, before.y, before.yaw, 0.0)
             self._sync_scene()
-        first, n_vehicles = len(self._statics), len(self.traffic.vehicles)
         out = []
         for kind, actor_id in new:
-            label = collision_label(kind, actor_id, first, n_vehicles)
+            label = collision_label(kind, actor_id, self._vehicle_ids)
             if label == "collision_vehicle":
                 self.traffic.freeze(actor_id, self.time + FREEZE_AFTER_CRASH)
             out.append(

@@ -22,6 +22,7 @@ EPISODE_STATE = (
     "time",
     "traffic",
     "crowd",
+    "events",
     "tracker",
     "score",
     "_collision_memory",

@@ -8,6 +8,8 @@ ego's front crossing a stop line on yellow or red is a red-light infraction.
 
 from __future__ import annotations
 
+from collections.abc import Collection
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -47,11 +49,14 @@ class CollisionMemory:
         return new
 
 
-def collision_label(kind: str, actor_id: int, first_vehicle: int, n_vehicles: int) -> str:
-    """``collision_static``, ``collision_vehicle`` or ``collision_pedestrian`` of a contact."""
+def collision_label(kind: str, actor_id: int, vehicle_ids: Collection[int]) -> str:
+    """``collision_static``, ``collision_vehicle`` or ``collision_pedestrian`` of a contact.
+
+    ``vehicle_ids``: the ids of the episode's vehicles (traffic and event cars).
+    """
     if kind == "static":
         return "collision_static"
-    if first_vehicle <= actor_id < first_vehicle + n_vehicles:
+    if actor_id in vehicle_ids:
         return "collision_vehicle"
     return "collision_pedestrian"
 

@@ -49,6 +49,8 @@ class Pedestrian:
         trigger_distance: a waiting jaywalker crosses when the ego is this close [m].
         armed: whether the ego's approach can still trigger a crossing.
         yielding: seconds a crossing walker has been waiting for the ego (0: walking) [s].
+        repeat: a jaywalker crosses again after its cooldown (a scenario event's walker
+            crosses once).
     """
 
     actor_id: int
@@ -62,6 +64,7 @@ class Pedestrian:
     trigger_distance: float = 0.0
     armed: bool = True
     yielding: float = 0.0
+    repeat: bool = True
 
     def __post_init__(self) -> None:
         seg = np.linalg.norm(np.diff(self.path, axis=0), axis=1)
@@ -238,7 +241,9 @@ class Crowd:
                 p.s = float(np.clip(p.s, 0.0, p.length))
                 p.direction *= -1.0
                 p.crossing = False
-                p.wait_until = time + float(self.rng.uniform(*JAYWALK_COOLDOWN))
+                p.wait_until = (
+                    time + float(self.rng.uniform(*JAYWALK_COOLDOWN)) if p.repeat else np.inf
+                )
                 p.armed = False  # the ego triggers one crossing; later ones follow the timer
 
     @staticmethod

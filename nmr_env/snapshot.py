@@ -98,6 +98,23 @@ class LightSnapshot:
 
 
 @dataclass(frozen=True)
+class EventSnapshot:
+    """A scenario event that is staged (:mod:`nmr_env.events`).
+
+    Attributes:
+        kind: one of :data:`nmr_env.events.EVENT_KINDS`.
+        actor_id: its actor.
+        s: its point on the route [m].
+        state: ``active`` until passed or failed.
+    """
+
+    kind: str
+    actor_id: int
+    s: float
+    state: str
+
+
+@dataclass(frozen=True)
 class WorldSnapshot:
     """Everything privileged at one instant.
 
@@ -109,6 +126,7 @@ class WorldSnapshot:
         route: the ego's route.
         route_progress: distance completed along the route [m].
         town: the town (layout, lanes, ground raster, terrain).
+        events: the staged scenario events (none unless the env has events).
     """
 
     time: float
@@ -118,6 +136,7 @@ class WorldSnapshot:
     route: Route
     route_progress: float
     town: Town
+    events: tuple[EventSnapshot, ...] = ()
 
     @property
     def terrain(self) -> Heightfield:

@@ -11,6 +11,12 @@
 * **Hills**: the ``hills`` relief (:mod:`nmr_env.streets`): a steep street grid whose blocks
   climb at up to :data:`HILLS_MAX_GRADE` between tabled junctions, so every junction is a crest
   or a sag of the block's grade.
+* **Hard**: the hard protocol: Hills terrain with one lane each way, longer routes
+  (:data:`HARD_ROUTE_LENGTH`), denser traffic and walkers, and a scenario event
+  (:mod:`nmr_env.events`) every :data:`EVENT_SPACING` metres of route.
+
+A suite's world (:class:`SuiteWorld`) holds the env options beyond the terrain; every suite but
+Hard keeps the env's defaults, and scenario events can be switched on for any suite.
 """
 
 from __future__ import annotations
@@ -27,6 +33,10 @@ HILLS_GRADE_LIMIT = 0.35
 ROUTE_LENGTH = 300.0
 #: Routes per suite of ``nmr bench`` and ``nmr results`` (the quick loop; figures use 40+).
 SUITE_ROUTES = 20
+#: [m] the length of a Hard route: four events each, 50 routes of a learned agent in 45 min.
+HARD_ROUTE_LENGTH = 600.0
+#: [m] mean route distance between two scenario events where a suite has them.
+EVENT_SPACING = 150.0
 
 
 @dataclass(frozen=True)
@@ -51,7 +61,48 @@ SUITES: dict[str, SuiteTerrain] = {
     "steep": SuiteTerrain(STEEP_MAX_GRADE, flat=False),
     "crest": SuiteTerrain(GRADED_MAX_GRADE, flat=False, relief="crest"),
     "hills": SuiteTerrain(HILLS_MAX_GRADE, flat=False, relief="hills"),
+    "hard": SuiteTerrain(HILLS_MAX_GRADE, flat=False, relief="hills"),
 }
+
+
+@dataclass(frozen=True)
+class SuiteWorld:
+    """The env options of a suite beyond its terrain (the defaults are the env's).
+
+    Attributes:
+        route_length: length of each route [m].
+        lanes_per_direction: lanes each way on every road.
+        traffic_density: background vehicles per kilometre of lane [1/km].
+        num_walkers: sidewalk walkers.
+        num_jaywalkers: pedestrians that cross mid-block.
+        event_spacing: mean route distance between scenario events [m]; 0: none.
+    """
+
+    route_length: float = ROUTE_LENGTH
+    lanes_per_direction: int = 2
+    traffic_density: float = 4.0
+    num_walkers: int = 10
+    num_jaywalkers: int = 3
+    event_spacing: float = 0.0
+
+
+#: Suite name → world; a suite absent here has the env's defaults.
+SUITE_WORLDS: dict[str, SuiteWorld] = {
+    "hard": SuiteWorld(
+        route_length=HARD_ROUTE_LENGTH,
+        lanes_per_direction=1,
+        traffic_density=8.0,
+        num_walkers=20,
+        num_jaywalkers=5,
+        event_spacing=EVENT_SPACING,
+    ),
+}
+
+
+def suite_world(name: str) -> SuiteWorld:
+    """The world of the suite ``name`` (the env's defaults unless :data:`SUITE_WORLDS` says)."""
+    suite_terrain(name)  # validates the name
+    return SUITE_WORLDS.get(name, SuiteWorld())
 
 
 def check_hills_grade(max_grade: float, relief: str) -> None:

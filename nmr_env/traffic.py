@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -39,6 +40,7 @@ STOP_LINE_MARGIN = 1.0  # vehicles stop with their bumper this far before the li
 # beyond the two half widths [m], within this reach of its centre [m].
 EGO_CLEARANCE = 0.3
 EGO_REACH = 30.0
+PULL_OUT_SLOPE = math.tan(math.radians(25.0))  # a merging event car's sideways speed / speed
 FREEZE_AFTER_CRASH = 5.0  # a vehicle hit by the ego stands still this long [s]
 
 
@@ -69,6 +71,8 @@ class TrafficVehicle:
     colour: tuple[float, float, float, float] = (0.8, 0.1, 0.1, 1.0)
     frozen_until: float = -1.0
     next_decision: float = 0.0
+    #: a scenario event's script (:class:`nmr_env.events.VehicleScript`); ``None``: traffic.
+    script: Any = None
 
     @property
     def length(self) -> float:
@@ -175,6 +179,8 @@ class Traffic:
     def _occupancy(self, ego: LaneOccupant | None, ego_lane: LaneKey | None) -> dict:
         occ: dict[LaneKey, list[LaneOccupant]] = {}
         for v in self.vehicles:
+            if v.script is not None and v.script.parked:
+                continue  # parked beside the lane until it pulls out
             occ.setdefault(v.lane, []).append(LaneOccupant(v.s, v.length, v.speed, v.actor_id))
         if ego is not None and ego_lane is not None:
             occ.setdefault(ego_lane, []).append(ego)
@@ -187,8 +193,12 @@ class Traffic:
         s: float,
         occ: dict,
         light_state: np.ndarray,
+        ignore_ego: bool = False,
     ) -> tuple[float, float]:
-        """Bumper gap [m] and speed [m/s] of the nearest obstacle along ``lanes`` from ``s``."""
+        """Bumper gap [m] and speed [m/s] of the nearest obstacle along ``lanes`` from ``s``.
+
+        ``ignore_ego``: the ego (actor id -1) is no obstacle (an event car that does not yield).
+        """
         base = -s  # distance from v's centre to the start of the current lane in the scan
         best_gap, best_speed = np.inf, 0.0
         for i, key in enumerate(lanes):
@@ -200,6 +210,8 @@ class Traffic:
                         candidates += [o for o in occ.get(sib, []) if o.s < 10.0]
             for o in candidates:
                 if o.actor_id == v.actor_id or (i == 0 and o.s <= s):
+                    continue
+                if ignore_ego and o.actor_id == -1:
                     continue
                 gap = base + o.s - (v.length + o.length) / 2
                 if gap < best_gap:
@@ -275,25 +287,37 @@ class Traffic:
                 accels.append(None)
                 continue
             xy, yaw = self.pose_of(v)
-            gap, lead_speed = self._leader_gap(v, [v.lane, *v.plan], v.s, occ, light_state)
+            sc = v.script
+            lights = np.zeros_like(light_state) if sc and sc.ignores_lights else light_state
+            ignore_ego = bool(sc and sc.ignores_ego)
+            gap, lead_speed = self._leader_gap(v, [v.lane, *v.plan], v.s, occ, lights, ignore_ego)
             ped_gap = self._pedestrian_gap(xy, yaw, v.length, pedestrians_xy)
             if ped_gap < gap:
                 gap, lead_speed = ped_gap, 0.0
-            if ego_body is not None and np.hypot(*(ego_body.centre - xy)) < EGO_REACH:
+            near = ego_body is not None and np.hypot(*(ego_body.centre - xy)) < EGO_REACH
+            if near and not ignore_ego:
                 body_gap = self._body_gap(v, ego_body)
                 if body_gap < gap:
                     gap, lead_speed = body_gap, 0.0
-            accels.append(traffic_acceleration(v.speed, v.desired_speed, gap, lead_speed))
-            if time >= v.next_decision:
+            acc = traffic_acceleration(v.speed, v.desired_speed, gap, lead_speed)
+            accels.append(acc if sc is None else sc.acceleration(v, time, acc))
+            if sc is None and time >= v.next_decision:
                 v.next_decision = time + MOBIL_PERIOD
                 self._mobil(v, occ, light_state, accels[-1])
         for v, acc in zip(self.vehicles, accels, strict=True):
             if acc is None:
-                v.speed = 0.0
+                v.speed = 0.0  # frozen after a crash, or an event car standing
                 continue
             v.speed = max(0.0, v.speed + acc * dt)
             v.s += v.speed * dt
-            v.lateral *= np.exp(-dt / LANE_CHANGE_TAU)
+            if v.script is not None and v.script.kind == "cut_in":
+                # pulling out: no faster sideways than its heading allows
+                move = min(abs(v.lateral) * (1 - np.exp(-dt / LANE_CHANGE_TAU)),
+                           v.speed * dt * PULL_OUT_SLOPE)  # fmt: skip
+                v.script.lateral_rate = -math.copysign(move / dt, v.lateral)
+                v.lateral -= math.copysign(move, v.lateral)
+            else:
+                v.lateral *= np.exp(-dt / LANE_CHANGE_TAU)
             length = self.town.lane(v.lane).length
             while v.s > length and v.plan:
                 v.s -= length
@@ -340,6 +364,9 @@ class Traffic:
         x, y, yaw = self.town.lane(v.lane).pose_at(v.s)
         if v.lateral:
             x, y = x - v.lateral * math.sin(yaw), y + v.lateral * math.cos(yaw)
+            rate = getattr(v.script, "lateral_rate", 0.0)
+            if rate and v.speed > 0.1:  # a merging event car heads where it goes
+                yaw += math.atan2(rate, v.speed)
         return np.array([x, y]), yaw
 
     def poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

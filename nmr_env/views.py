@@ -13,6 +13,7 @@ import numpy as np
 from nmr_env.scoring import Infraction
 from nmr_env.snapshot import (
     EgoSnapshot,
+    EventSnapshot,
     WorldSnapshot,
     frozen,
     light_snapshots,
@@ -118,6 +119,11 @@ class EnvViews:
             self.route,
             float(self.tracker.progress),
             self.town,
+            tuple(
+                EventSnapshot(e.kind, e.actor_id, e.s, e.state)
+                for e in self.events.events
+                if e.state not in ("pending", "skipped", "not_reached")
+            ),
         )
 
     def render(self):
