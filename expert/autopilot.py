@@ -138,7 +138,8 @@ class Autopilot:
             target = min(target, PASS_SPEED)
         hazards = actor_hazards(snap, window)
         if snap.events:  # give way in junctions (events make the conflicts)
-            hazards += junction_hazards(snap, snap.actors)
+            permissive = {e.actor_id for e in snap.events if e.kind == "give_way"}
+            hazards += junction_hazards(snap, snap.actors, right_of_way=permissive)
         if self.overtake.waiting is not None:
             hazards.append(self.overtake.waiting)
         light = light_hazard(snap, ego.speed)

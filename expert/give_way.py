@@ -2,9 +2,10 @@
 
 The ego's next junction connector (within :data:`LOOK_AHEAD` of its front) is crossed by the
 connectors of other approaches; a vehicle on such an approach, or inside the junction on such a
-connector, is forecast at constant speed along its lane. It is a hazard when its time in the
-crossing (its length and the ego's width, plus :data:`CONFLICT_MARGIN`, at its speed) overlaps
-the ego's (timed by :func:`nmr_env.timing.time_to_cover`) within :data:`GAP_TIME`. A vehicle that
+connector, is forecast at constant speed along its lane. Where two connectors come closer than
+:data:`ZONE_WIDTH` is their conflict zone; a vehicle is a hazard when its time in the zone (its
+length included, at its speed) overlaps the ego's (timed by
+:func:`nmr_env.timing.time_to_cover`, its length included) within :data:`GAP_TIME`. A vehicle that
 can still stop comfortably at its red or yellow line (at :data:`STOP_DECEL`) is taken to stop;
 one that cannot is taken to run it. The ego then waits at its stop line, or short of the
 crossing once inside the junction. World frame, metres, route arcs from the route's start.
@@ -15,14 +16,14 @@ from __future__ import annotations
 import numpy as np
 
 from expert.hazards import Hazard
-from nmr_env.events import polyline_crossing, route_spans
+from nmr_env.events import route_spans
 from nmr_env.snapshot import ActorSnapshot, WorldSnapshot
 from nmr_env.timing import time_to_cover
 from nmr_env.town import LaneKey, Town, locate_lane
 
 LOOK_AHEAD = 40.0  # [m] from the ego's front to the next connector's start
 REACH = 70.0  # [m] vehicles farther than this from the ego are not forecast
-CONFLICT_MARGIN = 1.5  # [m] added on each side of the crossing
+ZONE_WIDTH = 3.0  # [m] two connectors closer than this (two half widths, a margin) conflict
 GAP_TIME = 1.0  # [s] kept between the ego's time in the crossing and another's
 STOP_DECEL = 3.5  # [m/s²] a vehicle that can stop at this before its red line will
 YIELDING_SPEED = 2.0  # [m/s] slower than this before its line, a vehicle is taken to wait
@@ -44,10 +45,37 @@ def _paths(town: Town, key: LaneKey, s: float) -> list[tuple[LaneKey, float]]:
     return [(key, -s)]
 
 
+def conflict_zone(town: Town, mine: LaneKey, other: LaneKey) -> tuple | None:
+    """Where connectors ``mine`` and ``other`` come closer than two half widths plus a margin.
+
+    ``(entry, exit)`` arcs [m] along ``mine`` and along ``other``: each connector's span within
+    :data:`ZONE_WIDTH` of the other's centreline; ``None`` if they never come that close.
+    Cached per town and pair (the geometry is fixed).
+    """
+    key = (id(town), mine, other)
+    if key not in _ZONES:
+        a, b = town.lane(mine), town.lane(other)
+        d = np.linalg.norm(a.points[:, None, :] - b.points[None], axis=2)
+        near_a, near_b = d.min(axis=1) < ZONE_WIDTH, d.min(axis=0) < ZONE_WIDTH
+        if not near_a.any():
+            _ZONES[key] = None
+        else:
+            ia, ib = np.flatnonzero(near_a), np.flatnonzero(near_b)
+            _ZONES[key] = ((float(a.s[ia[0]]), float(a.s[ia[-1]])),
+                           (float(b.s[ib[0]]), float(b.s[ib[-1]])))  # fmt: skip
+    return _ZONES[key]
+
+
+_ZONES: dict = {}
+
+
 def junction_hazards(
-    snap: WorldSnapshot, actors: tuple[ActorSnapshot, ...], spans=None
+    snap: WorldSnapshot, actors: tuple[ActorSnapshot, ...], spans=None, right_of_way=()
 ) -> list[Hazard]:
-    """Hazards of vehicles that would meet the ego where their paths cross its next connector."""
+    """Hazards of vehicles that would meet the ego where their paths cross its next connector.
+
+    ``right_of_way``: ids of vehicles that go whatever their light shows (a permissive green).
+    """
     town, ego = snap.town, snap.ego
     front = snap.route_progress + ego.size[0] / 2
     spans = spans if spans is not None else route_spans(town, snap.route)
@@ -56,7 +84,6 @@ def junction_hazards(
         return []
     mine = span.key
     junction = junction_of(mine)
-    pts = town.lane(mine).points
     out = []
     for a in actors:
         if a.kind != "vehicle" or np.hypot(*(a.position[:2] - ego.position[:2])) > REACH:
@@ -68,33 +95,31 @@ def junction_hazards(
         speed = float(np.linalg.norm(a.velocity[:2]))
         if speed < 0.5 or (speed < YIELDING_SPEED and key in town.road_of_lane):
             continue  # it waits or creeps to its line (one in the ego's path: an actor hazard)
-        if key in town.road_of_lane:
+        if key in town.road_of_lane and a.actor_id not in right_of_way:
             to_line = town.lane(key).length - s_a - a.size[0] / 2
             aid = town.approach_of_lane.get(key)
             stops = aid is not None and snap.lights[aid].state != "green"
-            if (stops and speed**2 / (2 * STOP_DECEL) < to_line - 0.5):
+            if stops and speed**2 / (2 * STOP_DECEL) < to_line - 0.5:
                 continue
         for conn, offset in _paths(town, key, s_a):
             if junction_of(conn) != junction or conn == mine:
                 continue
-            hit = polyline_crossing(pts, town.lane(conn).points)
-            if hit is None:
+            zone = conflict_zone(town, mine, conn)
+            if zone is None:
                 continue
-            d_o = offset + hit[1]  # its centre to the crossing [m]
-            reach = a.size[0] / 2 + ego.size[1] / 2 + CONFLICT_MARGIN
-            if d_o < -reach:
-                continue  # it has passed the crossing
-            d_e = span.s0 + hit[0] - front  # the ego's front to the crossing [m]
-            if d_e < CONFLICT_MARGIN:
-                continue  # the ego is in the crossing: it clears it
+            (e_in, e_out), (o_in, o_out) = zone
+            half = a.size[0] / 2
+            if offset + o_out + half < 0:
+                continue  # it has left the zone
+            d_in = span.s0 + e_in - front  # the ego's front to the zone [m]
+            if d_in < 0.5:
+                continue  # the ego is in the zone: it clears it
             v_o = max(speed, 0.5)
-            t_o_in, t_o_out = (d_o - reach) / v_o, (d_o + reach) / v_o
-            t_e_in = time_to_cover(d_e - a.size[1] / 2 - CONFLICT_MARGIN, ego.speed)
-            t_e_out = time_to_cover(d_e + ego.size[0] + a.size[1] / 2 + CONFLICT_MARGIN, ego.speed)
+            t_o_in = max(offset + o_in - half, 0.0) / v_o
+            t_o_out = (offset + o_out + half) / v_o
+            t_e_in = time_to_cover(d_in, ego.speed)
+            t_e_out = time_to_cover(span.s0 + e_out - front + ego.size[0], ego.speed)
             if t_e_in < t_o_out + GAP_TIME and t_o_in < t_e_out + GAP_TIME:
-                if front < span.s0:
-                    gap = span.s0 - front + LINE_GAP
-                else:
-                    gap = d_e - a.size[1] / 2 - CONFLICT_MARGIN + LINE_GAP
-                out.append(Hazard(max(min(gap, d_e), 0.0), 0.0, "vehicle"))
+                stop = span.s0 - front if front < span.s0 else d_in - 0.5
+                out.append(Hazard(max(stop, 0.0) + LINE_GAP, 0.0, "vehicle"))
     return out

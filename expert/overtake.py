@@ -101,7 +101,11 @@ class Overtake:
             s = float(route.s[i])
             if abs(lateral - plan.width) > plan.width / 2 + 1.2:
                 continue
-            if not front - CLEAR_BEHIND <= s <= plan.back1 + ONCOMING_SPEED * (pass_time + CLEAR_TIME):
+            if (
+                not front - CLEAR_BEHIND
+                <= s
+                <= plan.back1 + ONCOMING_SPEED * (pass_time + CLEAR_TIME)
+            ):
                 continue
             oncoming = float(np.dot(a.velocity[:2], u)) < -0.5
             if s <= plan.back1 + 5.0 or oncoming:

@@ -337,7 +337,7 @@ def calibrate(
 @app.command()
 @config_options(ResultsConfig)
 def results(fields: dict) -> None:
-    """Expert, NMR and planar on the Graded, Flat, Steep, Crest and Hills suites: table, plot."""
+    """Expert, NMR and planar on the Graded, Flat, Steep, Crest, Hills and Hard suites: tables."""
     from nmr_agent.evaluation.results import report, run_results
 
     cfg = _config(ResultsConfig, fields)
@@ -345,7 +345,7 @@ def results(fields: dict) -> None:
     try:
         payload = run_results(
             out, cfg.routes, cfg.seed, cfg.route_length, cfg.workers or None, cfg.agents,
-            cfg.suites, cfg.ckpts(), cfg.max_steps, cfg.across_machines,
+            cfg.suites, cfg.ckpts(), cfg.max_steps, cfg.across_machines, cfg.backend,
         )  # fmt: skip
     except ValueError as err:
         raise typer.BadParameter(str(err), param_hint="--out") from None
@@ -452,14 +452,18 @@ def drive(
 ) -> None:
     """The main job: the shipped NMR agent drives one graded route; score and video."""
     from nmr_agent.evaluation.bench import RouteSpec, run_route
-    from nmr_env.suites import SUITES
+    from nmr_env.suites import SUITES, suite_world
 
     cfg = _config(DriveConfig, fields)
     if flat and cfg.suite not in ("graded", "flat"):
         raise typer.BadParameter(f"--flat and --suite {cfg.suite} disagree", param_hint="--flat")
     name = "flat" if flat else cfg.suite
-    t = SUITES[name]
-    spec = RouteSpec(0, cfg.town_seed, cfg.seed, cfg.route_length, t.max_grade, t.flat, t.relief)
+    from dataclasses import asdict
+
+    t, world = SUITES[name], asdict(suite_world(name))
+    world["route_length"] = cfg.route_length or world["route_length"]
+    spec = RouteSpec(0, cfg.town_seed, cfg.seed, max_grade=t.max_grade, flat=t.flat,
+                     relief=t.relief, **world)  # fmt: skip
     r = run_route(spec, cfg.agent, cfg.ckpt or None, cfg.out, cfg.max_steps, progress=True,
                   still=cfg.still or None)  # fmt: skip
     typer.echo(
@@ -526,7 +530,7 @@ def bench(
     settings = _agent_settings(cfg.agent, agent_set)
     video = Path(cfg.video) if cfg.video else None
     result = run_suite(s, cfg.agent, cfg.ckpt or None, cfg.workers or None, video,
-                       cfg.video_routes, settings=settings)  # fmt: skip
+                       cfg.video_routes, settings=settings, backend=cfg.backend)  # fmt: skip
     typer.echo(format_table(result))
     _write_json(json_path, result)
 

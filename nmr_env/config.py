@@ -97,8 +97,7 @@ class EnvConfig:
             "lanes_per_direction": self.lanes_per_direction >= 1,
             "relief": self.relief in RELIEF_NAMES,
             "event_spacing": self.event_spacing == 0 or 60.0 <= self.event_spacing <= 5000.0,
-            "event_kinds": len(self.event_kinds) > 0
-            and set(self.event_kinds) <= set(EVENT_KINDS),
+            "event_kinds": len(self.event_kinds) > 0 and set(self.event_kinds) <= set(EVENT_KINDS),
         }
         for name, ok in checks.items():
             if not ok:

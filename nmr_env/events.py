@@ -62,7 +62,10 @@ STAGE_AHEAD = {  # [m] the ego's front this far before the event point stages it
 STAGE_LATEST = 25.0  # [m] give up staging a mid-block event when the ego's front is this close
 JUNCTION_LATEST = -2.0  # [m] and a junction event once its front is this far past the line
 PASS_AFTER = {  # [m] the event is passed when the ego's front is this far past its point
-    "walker": 3.0, "lead_brake": 10.0, "blocked_lane": 10.0, "cut_in": 20.0,
+    "walker": 3.0,
+    "lead_brake": 10.0,
+    "blocked_lane": 10.0,
+    "cut_in": 20.0,
 }  # fmt: skip (junction events: the connector's end plus JUNCTION_PASS)
 JUNCTION_PASS = 5.0  # [m]
 PARK_OFFSET = 1.15  # [m] a parked car's centre beyond the lane's kerb-side edge, plus half width
@@ -105,7 +108,9 @@ def polyline_crossing(a: np.ndarray, b: np.ndarray) -> tuple[float, float] | Non
     if not hit.any():
         return None
     i, j = np.argwhere(hit)[0]
-    return float(sa[i] + t[i, j] * (sa[i + 1] - sa[i])), float(sb[j] + u[i, j] * (sb[j + 1] - sb[j]))
+    return float(sa[i] + t[i, j] * (sa[i + 1] - sa[i])), float(
+        sb[j] + u[i, j] * (sb[j + 1] - sb[j])
+    )
 
 
 def _turn(town: Town, key: LaneKey) -> float:
@@ -312,6 +317,13 @@ def _lane_clear(env, key: LaneKey, lo: float, hi: float, skip: int = -99) -> boo
                    for v in env.traffic.vehicles)  # fmt: skip
 
 
+def _route_clear(env, lo: float, hi: float) -> bool:
+    """Whether no vehicle's centre lies on the route between arcs ``lo`` and ``hi`` [m]."""
+    spans = {sp.key: sp for sp in route_spans(env.town, env.route)}
+    return not any(v.lane in spans and lo <= spans[v.lane].s0 + v.s <= hi
+                   for v in env.traffic.vehicles)  # fmt: skip
+
+
 def _place(env, v: TrafficVehicle, key: LaneKey, s: float, speed: float, plan: list) -> None:
     v.lane, v.s, v.speed, v.plan = key, float(s), float(speed), list(plan)
     env.traffic.vehicles.append(v)
@@ -348,7 +360,8 @@ def _stage_lead(ev: Events, k: int, e: Event, env, front: float) -> bool:
 
 def _stage_blocked(ev: Events, k: int, e: Event, env, front: float) -> bool:
     key, s_lane = e.span.key, e.s - e.span.s0
-    if not _lane_clear(env, key, front - e.span.s0, s_lane + 10):
+    # the ego is first behind it: on its block (nobody enters between) with nobody ahead
+    if front < e.span.s0 + 2.0 or not _route_clear(env, front - 3.0, e.s + 10.0):
         return False
     v = ev.vehicles[k]
     v.script = VehicleScript("blocked_lane", stalled=True)
@@ -451,7 +464,7 @@ def _midblock_point(town: Town, span: RouteSpan, kind: str, rng, lo: float, hi: 
         else:
             s = rng.uniform(span.s0 + 12.0, span.s1 - 15.0)
     else:
-        first = span.s0 + (LEAD_GAP + 6.0 if kind == "lead_brake" else 25.0)
+        first = span.s0 + {"lead_brake": LEAD_GAP + 6.0, "blocked_lane": 40.0}.get(kind, 25.0)
         last = span.s1 - (25.0 if kind != "cut_in" else 30.0)
         if last <= first:
             return None

@@ -9,7 +9,6 @@ ego's front crossing a stop line on yellow or red is a red-light infraction.
 from __future__ import annotations
 
 from collections.abc import Collection
-
 from dataclasses import dataclass, field
 
 import numpy as np

@@ -60,6 +60,12 @@ def _boxes(snap: WorldSnapshot, skip: set[int]) -> tuple[np.ndarray, np.ndarray,
     return np.array(centres, float), np.array(halves, float), np.array(yaws, float)
 
 
+def _to_box(v: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """World vectors ``(..., B, 3)`` in the frames of boxes with yaw cosines/sines ``(B,)``."""
+    x, y = v[..., 0], v[..., 1]
+    return np.stack([c * x + s * y, -s * x + c * y, v[..., 2]], -1)
+
+
 def blocked_by_boxes(
     eye: np.ndarray, targets: np.ndarray, centres: np.ndarray, halves: np.ndarray, yaws: np.ndarray
 ) -> np.ndarray:
@@ -70,10 +76,8 @@ def blocked_by_boxes(
     # into each box's frame: (K, B, 3) start and direction
     rel0 = eye[None] - centres  # (B, 3)
     d = targets[:, None, :] - eye[None, None, :]  # (K, 1, 3)
-    def local(v):  # noqa: E306
-        return np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1], v[..., 2]], -1)
-    o = local(rel0)[None]  # (1, B, 3)
-    u = local(np.broadcast_to(d, (len(targets), len(centres), 3)))
+    o = _to_box(rel0, c, s)[None]  # (1, B, 3)
+    u = _to_box(np.broadcast_to(d, (len(targets), len(centres), 3)), c, s)
     with np.errstate(divide="ignore", invalid="ignore"):
         t1 = (-halves - o) / u
         t2 = (halves - o) / u

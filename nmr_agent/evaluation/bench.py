@@ -1,10 +1,13 @@
 """Closed-loop benchmark (``nmr bench``): drive a suite of routes, score them like the Leaderboard.
 
 A :class:`Suite` is a list of routes, each fixed by a town seed from the ``test`` split and an
-episode seed (which picks the route, the traffic, the lights and the pedestrians), plus the route
-length and the terrain (``max_grade``, or flat). The Flat suite is the Graded suite's pair: the
-same towns and seeds with ``h ≡ 0``. Routes run in worker processes; each is scored by the
-environment's own Leaderboard scoring (:mod:`nmr_env.scoring`).
+episode seed (which picks the route, the traffic, the lights, the pedestrians and the scenario
+events), plus the route length, the terrain (``max_grade``, or flat) and the suite's world
+(:class:`nmr_env.suites.SuiteWorld`). The Flat suite is the Graded suite's pair: the same towns
+and seeds with ``h ≡ 0``. Suites are prefix-stable, like a Leaderboard route file: route ``i``
+of a seed is the same for every suite size above ``i``. Routes run in worker processes or as
+Ray tasks; each is scored by the environment's own Leaderboard scoring (:mod:`nmr_env.scoring`)
+and by :mod:`nmr_agent.evaluation.metrics` (success, events, efficiency, comfort).
 """
 
 from __future__ import annotations
@@ -19,16 +22,18 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from nmr_agent.evaluation.metrics import comfort, mean_speed, success, summary_metrics
 from nmr_env.records import machine
 from nmr_env.rollout import Transition, rollout
 from nmr_env.scoring import PENALTIES, RouteScore, suite_summary
 from nmr_env.splits import split_seeds
 from nmr_env.suites import (
+    EVENT_SPACING,
     MAX_GRADE_LIMIT,
-    ROUTE_LENGTH,
     SUITE_ROUTES,
     check_hills_grade,
     suite_terrain,
+    suite_world,
 )
 from nmr_env.terrain import profile_stats
 
@@ -45,6 +50,11 @@ class RouteSpec:
         max_grade: terrain gradient bound [m/m].
         flat: flat terrain.
         relief: the terrain's shape (:data:`nmr_env.terrain.RELIEF_NAMES`).
+        lanes_per_direction: lanes each way.
+        traffic_density: background vehicles per km of lane [1/km].
+        num_walkers: sidewalk walkers.
+        num_jaywalkers: mid-block crossers.
+        event_spacing: mean route distance between scenario events [m] (0: none).
     """
 
     index: int
@@ -54,17 +64,43 @@ class RouteSpec:
     max_grade: float
     flat: bool
     relief: str = "rolling"
+    lanes_per_direction: int = 2
+    traffic_density: float = 4.0
+    num_walkers: int = 10
+    num_jaywalkers: int = 3
+    event_spacing: float = 0.0
+
+    def env_options(self) -> dict:
+        """The ``gym.make`` keywords of the route's world (terrain, roads, actors, events)."""
+        out = asdict(self)
+        for k in ("index", "town_seed", "seed"):
+            out.pop(k)
+        return out
 
 
 @dataclass(frozen=True)
 class Suite:
-    """A route suite: ``routes`` routes drawn by ``seed`` from the test towns."""
+    """A route suite: ``routes`` routes drawn by ``seed`` from the test towns.
+
+    ``route_length`` [m] and ``max_grade`` [m/m] override the suite's (``None``: its own);
+    ``events`` switches the scenario events on for a suite that has none.
+    """
 
     name: str
     routes: int = SUITE_ROUTES
     seed: int = 0
-    route_length: float = ROUTE_LENGTH
+    route_length: float | None = None
     max_grade: float | None = None
+    events: bool = False
+
+    def world(self) -> dict:
+        """The suite's env options beyond its terrain (:class:`nmr_env.suites.SuiteWorld`)."""
+        world = asdict(suite_world(self.name))
+        if self.route_length is not None:
+            world["route_length"] = float(self.route_length)
+        if self.events and not world["event_spacing"]:
+            world["event_spacing"] = EVENT_SPACING
+        return world
 
     def terrain(self) -> dict:
         """``{"max_grade", "flat", "relief"}`` of the suite (``max_grade`` overrides the preset)."""
@@ -79,18 +115,24 @@ class Suite:
         return terrain
 
     def specs(self) -> list[RouteSpec]:
-        """The routes; the same ``seed`` gives the same towns and episode seeds in every suite."""
+        """The routes; the same ``seed`` gives the same towns and episode seeds in every suite.
+
+        Prefix-stable: route ``k`` is drawn from ``(seed, k)`` alone. The test towns come in
+        rounds, each a permutation drawn from ``(seed, round)``, so the first 100 routes visit
+        100 different towns; the episode seed comes from ``(seed, round, k)``.
+        """
         if self.routes < 1:
             raise ValueError(f"routes must be >= 1, got {self.routes}")
-        terrain = self.terrain()
-        towns = split_seeds("test")
-        rng = np.random.default_rng(self.seed)
-        town_seeds = rng.choice(towns, self.routes, replace=self.routes > len(towns))
-        seeds = rng.integers(0, 2**31 - 1, self.routes)
-        return [
-            RouteSpec(k, int(t), int(s), self.route_length, **terrain)
-            for k, (t, s) in enumerate(zip(town_seeds, seeds, strict=True))
-        ]
+        terrain, world = self.terrain(), self.world()
+        length = world.pop("route_length")
+        towns = np.asarray(split_seeds("test"))
+        out = []
+        for k in range(self.routes):
+            lap, pos = divmod(k, len(towns))
+            town = towns[np.random.default_rng([self.seed, lap]).permutation(len(towns))[pos]]
+            seed = np.random.default_rng([self.seed, lap, k]).integers(0, 2**31 - 1)
+            out.append(RouteSpec(k, int(town), int(seed), length, **terrain, **world))
+        return out
 
 
 def route_agent_and_env(
@@ -117,10 +159,7 @@ def route_agent_and_env(
         render_mode="rgb_array" if render else None,
         cameras=4 if (agent.needs_images or render) else None,
         **camera_options(agent),
-        max_grade=spec.max_grade,
-        flat=spec.flat,
-        relief=spec.relief,
-        route_length=spec.route_length,
+        **spec.env_options(),
     )
     return agent, env
 
@@ -150,12 +189,14 @@ def run_route(
     progress: bool = False,
     still: str | None = None,
     settings: dict[str, float] | None = None,
+    reference: bool = True,
 ) -> dict:
     """Drive one route closed-loop; returns its scored entry for the benchmark JSON.
 
     ``settings`` change a learned agent's driving stack (:func:`make_agent`); ``video``
     writes an MP4 of the ``rgb_array`` render, ``still`` (with ``video``) its last frame as a
-    PNG; ``max_steps`` > 0 stops early.
+    PNG; ``max_steps`` > 0 stops early. With ``reference`` the expert drives the route too
+    (state only) for the efficiency (:mod:`nmr_agent.evaluation.metrics`).
     """
     from tqdm import tqdm
 
@@ -165,10 +206,13 @@ def run_route(
     recorder = _Recorder(env, agent, video) if video else None
     tracer = Tracer()
     bar = tqdm(desc="drive", unit="step", disable=not progress, mininterval=0.5)
+    motion: list[tuple[float, float]] = []  # the ego's (speed [m/s], yaw [rad]) per step
 
     def on_step(step: Transition) -> None:
         if recorder is not None:
             recorder.add(step)
+        ego = env.unwrapped.ego
+        motion.append((float(ego.speed), float(ego.yaw)))
         tracer.add(env.unwrapped.snapshot(), agent.explain())
         bar.update()
         info = step.info
@@ -181,11 +225,35 @@ def run_route(
         town, route = env.unwrapped.town, env.unwrapped.route
         blocks = [town.lane(k).points for k in route.lanes if k in town.road_of_lane]
         profile = profile_stats(town.terrain, route.points, blocks)
+        events = env.unwrapped.events.outcomes()
+        dt = env.unwrapped.config.policy_dt
     finally:
         if recorder is not None:
             recorder.close(still)
         env.close()
-    return _route_entry(spec, run, score, profile, tracer.records)
+    entry = _route_entry(spec, run, score, profile, tracer.records)
+    entry["events"] = events
+    entry["success"] = success(entry)
+    entry["mean_speed"] = mean_speed(entry)
+    speeds, yaws = np.array(motion).reshape(-1, 2).T
+    entry["comfort"] = comfort(speeds, yaws, dt)
+    if reference:
+        ref = entry["mean_speed"] if agent_name == "expert" else expert_mean_speed(spec, max_steps)
+        entry["expert_mean_speed"] = ref
+        entry["efficiency"] = entry["mean_speed"] / ref if ref > 0 else None
+    return entry
+
+
+def expert_mean_speed(spec: RouteSpec, max_steps: int = 0) -> float:
+    """The expert's mean speed on route ``spec`` [m/s] (state only: the efficiency reference)."""
+    agent, env = route_agent_and_env(spec, "expert")
+    try:
+        run = drive_route(spec, env, agent, max_steps)
+        score = env.unwrapped.score
+        driven = score.route_completion / 100 * score.route_length
+        return float(driven / max(run.info["time"], 1e-9))
+    finally:
+        env.close()
 
 
 def _route_entry(spec: RouteSpec, run, score: RouteScore, profile: dict, records: list) -> dict:
@@ -271,13 +339,18 @@ def run_suite(
     progress: bool = True,
     max_steps: int = 0,
     settings: dict[str, float] | None = None,
+    backend: str = "processes",
 ) -> dict:
-    """Run every route of ``suite`` with ``workers`` processes; the benchmark's JSON payload.
+    """Run every route of ``suite``; the benchmark's JSON payload.
 
-    ``settings`` change a learned agent's decision rule; the payload names them.
+    ``backend="processes"`` runs ``workers`` local processes; ``"ray"`` runs each route as a
+    Ray task (:func:`_ray_routes`), the same entries in the same order. ``settings`` change a
+    learned agent's decision rule; the payload names them.
     """
     from tqdm import tqdm
 
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: unknown {backend!r}; valid: {', '.join(BACKENDS)}")
     specs = suite.specs()
     workers = max(1, min(workers or os.cpu_count() or 1, len(specs)))
 
@@ -288,7 +361,10 @@ def run_suite(
 
     t0 = time.perf_counter()
     bar = tqdm(total=len(specs), desc=f"bench {agent_name}/{suite.name}", disable=not progress)
-    if workers == 1:
+    if backend == "ray":
+        args = [(s, agent_name, ckpt, video_of(s), max_steps, settings) for s in specs]
+        results = _ray_routes(args, workers, bar.update)
+    elif workers == 1:
         results = []
         for s in specs:
             results.append(
@@ -318,8 +394,50 @@ def run_suite(
         "summary": summarise(results),
         "wall_s": time.perf_counter() - t0,
         "workers": workers,
+        "backend": backend,
         "machine": machine(),  # bit-exact only on one machine (docs/design.md)
     }
+
+
+BACKENDS = ("processes", "ray")
+
+
+def _ray_routes(args: list[tuple], workers: int, done) -> list[dict]:
+    """:func:`run_route` of each ``args`` tuple as a Ray task; the entries in ``args``' order.
+
+    ``ray.init()`` joins the cluster of ``RAY_ADDRESS``, else starts a local one with
+    ``workers`` CPUs; ``done`` is called as each route finishes.
+    """
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("--backend ray needs Ray: pip install 'nmr[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        address = os.environ.get("RAY_ADDRESS")
+        kwargs = {} if address else {"num_cpus": workers}
+        ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
+    task = ray.remote(num_cpus=1)(_ray_route)
+    refs = [task.remote(*a) for a in args]
+    try:
+        pending, out = list(refs), {}
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            out[ready[0]] = ray.get(ready[0])
+            done()
+        return [out[r] for r in refs]
+    except BaseException:
+        for ref in refs:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _ray_route(spec: RouteSpec, agent: str, ckpt, video, max_steps: int, settings) -> dict:
+    _one_thread()
+    return run_route(spec, agent, ckpt, video, max_steps, settings=settings)
 
 
 def _one_thread() -> None:
@@ -351,6 +469,7 @@ def summarise(results: list[dict]) -> dict:
     from nmr_agent.evaluation.attribution import cause_counts
 
     out["causes"] = cause_counts(results)
+    out.update(summary_metrics(results))
     return out
 
 
@@ -386,4 +505,16 @@ def format_table(result: dict) -> str:
     lines.append(f"infractions per km: {per_km}")
     causes = ", ".join(f"{k} {v}" for k, v in s.get("causes", {}).items() if v)
     lines.append(f"attributed causes: {causes or 'none'}")
+    if "success_rate" in s:
+        eff, unc = s.get("efficiency"), s.get("uncomfortable_fraction")
+        lines.append(
+            f"success {100 * s['success_rate']:.0f} %  efficiency "
+            f"{'–' if eff is None else f'{eff:.2f}'}  uncomfortable steps "
+            f"{'–' if unc is None else f'{100 * unc:.1f} %'}"
+        )
+        met = {k: v for k, v in s["event_success"].items() if v["met"] or v["skipped"]}
+        if met:
+            lines.append("events (passed/met, skipped): " + ", ".join(
+                f"{k} {v['passed']}/{v['met']} ({v['skipped']})" for k, v in met.items()
+            ))  # fmt: skip
     return "\n".join(lines)

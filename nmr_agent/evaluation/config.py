@@ -13,7 +13,7 @@ from pathlib import Path
 
 from nmr_agent.driving.registry import AGENTS, learned_kind
 from nmr_env.config import ROUTE_LENGTHS
-from nmr_env.suites import MAX_GRADE_LIMIT, ROUTE_LENGTH, SUITE_ROUTES, SUITES, suite_terrain
+from nmr_env.suites import MAX_GRADE_LIMIT, SUITE_ROUTES, SUITES, suite_terrain
 
 
 def _check_agent(agent: str, ckpt: str, name: str = "agent") -> None:
@@ -37,8 +37,15 @@ def _check_routes(routes: int) -> None:
 
 def _check_route_length(route_length: float) -> None:
     low, high = ROUTE_LENGTHS
-    if not low <= route_length <= high:
-        raise ValueError(f"route_length must be in [{low:g}, {high:g}] m, got {route_length}")
+    if route_length and not low <= route_length <= high:
+        raise ValueError(
+            f"route_length must be 0 (the suite's) or in [{low:g}, {high:g}] m, got {route_length}"
+        )
+
+
+def _check_backend(backend: str) -> None:
+    if backend not in ("processes", "ray"):
+        raise ValueError(f"backend: unknown {backend!r}; valid: processes, ray")
 
 
 @dataclass(frozen=True)
@@ -50,12 +57,14 @@ class BenchConfig:
             privileged-perception oracle: nmr-oracle, nmr-oracle-lights, nmr-oracle-obstacles,
             nmr-oracle-surface, planar-oracle, planar-oracle-lights, planar-oracle-obstacles.
         ckpt: checkpoint of a learned agent (empty: the shipped one).
-        suite: the route suite: graded, flat, steep or crest.
-        routes: routes in the suite.
+        suite: the route suite: graded, flat, steep, crest, hills or hard.
+        routes: routes in the suite (route i is the same for any larger number).
         seed: draws the suite's towns and episode seeds.
         max_grade: override of the suite's max_grade [m/m] (0: the suite's).
-        route_length: length of each route [m].
-        workers: worker processes (0: all cores).
+        route_length: length of each route [m] (0: the suite's; 300, hard 600).
+        events: switch the scenario events on (the hard suite always has them).
+        workers: worker processes or Ray CPUs (0: all cores).
+        backend: processes (this machine) or ray (a Ray cluster, RAY_ADDRESS).
         video: write videos of the chosen routes into this folder (empty: none).
         video_routes: route indices with a video.
     """
@@ -66,8 +75,10 @@ class BenchConfig:
     routes: int = SUITE_ROUTES
     seed: int = 0
     max_grade: float = 0.0
-    route_length: float = ROUTE_LENGTH
+    route_length: float = 0.0
+    events: bool = False
     workers: int = 0
+    backend: str = "processes"
     video: str = ""
     video_routes: tuple[int, ...] = (0,)
 
@@ -76,6 +87,7 @@ class BenchConfig:
         _check_suite(self.suite)
         _check_routes(self.routes)
         _check_route_length(self.route_length)
+        _check_backend(self.backend)
         if self.max_grade and not 0 < self.max_grade < MAX_GRADE_LIMIT:
             raise ValueError(f"max_grade must be in (0, {MAX_GRADE_LIMIT:g}), got {self.max_grade}")
         if self.workers < 0:
@@ -85,7 +97,8 @@ class BenchConfig:
         """The :class:`~nmr_agent.evaluation.bench.Suite` this run drives."""
         from nmr_agent.evaluation.bench import Suite
 
-        return Suite(self.suite, self.routes, self.seed, self.route_length, self.max_grade or None)
+        return Suite(self.suite, self.routes, self.seed, self.route_length or None,
+                     self.max_grade or None, self.events)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -136,10 +149,11 @@ class ResultsConfig:
         out: directory for results.{json,md,png}.
         routes: routes per suite.
         seed: draws the suites' routes.
-        route_length: length of each route [m].
+        route_length: length of each route [m] (0: each suite's; 300, hard 600).
         agents: the agents (any of ``nmr bench``'s).
         suites: the suites.
-        workers: worker processes (0: all cores).
+        workers: worker processes or Ray CPUs (0: all cores).
+        backend: processes (this machine) or ray (a Ray cluster, RAY_ADDRESS).
         nmr_ckpt: NMR checkpoint (empty: shipped); its oracles drive it too.
         planar_ckpt: planar checkpoint (empty: shipped).
         max_steps: cap on steps per route (0: none; smoke runs).
@@ -149,10 +163,11 @@ class ResultsConfig:
     out: str = "results"
     routes: int = SUITE_ROUTES
     seed: int = 0
-    route_length: float = ROUTE_LENGTH
+    route_length: float = 0.0
     agents: tuple[str, ...] = ("expert", "nmr", "planar")
-    suites: tuple[str, ...] = ("graded", "flat", "steep", "crest", "hills")
+    suites: tuple[str, ...] = ("graded", "flat", "steep", "crest", "hills", "hard")
     workers: int = 0
+    backend: str = "processes"
     nmr_ckpt: str = ""
     planar_ckpt: str = ""
     max_steps: int = 0
@@ -167,6 +182,7 @@ class ResultsConfig:
             _check_suite(suite, "suites")
         _check_routes(self.routes)
         _check_route_length(self.route_length)
+        _check_backend(self.backend)
         for kind in ("nmr", "planar"):
             path = getattr(self, f"{kind}_ckpt")
             if path and not Path(path).is_file():
@@ -187,10 +203,10 @@ class DriveConfig:
         agent: the driver (any of ``nmr bench``'s).
         ckpt: checkpoint of a learned agent (empty: the shipped one).
         out: MP4 video of the drive.
-        route_length: route length [m].
+        route_length: route length [m] (0: the suite's).
         max_steps: stop after this many steps (0: until the route ends).
         still: also write the video's last frame as this PNG (empty: none).
-        suite: the town's terrain, a suite's name (graded, flat, steep, crest, hills).
+        suite: the town's world, a suite's name (graded, flat, steep, crest, hills, hard).
     """
 
     seed: int = 0
@@ -198,7 +214,7 @@ class DriveConfig:
     agent: str = "nmr"
     ckpt: str = ""
     out: str = "runs/drive.mp4"
-    route_length: float = ROUTE_LENGTH
+    route_length: float = 0.0
     max_steps: int = 0
     still: str = ""
     suite: str = "graded"

@@ -1,11 +1,13 @@
-"""``nmr results``: expert, NMR and planar on the Graded, Flat, Steep, Crest and Hills suites.
+"""``nmr results``: expert, NMR and planar on the Graded, Flat, Steep, Crest, Hills and Hard suites.
 
 Every agent drives the same routes of each suite (:class:`nmr_agent.evaluation.bench.Suite`, test
 towns, disjoint from the training and validation towns); the Steep suite's ``max_grade`` (0.18) is
 beyond anything in training (0.12), and the Crest suite's shorter crests and sags
 (:data:`nmr_env.terrain.RELIEFS`) are too, and so are the Hills suite's steep blocks between
-tabled junctions (:mod:`nmr_env.streets`). Writes ``results.json`` (every route), ``results.md``
-(the table) and ``results.png`` (DS / RC / IS bars per agent and suite).
+tabled junctions (:mod:`nmr_env.streets`); Hard adds one lane each way, longer routes, denser
+traffic and a scenario event every ~150 m (:mod:`nmr_env.events`). Writes ``results.json``
+(every route), ``results.md`` (the tables) and ``results.png`` (DS / RC / IS bars per agent and
+suite).
 
 ``results.json`` is rewritten after every agent/suite run, and a rerun with the same parameters
 and the same checkpoints (by SHA-256) reuses the runs already there, so an interrupted hour of
@@ -22,24 +24,26 @@ from pathlib import Path
 import numpy as np
 
 from nmr_agent.evaluation.bench import Suite, run_suite
+from nmr_agent.evaluation.metrics import summary_metrics
 from nmr_env.records import machine, same_rounding, write_json_atomic
-from nmr_env.suites import ROUTE_LENGTH, SUITE_ROUTES
+from nmr_env.suites import SUITE_ROUTES
 
 AGENTS = ("expert", "nmr", "planar")
-SUITE_NAMES = ("graded", "flat", "steep", "crest", "hills")
+SUITE_NAMES = ("graded", "flat", "steep", "crest", "hills", "hard")
 
 
 def run_results(
     out: Path,
     routes: int = SUITE_ROUTES,
     seed: int = 0,
-    route_length: float = ROUTE_LENGTH,
+    route_length: float = 0.0,
     workers: int | None = None,
     agents: tuple[str, ...] = AGENTS,
     suites: tuple[str, ...] = SUITE_NAMES,
     ckpts: dict[str, str] | None = None,
     max_steps: int = 0,
     across_machines: bool = False,
+    backend: str = "processes",
 ) -> dict:
     """Run every agent on every suite; write the JSON, the Markdown table and the plot.
 
@@ -63,8 +67,9 @@ def run_results(
             if key in done and done[key].get("agent_identity") == ident:
                 runs[key] = done[key]
                 continue
-            s = Suite(suite, routes, seed, route_length)
-            runs[key] = run_suite(s, agent, ckpt, workers, progress=True, max_steps=max_steps)
+            s = Suite(suite, routes, seed, route_length or None)
+            runs[key] = run_suite(s, agent, ckpt, workers, progress=True, max_steps=max_steps,
+                                  backend=backend)  # fmt: skip
             runs[key]["agent_identity"] = ident
             # after every run, keeping the earlier runs made with these parameters
             write_json_atomic(out / "results.json", {**params, "runs": {**done, **runs}})
@@ -118,9 +123,60 @@ def _previous_runs(path: Path, params: dict) -> dict:
 
 def report(runs: dict) -> str:
     """The Markdown of ``results.md``: scores, how routes ended, and the paired differences."""
-    return "\n".join(
-        [markdown_table(runs), analysis_table(runs), attribution_table(runs), paired_table(runs)]
-    )
+    return "\n".join([
+        markdown_table(runs), metrics_table(runs), event_table(runs), analysis_table(runs),
+        attribution_table(runs), paired_table(runs), all_pairs_table(runs),
+    ])  # fmt: skip
+
+
+def metrics_table(runs: dict) -> str:
+    """One row per agent and suite: success, events passed, efficiency, comfort."""
+    rows = [
+        "| suite | agent | DS | success | events passed / met | efficiency | uncomfortable steps |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for key, r in runs.items():
+        agent, suite = key.split("/")
+        m = summary_metrics(r["routes"])
+        eff, unc = m["efficiency"], m["uncomfortable_fraction"]
+        rows.append(
+            f"| {suite} | {agent} | {r['summary']['driving_score']:.1f} | "
+            f"{100 * m['success_rate']:.0f} % | {m['events_passed']} / {m['events_met']} | "
+            f"{'–' if eff is None else f'{eff:.2f}'} | "
+            f"{'–' if unc is None else f'{100 * unc:.1f} %'} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def event_table(runs: dict) -> str:
+    """Success per event kind (passed / met), per agent and suite, where events were met."""
+    from nmr_env.events import EVENT_KINDS
+
+    rows = ["| suite | agent | " + " | ".join(EVENT_KINDS) + " |",
+            "|---|---|" + "---:|" * len(EVENT_KINDS)]  # fmt: skip
+    any_met = False
+    for key, r in runs.items():
+        agent, suite = key.split("/")
+        ev = summary_metrics(r["routes"])["event_success"]
+        if not any(v["met"] for v in ev.values()):
+            continue
+        any_met = True
+        cells = [f"{v['passed']}/{v['met']}" if v["met"] else "–" for v in ev.values()]
+        rows.append(f"| {suite} | {agent} | " + " | ".join(cells) + " |")
+    return "\n".join(rows) + "\n" if any_met else "No scenario event was met.\n"
+
+
+def all_pairs_table(runs: dict) -> str:
+    """Every two agents of a suite paired by route: DS of the first minus the second."""
+    rows = ["| suite | A − B | DS (± s.e.) | A better / worse / routes |", "|---|---|---:|---:|"]
+    suites = list(dict.fromkeys(k.split("/")[1] for k in runs))
+    for suite in suites:
+        agents = [k.split("/")[0] for k in runs if k.split("/")[1] == suite]
+        for i, a in enumerate(agents):
+            for b in agents[i + 1 :]:
+                label = f"| {suite} | {a} − {b} |"
+                rows.append(_paired_row(label, runs[f"{a}/{suite}"], runs[f"{b}/{suite}"]))
+    return "\n".join(rows) + "\n"
 
 
 def attribution_table(runs: dict) -> str:
