@@ -89,6 +89,7 @@ class Autopilot:
         self.crest = CrestSpeed()
         self.sight = EventSight()
         self.overtake = Overtake()
+        self.actor_speed: dict[int, float] = {}  # vehicles' speeds at the last control [m/s]
         self.last_hazard: Hazard | None = None
         self.brake_cause = ""
 
@@ -97,6 +98,7 @@ class Autopilot:
         self.speed.reset()
         self.sight.reset()
         self.overtake.reset()
+        self.actor_speed = {}
         self.last_hazard = None
         self.brake_cause = ""
 
@@ -139,7 +141,14 @@ class Autopilot:
         hazards = actor_hazards(snap, window)
         if snap.events:  # give way in junctions (events make the conflicts)
             permissive = {e.actor_id for e in snap.events if e.kind == "give_way"}
-            hazards += junction_hazards(snap, snap.actors, right_of_way=permissive)
+            hazards += junction_hazards(
+                snap, snap.actors, right_of_way=permissive, previous=self.actor_speed
+            )
+            self.actor_speed = {
+                a.actor_id: float(np.hypot(*a.velocity[:2]))
+                for a in snap.actors
+                if a.kind == "vehicle"
+            }
         if self.overtake.waiting is not None:
             hazards.append(self.overtake.waiting)
         light = light_hazard(snap, ego.speed)

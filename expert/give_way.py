@@ -6,8 +6,9 @@ connector, is forecast at constant speed along its lane. Where two connectors co
 :data:`ZONE_WIDTH` is their conflict zone; a vehicle is a hazard when its time in the zone (its
 length included, at its speed) overlaps the ego's (timed by
 :func:`nmr_env.timing.time_to_cover`, its length included) within :data:`GAP_TIME`. A vehicle that
-can still stop comfortably at its red or yellow line (at :data:`STOP_DECEL`) is taken to stop;
-one that cannot is taken to run it. The ego then waits at its stop line, or short of the
+can still stop comfortably at its red or yellow line (at :data:`STOP_DECEL`) and slows within
+:data:`RUNNER_WATCH` of it is taken to stop; one that cannot, or does not slow, to run it. Where
+the ego can no longer stop short of the zone but clears it first, it goes on. The ego then waits at its stop line, or short of the
 crossing once inside the junction. World frame, metres, route arcs from the route's start.
 """
 
@@ -26,6 +27,10 @@ REACH = 70.0  # [m] vehicles farther than this from the ego are not forecast
 ZONE_WIDTH = 3.0  # [m] two connectors closer than this (two half widths, a margin) conflict
 GAP_TIME = 1.0  # [s] kept between the ego's time in the crossing and another's
 STOP_DECEL = 3.5  # [m/s²] a vehicle that can stop at this before its red line will
+ZONE_STOP = 1.5  # [m] inside the junction the ego waits this far short of the conflict zone
+SLOWING = 0.03  # [m/s] a speed drop over one control step (0.3 m/s²) that shows braking
+RUNNER_WATCH = 30.0  # [m] a vehicle this close to its red line that does not slow runs it
+HARD_DECEL = 6.0  # [m/s²] the braking the ego can count on to stop short of a zone
 YIELDING_SPEED = 2.0  # [m/s] slower than this before its line, a vehicle is taken to wait
 LINE_GAP = 3.0  # [m] the IDM's standstill gap for a vehicle hazard (puts the front at the line)
 
@@ -70,12 +75,19 @@ _ZONES: dict = {}
 
 
 def junction_hazards(
-    snap: WorldSnapshot, actors: tuple[ActorSnapshot, ...], spans=None, right_of_way=()
+    snap: WorldSnapshot,
+    actors: tuple[ActorSnapshot, ...],
+    spans=None,
+    right_of_way=(),
+    previous: dict[int, float] | None = None,
 ) -> list[Hazard]:
     """Hazards of vehicles that would meet the ego where their paths cross its next connector.
 
-    ``right_of_way``: ids of vehicles that go whatever their light shows (a permissive green).
+    ``right_of_way``: ids of vehicles that go whatever their light shows (a permissive green);
+    ``previous``: each vehicle's speed one control step ago [m/s], to tell one that slows for
+    its red line from one that runs it.
     """
+    previous = previous or {}
     town, ego = snap.town, snap.ego
     front = snap.route_progress + ego.size[0] / 2
     spans = spans if spans is not None else route_spans(town, snap.route)
@@ -99,7 +111,9 @@ def junction_hazards(
             to_line = town.lane(key).length - s_a - a.size[0] / 2
             aid = town.approach_of_lane.get(key)
             stops = aid is not None and snap.lights[aid].state != "green"
-            if stops and speed**2 / (2 * STOP_DECEL) < to_line - 0.5:
+            slowing = previous.get(a.actor_id, speed) - speed > SLOWING
+            running = to_line < RUNNER_WATCH and not slowing
+            if stops and speed**2 / (2 * STOP_DECEL) < to_line - 0.5 and not running:
                 continue
         for conn, offset in _paths(town, key, s_a):
             if junction_of(conn) != junction or conn == mine:
@@ -119,7 +133,10 @@ def junction_hazards(
             t_o_out = (offset + o_out + half) / v_o
             t_e_in = time_to_cover(d_in, ego.speed)
             t_e_out = time_to_cover(span.s0 + e_out - front + ego.size[0], ego.speed)
+            can_stop = ego.speed**2 / (2 * HARD_DECEL) < d_in - ZONE_STOP
+            if not can_stop and t_e_out + GAP_TIME < t_o_in:
+                continue  # too late to stop short of the zone, early enough to clear it
             if t_e_in < t_o_out + GAP_TIME and t_o_in < t_e_out + GAP_TIME:
-                stop = span.s0 - front if front < span.s0 else d_in - 0.5
+                stop = span.s0 - front if front < span.s0 else d_in - ZONE_STOP
                 out.append(Hazard(max(stop, 0.0) + LINE_GAP, 0.0, "vehicle"))
     return out

@@ -17,7 +17,7 @@ from nmr_env.camera import CameraRig
 from nmr_env.config import EnvConfig
 from nmr_env.dynamics import EgoState, step_ego
 from nmr_env.episode_state import WorldState
-from nmr_env.events import Events, build_events
+from nmr_env.events import Events, build_events, permissive_plan
 from nmr_env.infractions import CollisionMemory, collision_label, red_light_crossings
 from nmr_env.lights import SignalPlan
 from nmr_env.pedestrians import PEDESTRIAN_SIZE, Crowd, EgoBody, crest_crossings
@@ -187,6 +187,7 @@ class NMRDrivingEnv(EnvViews, gym.Env):
             self.events = build_events(
                 town, self.route, rng, cfg.event_spacing, cfg.event_kinds, first
             )
+            self.signals = permissive_plan(self.signals, town, self.events.events)
         self._vehicle_ids = {v.actor_id for v in self.traffic.vehicles} | self.events.vehicle_ids
         self.scene.load_town(town, [a.actor_id for a in self._statics])
         moving = [(v.actor_id, v.size, v.colour) for v in self.traffic.vehicles]

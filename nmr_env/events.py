@@ -11,11 +11,12 @@ its length. The kinds (:data:`EVENT_KINDS`):
   (emergency brake);
 * ``lead_brake``: a car appears 22 m ahead in the ego's lane at its speed and brakes at
   :data:`LEAD_DECEL` to a stop at the event point, then drives on;
-* ``blocked_lane``: a stalled car stands in the ego's lane mid-block for good; on a road with
-  one lane each way it is passed through the opposite lane (overtake);
-* ``give_way``: at a junction where the route turns left, an oncoming car with right of way (a
-  permissive green of its own; the background traffic keeps its protected phases) is timed to
-  meet the ego in the junction;
+* ``blocked_lane``: a stalled car stands in the ego's lane mid-block for good, at least
+  :data:`BLOCK_AHEAD` ahead of the ego and before any car ahead of it on the block; on a road
+  with one lane each way it is passed through the opposite lane (overtake);
+* ``give_way``: at a junction where the route turns left, the opposite approach shares the
+  ego's green (a permissive turn: :func:`permissive_plan`) and an oncoming car is timed to meet
+  the ego in the junction;
 * ``cut_in``: a car parked at the kerb pulls out into the lane :data:`CUT_IN_ETA` seconds
   ahead of the ego (merging);
 * ``red_runner``: a cross-street car ignores its red light, timed to meet the ego in the
@@ -34,6 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nmr_env.lights import SignalPlan
 from nmr_env.pedestrians import Pedestrian
 from nmr_env.route import START_OFFSET, Route
 from nmr_env.town import LANE_WIDTH, SIDEWALK_WIDTH, LaneKey, Town
@@ -56,9 +58,11 @@ ONCOMING_SPEED = (8.0, 10.0)  # [m/s] the give-way event's oncoming car
 RUNNER_SPEED = (7.0, 9.0)  # [m/s] the red-light runner
 MEET_OFFSET = (-0.8, 0.6)  # [s] the actor's arrival at the conflict point less the ego's
 STAGE_AHEAD = {  # [m] the ego's front this far before the event point stages it
-    "walker": 70.0, "lead_brake": 55.0, "blocked_lane": 65.0, "cut_in": 70.0,
+    "walker": 70.0, "lead_brake": 55.0, "blocked_lane": 80.0, "cut_in": 70.0,
     "give_way": 50.0, "red_runner": 45.0,
 }  # fmt: skip
+BLOCK_AHEAD = 28.0  # [m] the stalled car appears at least this far ahead of the ego's front
+BLOCK_LENGTH = 90.0  # [m] the shortest block with a stalled car (room to see, stop and pass)
 STAGE_LATEST = 25.0  # [m] give up staging a mid-block event when the ego's front is this close
 JUNCTION_LATEST = -2.0  # [m] and a junction event once its front is this far past the line
 PASS_AFTER = {  # [m] the event is passed when the ego's front is this far past its point
@@ -182,7 +186,8 @@ class Event:
         end_s: the ego's front must get past this route arc [m] to pass it.
         draw: its random parameters (speeds, times, offsets), drawn at planning.
         span: the route lane it happens on (junction events: the connector).
-        conflict: a junction event's crossing path.
+        conflict: a junction event's crossing path (the one staged).
+        options: a junction event's candidate crossing paths, in the order they are tried.
         state: ``pending``, ``active``, ``passed``, ``failed``, ``skipped`` or ``not_reached``.
         staged_at: simulation time of its staging [s].
         reason: what failed it (an infraction kind or an end reason).
@@ -196,6 +201,7 @@ class Event:
     draw: dict
     span: RouteSpan
     conflict: Conflict | None = None
+    options: list = field(default_factory=list)
     state: str = "pending"
     staged_at: float = float("nan")
     reason: str = ""
@@ -290,7 +296,11 @@ class Events:
         for k, e in enumerate(self.events):
             if e.state == "pending" and front >= e.s - STAGE_AHEAD[e.kind]:
                 latest = STAGE_LATEST if e.kind in MIDBLOCK_KINDS else JUNCTION_LATEST
-                if front >= e.s - latest:
+                if e.kind == "blocked_lane":  # it may move down its block (_stage_blocked)
+                    late = front >= e.span.s1 - 25.0 - BLOCK_AHEAD
+                else:
+                    late = front >= e.s - latest
+                if late:
                     e.state = "skipped"
                 elif _STAGE[e.kind](self, k, e, env, front):
                     e.state, e.staged_at = "active", float(env.time)
@@ -298,8 +308,12 @@ class Events:
                 _RELEASE.get(e.kind, _no_release)(self, k, e, env, front)
 
     def update(self, front: float, infractions: list, end_reason: str | None) -> None:
-        """Outcomes after a step: the ego's ``front`` [m], the step's infractions and end."""
-        for e in self.events:
+        """Outcomes after a step: the ego's ``front`` [m], the step's infractions and end.
+
+        An event car whose event is over drives on as traffic: it obeys lights and the ego
+        again (a stalled car stays stalled).
+        """
+        for k, e in enumerate(self.events):
             if e.state == "active":
                 if infractions:
                     e.state, e.reason = "failed", infractions[0].kind
@@ -307,6 +321,9 @@ class Events:
                     e.state = "passed"
                 elif end_reason is not None:
                     e.state, e.reason = "failed", end_reason
+                car = self.vehicles.get(k)
+                if e.state != "active" and car is not None and car.script is not None:
+                    car.script.ignores_ego = car.script.ignores_lights = False
             if end_reason is not None and e.state == "pending":
                 e.state = "not_reached"
 
@@ -317,11 +334,10 @@ def _lane_clear(env, key: LaneKey, lo: float, hi: float, skip: int = -99) -> boo
                    for v in env.traffic.vehicles)  # fmt: skip
 
 
-def _route_clear(env, lo: float, hi: float) -> bool:
-    """Whether no vehicle's centre lies on the route between arcs ``lo`` and ``hi`` [m]."""
-    spans = {sp.key: sp for sp in route_spans(env.town, env.route)}
-    return not any(v.lane in spans and lo <= spans[v.lane].s0 + v.s <= hi
-                   for v in env.traffic.vehicles)  # fmt: skip
+def _on_route(env) -> list[tuple[TrafficVehicle, float]]:
+    """Vehicles on a lane of the route, each with the route arc where its lane starts [m]."""
+    spans = {sp.key: sp.s0 for sp in route_spans(env.town, env.route)}
+    return [(v, spans[v.lane]) for v in env.traffic.vehicles if v.lane in spans]
 
 
 def _place(env, v: TrafficVehicle, key: LaneKey, s: float, speed: float, plan: list) -> None:
@@ -359,13 +375,19 @@ def _stage_lead(ev: Events, k: int, e: Event, env, front: float) -> bool:
 
 
 def _stage_blocked(ev: Events, k: int, e: Event, env, front: float) -> bool:
-    key, s_lane = e.span.key, e.s - e.span.s0
-    # the ego is first behind it: on its block (nobody enters between) with nobody ahead
-    if front < e.span.s0 + 2.0 or not _route_clear(env, front - 3.0, e.s + 10.0):
+    # the ego is first behind it: on its block (no car can come between), before any car ahead
+    if front < e.span.s0 + 2.0:
         return False
     v = ev.vehicles[k]
+    ahead = [sp_s0 + u.s - u.length / 2 for u, sp_s0 in _on_route(env) if sp_s0 + u.s > front]
+    last = min([e.span.s1 - 25.0, *(a - 6.0 - v.length / 2 for a in ahead)])
+    first = front + BLOCK_AHEAD
+    if last < first:
+        return False
+    e.s = float(min(max(e.s, first), last))
+    e.end_s = e.s + PASS_AFTER["blocked_lane"]
     v.script = VehicleScript("blocked_lane", stalled=True)
-    _place(env, v, key, s_lane, 0.0, [])
+    _place(env, v, e.span.key, e.s - e.span.s0, 0.0, [])
     e.phase = "go"
     return True
 
@@ -414,17 +436,20 @@ def _stage_junction(ev: Events, k: int, e: Event, env, front: float) -> bool:
     if state != 0 or ttc < (5.0 if e.kind == "give_way" else 3.0):
         return False
     speed = e.draw["speed"]
-    d = _meet_distance(env, e, front, speed)
-    c = e.conflict
-    if d is None:
-        return False
-    lane_len = env.town.lane(c.lane).length
-    s_lane = lane_len - d
-    if not _lane_clear(env, c.lane, s_lane - 12, lane_len):
+    for c in e.options:  # the first crossing path whose lane is clear
+        e.conflict = c
+        d = _meet_distance(env, e, front, speed)
+        if d is None:
+            continue
+        lane_len = env.town.lane(c.lane).length
+        s_lane = lane_len - d
+        if _lane_clear(env, c.lane, s_lane - 12, lane_len):
+            break
+    else:
         return False
     v = ev.vehicles[k]
     v.desired_speed = speed
-    v.script = VehicleScript(e.kind, ignores_lights=True, ignores_ego=True)
+    v.script = VehicleScript(e.kind, ignores_lights=e.kind == "red_runner", ignores_ego=True)
     nxt = env.town.successors.get(c.connector, [])
     _place(env, v, c.lane, s_lane, speed, [c.connector, *nxt[:1]])
     e.phase = "go"
@@ -456,7 +481,7 @@ def _descends_from_crest(town: Town, key: LaneKey) -> bool:
 
 def _midblock_point(town: Town, span: RouteSpan, kind: str, rng, lo: float, hi: float):
     length = span.s1 - span.s0
-    if not span.road or length < 50.0:
+    if not span.road or length < (BLOCK_LENGTH if kind == "blocked_lane" else 50.0):
         return None
     if kind == "walker":
         if _descends_from_crest(town, span.key):
@@ -488,7 +513,7 @@ def _junction_point(town: Town, spans: list[RouteSpan], i: int, kind: str, rng, 
     found = [c for c in found if town.lane(c.lane).length > 25.0]
     if not found:
         return None
-    return span.s0, found[int(rng.integers(len(found)))]
+    return span.s0, [found[j] for j in rng.permutation(len(found))]
 
 
 def plan_events(
@@ -530,7 +555,9 @@ def plan_events(
             queue.remove(kind)
             end = s + PASS_AFTER[kind] if conflict is None else span.s1 + JUNCTION_PASS
             draw = _draw(kind, rng)
-            events.append(Event(kind, float(s), -1, float(end), draw, span, conflict))
+            options = conflict or []
+            first = options[0] if options else None
+            events.append(Event(kind, float(s), -1, float(end), draw, span, first, options))
             target = s + spacing * rng.uniform(0.8, 1.2)
         else:
             target += 0.5 * spacing
@@ -585,3 +612,21 @@ def build_events(
             size=(length, 1.9, 1.5), colour=EVENT_COLOUR, next_decision=float("inf"),
         )  # fmt: skip
     return out
+
+
+def permissive_plan(signals: SignalPlan, town: Town, events: list[Event]) -> SignalPlan:
+    """``signals`` with each give-way junction's opposite approach green with the ego's."""
+    slots = signals.slots.copy()
+    for e in events:
+        if e.kind == "give_way":
+            for c in e.options:
+                slots[town.approach_of_lane[c.lane]] = slots[_approach_of(town, e)]
+    return SignalPlan(slots, signals.cycle, signals.offset)
+
+
+def _approach_of(town: Town, e: Event) -> int:
+    """The approach the ego enters a junction event's connector from."""
+    for key, nxt in town.successors.items():
+        if e.span.key in nxt and key in town.approach_of_lane:
+            return town.approach_of_lane[key]
+    raise KeyError(e.span.key)
