@@ -8,8 +8,9 @@ length included, at its speed) overlaps the ego's (timed by
 :func:`nmr_env.timing.time_to_cover`, its length included) within :data:`GAP_TIME`. A vehicle that
 can still stop comfortably at its red or yellow line (at :data:`STOP_DECEL`) and slows within
 :data:`RUNNER_WATCH` of it is taken to stop; one that cannot, or does not slow, to run it. Where
-the ego can no longer stop short of the zone but clears it first, it goes on. The ego then waits at its stop line, or short of the
-crossing once inside the junction. World frame, metres, route arcs from the route's start.
+the ego can no longer stop short of the zone but clears it first, it goes on. The ego then waits
+at its stop line, or short of the zone once inside the junction. World frame, metres, route arcs
+from the route's start.
 """
 
 from __future__ import annotations
