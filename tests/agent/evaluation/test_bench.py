@@ -70,3 +70,51 @@ def test_bench_agent_settings_are_checked():
     ):
         result = runner.invoke(app, ["bench", "--routes", "1", *args])
         assert result.exit_code != 0 and named in result.output, result.output
+
+
+def test_suites_are_prefix_stable():
+    """Route i of a seed is the same for every suite size above i (a Leaderboard route file)."""
+    short, long = (
+        Suite("hills", routes=3, seed=7).specs(),
+        Suite("hills", routes=120, seed=7).specs(),
+    )
+    assert short == long[:3]
+    assert len({s.town_seed for s in long[:100]}) == 100  # a round visits every test town once
+    assert Suite("graded", routes=3, seed=7).specs()[0].town_seed == short[0].town_seed
+
+
+def test_hard_suite_world_and_events_switch():
+    hard = Suite("hard", routes=2).specs()[0]
+    assert (hard.relief, hard.lanes_per_direction, hard.route_length) == ("hills", 1, 600.0)
+    assert hard.event_spacing > 0 and hard.traffic_density > 4.0
+    graded = Suite("graded", routes=1).specs()[0]
+    assert graded.event_spacing == 0.0 and graded.route_length == 300.0
+    assert Suite("graded", routes=1, events=True).specs()[0].event_spacing == hard.event_spacing
+    assert Suite("hard", routes=1, route_length=200.0).specs()[0].route_length == 200.0
+
+
+def test_bench_json_carries_success_events_efficiency_and_comfort(tmp_path):
+    from nmr_agent.evaluation.bench import run_suite
+
+    out = run_suite(Suite("hard", routes=1, route_length=250.0), "expert", workers=1,
+                    progress=False)  # fmt: skip
+    r = out["routes"][0]
+    assert r["events"] and {"kind", "state"} <= set(r["events"][0])
+    assert r["efficiency"] == 1.0 and r["mean_speed"] > 2.0  # the expert is its own reference
+    assert 0.0 <= r["comfort"]["uncomfortable"] <= 1.0
+    s = out["summary"]
+    for key in ("success_rate", "event_success", "efficiency", "uncomfortable_fraction"):
+        assert key in s
+
+
+@pytest.mark.slow
+def test_ray_backend_gives_the_process_backend_results():
+    pytest.importorskip("ray")
+    from nmr_agent.evaluation.bench import run_suite
+
+    suite = Suite("hard", routes=2, route_length=120.0)
+    local = run_suite(suite, "expert", workers=2, progress=False, max_steps=150)
+    remote = run_suite(suite, "expert", workers=2, progress=False, max_steps=150, backend="ray")
+    strip = [{k: v for k, v in r.items() if k != "wall_s"} for r in local["routes"]]
+    assert strip == [{k: v for k, v in r.items() if k != "wall_s"} for r in remote["routes"]]
+    assert remote["backend"] == "ray"
