@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from expert.hazards import Hazard
-from nmr_env.events import route_spans
+from nmr_env.event_plan import route_spans
 from nmr_env.snapshot import ActorSnapshot, WorldSnapshot
 from nmr_env.timing import time_to_cover
 from nmr_env.town import LaneKey, Town, locate_lane
@@ -88,56 +88,72 @@ def junction_hazards(
     ``previous``: each vehicle's speed one control step ago [m/s], to tell one that slows for
     its red line from one that runs it.
     """
-    previous = previous or {}
     town, ego = snap.town, snap.ego
     front = snap.route_progress + ego.size[0] / 2
     spans = spans if spans is not None else route_spans(town, snap.route)
     span = next((sp for sp in spans if not sp.road and sp.s1 > front), None)
     if span is None or span.s0 - front > LOOK_AHEAD:
         return []
-    mine = span.key
-    junction = junction_of(mine)
     out = []
     for a in actors:
         if a.kind != "vehicle" or np.hypot(*(a.position[:2] - ego.position[:2])) > REACH:
             continue
         loc = locate_lane(town, np.asarray(a.position[:2]), a.yaw)
-        if loc is None or loc[0] == mine:
+        if loc is None or loc[0] == span.key:
             continue
-        key, s_a, _ = loc
-        speed = float(np.linalg.norm(a.velocity[:2]))
-        if speed < 0.5 or (speed < YIELDING_SPEED and key in town.road_of_lane):
-            continue  # it waits or creeps to its line (one in the ego's path: an actor hazard)
-        if key in town.road_of_lane and a.actor_id not in right_of_way:
-            to_line = town.lane(key).length - s_a - a.size[0] / 2
-            aid = town.approach_of_lane.get(key)
-            stops = aid is not None and snap.lights[aid].state != "green"
-            slowing = previous.get(a.actor_id, speed) - speed > SLOWING
-            running = to_line < RUNNER_WATCH and not slowing
-            if stops and speed**2 / (2 * STOP_DECEL) < to_line - 0.5 and not running:
-                continue
-        for conn, offset in _paths(town, key, s_a):
-            if junction_of(conn) != junction or conn == mine:
-                continue
-            zone = conflict_zone(town, mine, conn)
-            if zone is None:
-                continue
-            (e_in, e_out), (o_in, o_out) = zone
-            half = a.size[0] / 2
-            if offset + o_out + half < 0:
-                continue  # it has left the zone
-            d_in = span.s0 + e_in - front  # the ego's front to the zone [m]
-            if d_in < 0.5:
-                continue  # the ego is in the zone: it clears it
-            v_o = max(speed, 0.5)
-            t_o_in = max(offset + o_in - half, 0.0) / v_o
-            t_o_out = (offset + o_out + half) / v_o
-            t_e_in = time_to_cover(d_in, ego.speed)
-            t_e_out = time_to_cover(span.s0 + e_out - front + ego.size[0], ego.speed)
-            can_stop = ego.speed**2 / (2 * HARD_DECEL) < d_in - ZONE_STOP
-            if not can_stop and t_e_out + GAP_TIME < t_o_in:
-                continue  # too late to stop short of the zone, early enough to clear it
-            if t_e_in < t_o_out + GAP_TIME and t_o_in < t_e_out + GAP_TIME:
-                stop = span.s0 - front if front < span.s0 else d_in - ZONE_STOP
-                out.append(Hazard(max(stop, 0.0) + LINE_GAP, 0.0, "vehicle"))
+        if _comes(snap, a, loc, a.actor_id in right_of_way, (previous or {}).get(a.actor_id)):
+            out += _meetings(snap, a, loc, span, front)
+    return out
+
+
+def _comes(snap: WorldSnapshot, a: ActorSnapshot, loc, permitted: bool, before) -> bool:
+    """Whether vehicle ``a`` at lane location ``loc`` is taken to enter its junction.
+
+    Not when it stands, creeps to its line, or slows for its red line in time (unless
+    ``permitted``); ``before`` is its speed one control step ago [m/s] (``None``: unknown).
+    """
+    town = snap.town
+    key, s_a, _ = loc
+    speed = float(np.linalg.norm(a.velocity[:2]))
+    if speed < 0.5 or (speed < YIELDING_SPEED and key in town.road_of_lane):
+        return False  # it waits or creeps to its line (one in the ego's path: an actor hazard)
+    if key not in town.road_of_lane or permitted:
+        return True
+    to_line = town.lane(key).length - s_a - a.size[0] / 2
+    aid = town.approach_of_lane.get(key)
+    stops = aid is not None and snap.lights[aid].state != "green"
+    slowing = (speed if before is None else before) - speed > SLOWING
+    running = to_line < RUNNER_WATCH and not slowing
+    return not (stops and speed**2 / (2 * STOP_DECEL) < to_line - 0.5 and not running)
+
+
+def _meetings(snap: WorldSnapshot, a: ActorSnapshot, loc, span, front: float) -> list[Hazard]:
+    """The hazards of vehicle ``a`` in the conflict zones of the ego's connector ``span``."""
+    town, ego = snap.town, snap.ego
+    key, s_a, _ = loc
+    v_o = max(float(np.linalg.norm(a.velocity[:2])), 0.5)
+    out = []
+    for conn, offset in _paths(town, key, s_a):
+        if junction_of(conn) != junction_of(span.key) or conn == span.key:
+            continue
+        zone = conflict_zone(town, span.key, conn)
+        if zone is None:
+            continue
+        (e_in, e_out), (o_in, o_out) = zone
+        half = a.size[0] / 2
+        if offset + o_out + half < 0:
+            continue  # it has left the zone
+        d_in = span.s0 + e_in - front  # the ego's front to the zone [m]
+        if d_in < 0.5:
+            continue  # the ego is in the zone: it clears it
+        t_o_in = max(offset + o_in - half, 0.0) / v_o
+        t_o_out = (offset + o_out + half) / v_o
+        t_e_in = time_to_cover(d_in, ego.speed)
+        t_e_out = time_to_cover(span.s0 + e_out - front + ego.size[0], ego.speed)
+        can_stop = ego.speed**2 / (2 * HARD_DECEL) < d_in - ZONE_STOP
+        if not can_stop and t_e_out + GAP_TIME < t_o_in:
+            continue  # too late to stop short of the zone, early enough to clear it
+        if t_e_in < t_o_out + GAP_TIME and t_o_in < t_e_out + GAP_TIME:
+            stop = span.s0 - front if front < span.s0 else d_in - ZONE_STOP
+            out.append(Hazard(max(stop, 0.0) + LINE_GAP, 0.0, "vehicle"))
     return out

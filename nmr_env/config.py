@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from nmr_env.dynamics import VehicleParams
-from nmr_env.events import EVENT_KINDS
+from nmr_env.event_kinds import EVENT_KINDS
 from nmr_env.suites import GRADED_MAX_GRADE, ROUTE_LENGTH, check_hills_grade
 from nmr_env.terrain import RELIEF_NAMES
 

@@ -291,7 +291,8 @@ class Traffic:
             lights = np.zeros_like(light_state) if sc and sc.ignores_lights else light_state
             ignore_ego = bool(sc and sc.ignores_ego)
             gap, lead_speed = self._leader_gap(v, [v.lane, *v.plan], v.s, occ, lights, ignore_ego)
-            ped_gap = self._pedestrian_gap(xy, yaw, v.length, pedestrians_xy)
+            merging = sc is not None and sc.kind == "cut_in" and abs(v.lateral) > 1.0
+            ped_gap = np.inf if merging else self._pedestrian_gap(xy, yaw, v.length, pedestrians_xy)
             if ped_gap < gap:
                 gap, lead_speed = ped_gap, 0.0
             near = ego_body is not None and np.hypot(*(ego_body.centre - xy)) < EGO_REACH

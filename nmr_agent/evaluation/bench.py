@@ -14,15 +14,14 @@ from __future__ import annotations
 
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
-from multiprocessing import get_context
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
-from nmr_agent.evaluation.metrics import comfort, mean_speed, success, summary_metrics
+from nmr_agent.evaluation.backends import check_backend, run_routes
+from nmr_agent.evaluation.metrics import mean_speed, route_metrics, summary_metrics
 from nmr_env.records import machine
 from nmr_env.rollout import Transition, rollout
 from nmr_env.scoring import PENALTIES, RouteScore, suite_summary
@@ -203,7 +202,9 @@ def run_route(
     from nmr_agent.evaluation.attribution import Tracer
 
     agent, env = route_agent_and_env(spec, agent_name, ckpt, settings, render=bool(video))
-    recorder = _Recorder(env, agent, video) if video else None
+    from nmr_agent.evaluation.video import Recorder
+
+    recorder = Recorder(env, agent, video) if video else None
     tracer = Tracer()
     bar = tqdm(desc="drive", unit="step", disable=not progress, mininterval=0.5)
     motion: list[tuple[float, float]] = []  # the ego's (speed [m/s], yaw [rad]) per step
@@ -233,15 +234,11 @@ def run_route(
         env.close()
     entry = _route_entry(spec, run, score, profile, tracer.records)
     entry["events"] = events
-    entry["success"] = success(entry)
-    entry["mean_speed"] = mean_speed(entry)
     speeds, yaws = np.array(motion).reshape(-1, 2).T
-    entry["comfort"] = comfort(speeds, yaws, dt)
+    ref = None
     if reference:
-        ref = entry["mean_speed"] if agent_name == "expert" else expert_mean_speed(spec, max_steps)
-        entry["expert_mean_speed"] = ref
-        entry["efficiency"] = entry["mean_speed"] / ref if ref > 0 else None
-    return entry
+        ref = mean_speed(entry) if agent_name == "expert" else expert_mean_speed(spec, max_steps)
+    return {**entry, **route_metrics(entry, speeds, yaws, dt, ref)}
 
 
 def expert_mean_speed(spec: RouteSpec, max_steps: int = 0) -> float:
@@ -280,55 +277,6 @@ def _route_entry(spec: RouteSpec, run, score: RouteScore, profile: dict, records
     }
 
 
-class _Recorder:
-    """An MP4 of a drive: the env's render, beside the learned agent's prediction panel."""
-
-    def __init__(self, env: gym.Env, agent, path: str) -> None:
-        self.env, self.agent, self.path = env, agent, path
-        self.writer = None
-        self.frame: np.ndarray | None = None
-        self.map: np.ndarray | None = None  # the panel's occupancy map, refreshed at MAP_PERIOD
-        self.frames = 0
-
-    def add(self, step: Transition) -> None:
-        """Render the state after ``step`` and append it."""
-        import cv2
-
-        frame = self.env.render()
-        explanation = self.agent.explain()
-        if explanation.belief is not None:
-            from nmr_agent.evaluation.video import (
-                MAP_PERIOD,
-                prediction_map,
-                prediction_panel,
-                side_by_side,
-            )
-
-            if self.map is None or self.frames % MAP_PERIOD == 0:
-                self.map = prediction_map(explanation)
-            speed = float(step.obs["speed"][0])
-            panel = prediction_panel(explanation, step.action, speed, self.map)
-            frame = side_by_side(frame, panel)
-        self.frames += 1
-        if self.writer is None:
-            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
-            h, w = frame.shape[:2]
-            fps = self.env.metadata["render_fps"]
-            self.writer = cv2.VideoWriter(self.path, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-        self.writer.write(np.ascontiguousarray(frame[..., ::-1]))
-        self.frame = frame
-
-    def close(self, still: str | None = None) -> None:
-        """Finish the video; with ``still``, write its last frame there as a PNG."""
-        import cv2
-
-        if self.writer is not None:
-            self.writer.release()
-        if still and self.frame is not None:
-            Path(still).parent.mkdir(parents=True, exist_ok=True)
-            cv2.imwrite(still, np.ascontiguousarray(self.frame[..., ::-1]))
-
-
 def run_suite(
     suite: Suite,
     agent_name: str,
@@ -349,8 +297,7 @@ def run_suite(
     """
     from tqdm import tqdm
 
-    if backend not in BACKENDS:
-        raise ValueError(f"backend: unknown {backend!r}; valid: {', '.join(BACKENDS)}")
+    check_backend(backend)
     specs = suite.specs()
     workers = max(1, min(workers or os.cpu_count() or 1, len(specs)))
 
@@ -361,29 +308,8 @@ def run_suite(
 
     t0 = time.perf_counter()
     bar = tqdm(total=len(specs), desc=f"bench {agent_name}/{suite.name}", disable=not progress)
-    if backend == "ray":
-        args = [(s, agent_name, ckpt, video_of(s), max_steps, settings) for s in specs]
-        results = _ray_routes(args, workers, bar.update)
-    elif workers == 1:
-        results = []
-        for s in specs:
-            results.append(
-                run_route(s, agent_name, ckpt, video_of(s), max_steps, settings=settings)
-            )
-            bar.update()
-    else:
-        ctx = get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_one_thread) as pool:
-            futures = [
-                pool.submit(
-                    run_route, s, agent_name, ckpt, video_of(s), max_steps, settings=settings
-                )
-                for s in specs
-            ]
-            results = []
-            for f in futures:
-                results.append(f.result())
-                bar.update()
+    args = [(s, agent_name, ckpt, video_of(s), max_steps, settings) for s in specs]
+    results = run_routes(_suite_route, args, workers, backend, bar.update)
     bar.close()
     return {
         "agent": agent_name,
@@ -399,56 +325,9 @@ def run_suite(
     }
 
 
-BACKENDS = ("processes", "ray")
-
-
-def _ray_routes(args: list[tuple], workers: int, done) -> list[dict]:
-    """:func:`run_route` of each ``args`` tuple as a Ray task; the entries in ``args``' order.
-
-    ``ray.init()`` joins the cluster of ``RAY_ADDRESS``, else starts a local one with
-    ``workers`` CPUs; ``done`` is called as each route finishes.
-    """
-    try:
-        import ray
-    except ImportError:
-        raise ValueError("--backend ray needs Ray: pip install 'nmr[ray]'") from None
-    started = not ray.is_initialized()
-    if started:
-        address = os.environ.get("RAY_ADDRESS")
-        kwargs = {} if address else {"num_cpus": workers}
-        ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
-    task = ray.remote(num_cpus=1)(_ray_route)
-    refs = [task.remote(*a) for a in args]
-    try:
-        pending, out = list(refs), {}
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            out[ready[0]] = ray.get(ready[0])
-            done()
-        return [out[r] for r in refs]
-    except BaseException:
-        for ref in refs:
-            ray.cancel(ref, force=True)
-        raise
-    finally:
-        if started:
-            ray.shutdown()
-
-
-def _ray_route(spec: RouteSpec, agent: str, ckpt, video, max_steps: int, settings) -> dict:
-    _one_thread()
+def _suite_route(spec: RouteSpec, agent: str, ckpt, video, max_steps: int, settings) -> dict:
+    """:func:`run_route` as a suite drives it (a picklable top-level function for the workers)."""
     return run_route(spec, agent, ckpt, video, max_steps, settings=settings)
-
-
-def _one_thread() -> None:
-    """Worker processes are the parallelism: one torch/OpenMP thread each (no oversubscription)."""
-    os.environ["OMP_NUM_THREADS"] = "1"
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
 
 
 def summarise(results: list[dict]) -> dict:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nmr_env.events import EVENT_KINDS
+from nmr_env.event_kinds import EVENT_KINDS
 
 MAX_LON_JERK = 4.13  # [m/s³] nuPlan's ego_jerk bound
 MAX_LAT_ACCEL = 4.89  # [m/s²] nuPlan's ego_lat_acceleration bound
@@ -85,3 +85,19 @@ def summary_metrics(routes: list[dict]) -> dict:
         "efficiency": float(np.mean(eff)) if eff else None,
         "uncomfortable_fraction": float(np.mean(unc)) if unc else None,
     }
+
+
+def route_metrics(
+    entry: dict, speeds: np.ndarray, yaws: np.ndarray, dt: float, reference: float | None
+) -> dict:
+    """One route's success, mean speed, comfort and efficiency.
+
+    The efficiency is against the expert's ``reference`` mean speed [m/s] (``None``: not
+    measured).
+    """
+    speed = mean_speed(entry)
+    out = {"success": success(entry), "mean_speed": speed, "comfort": comfort(speeds, yaws, dt)}
+    if reference is not None:
+        out["expert_mean_speed"] = reference
+        out["efficiency"] = speed / reference if reference > 0 else None
+    return out

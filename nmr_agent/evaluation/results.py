@@ -150,7 +150,7 @@ def metrics_table(runs: dict) -> str:
 
 def event_table(runs: dict) -> str:
     """Success per event kind (passed / met), per agent and suite, where events were met."""
-    from nmr_env.events import EVENT_KINDS
+    from nmr_env.event_kinds import EVENT_KINDS
 
     rows = ["| suite | agent | " + " | ".join(EVENT_KINDS) + " |",
             "|---|---|" + "---:|" * len(EVENT_KINDS)]  # fmt: skip

@@ -12,6 +12,8 @@ costs more than an agent step (a thousand queries); a video refreshes it every
 from __future__ import annotations
 
 import math
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -19,6 +21,11 @@ import numpy as np
 from nmr_env import bezier
 from nmr_env.agent import Explanation
 from nmr_env.render import HEIGHT_RANGE, MAP_SCALE, _to_map
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+
+    from nmr_env.rollout import Transition
 
 CLASS_BGR = np.array(
     [(40, 40, 40), (120, 120, 120), (230, 120, 30), (40, 40, 240), (60, 220, 60)], np.uint8
@@ -85,3 +92,41 @@ def side_by_side(frame: np.ndarray, panel: np.ndarray) -> np.ndarray:
         return np.pad(a, ((0, h - a.shape[0]), (0, 0), (0, 0)))
 
     return np.concatenate([pad(frame), pad(panel)], 1)
+
+
+class Recorder:
+    """An MP4 of a drive: the env's render, beside the learned agent's prediction panel."""
+
+    def __init__(self, env: gym.Env, agent, path: str) -> None:
+        self.env, self.agent, self.path = env, agent, path
+        self.writer = None
+        self.frame: np.ndarray | None = None
+        self.map: np.ndarray | None = None  # the panel's occupancy map, refreshed at MAP_PERIOD
+        self.frames = 0
+
+    def add(self, step: Transition) -> None:
+        """Render the state after ``step`` and append it."""
+        frame = self.env.render()
+        explanation = self.agent.explain()
+        if explanation.belief is not None:
+            if self.map is None or self.frames % MAP_PERIOD == 0:
+                self.map = prediction_map(explanation)
+            speed = float(step.obs["speed"][0])
+            panel = prediction_panel(explanation, step.action, speed, self.map)
+            frame = side_by_side(frame, panel)
+        self.frames += 1
+        if self.writer is None:
+            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+            h, w = frame.shape[:2]
+            fps = self.env.metadata["render_fps"]
+            self.writer = cv2.VideoWriter(self.path, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+        self.writer.write(np.ascontiguousarray(frame[..., ::-1]))
+        self.frame = frame
+
+    def close(self, still: str | None = None) -> None:
+        """Finish the video; with ``still``, write its last frame there as a PNG."""
+        if self.writer is not None:
+            self.writer.release()
+        if still and self.frame is not None:
+            Path(still).parent.mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(still, np.ascontiguousarray(self.frame[..., ::-1]))

@@ -8,15 +8,9 @@ import pytest
 
 import nmr_env  # noqa: F401
 from nmr_env.config import EnvConfig
-from nmr_env.events import (
-    EVENT_KINDS,
-    MIN_SEPARATION,
-    Event,
-    Events,
-    RouteSpan,
-    VehicleScript,
-    polyline_crossing,
-)
+from nmr_env.event_kinds import EVENT_KINDS
+from nmr_env.event_plan import MIN_SEPARATION, Event, RouteSpan, polyline_crossing
+from nmr_env.events import Events, VehicleScript
 from nmr_env.line_of_sight import blocked_by_boxes, blocked_by_terrain
 from nmr_env.scoring import Infraction
 from nmr_env.traffic import TrafficVehicle

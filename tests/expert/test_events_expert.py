@@ -7,7 +7,7 @@ import pytest
 import nmr_env  # noqa: F401
 from expert.autopilot import Autopilot
 from expert.sight_gate import EventSight
-from nmr_env.events import EVENT_KINDS
+from nmr_env.event_kinds import EVENT_KINDS
 from nmr_env.rollout import rollout
 
 
