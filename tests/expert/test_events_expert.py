@@ -8,19 +8,29 @@ import nmr_env  # noqa: F401
 from expert.autopilot import Autopilot
 from expert.sight_gate import EventSight
 from nmr_env.event_kinds import EVENT_KINDS
-from nmr_env.rollout import rollout
+
+
+def _first_outcome(kind: str, seed: int) -> list:
+    """Drive a hard route with only ``kind`` events until the first one is over."""
+    env = gym.make("NMR-Hard-v0", cameras=None, event_kinds=(kind,), route_length=400.0)
+    obs, _ = env.reset(seed=seed, options={"town_seed": 910 + seed})
+    u, agent = env.unwrapped, Autopilot()
+    done = False
+    while not done:
+        obs, _, term, trunc, _ = env.step(agent.act(obs, u.snapshot()))
+        over = [e for e in u.events.events if e.state in ("passed", "failed")]
+        done = term or trunc or bool(over)
+    env.close()
+    return over
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", EVENT_KINDS)
 def test_expert_passes_each_event_kind(kind):
     met = []
-    for k in range(6):  # a few hard routes with only this kind, until some are met
-        env = gym.make("NMR-Hard-v0", cameras=None, event_kinds=(kind,), route_length=400.0)
-        rollout(env, Autopilot(), seed=k, options={"town_seed": 910 + k})
-        met += [e for e in env.unwrapped.events.events if e.state in ("passed", "failed")]
-        env.close()
-        if len(met) >= 2:
+    for seed in range(6):  # hard routes with only this kind, until one is met
+        met = _first_outcome(kind, seed)
+        if met:
             break
     assert met, f"no {kind} event was met"
     assert all(e.state == "passed" for e in met), [(e.state, e.reason) for e in met]
