@@ -118,3 +118,15 @@ def test_ray_backend_gives_the_process_backend_results():
     strip = [{k: v for k, v in r.items() if k != "wall_s"} for r in local["routes"]]
     assert strip == [{k: v for k, v in r.items() if k != "wall_s"} for r in remote["routes"]]
     assert remote["backend"] == "ray"
+
+
+def test_bench_cli_switches_events_on_and_names_a_bad_backend(tmp_path):
+    bad = runner.invoke(app, ["bench", "--backend", "slurm"])
+    assert bad.exit_code != 0 and "backend" in bad.output
+    out = tmp_path / "events.json"
+    args = ["bench", "--events", "--routes", "1", "--route-length", "150", "--workers", "1"]
+    result = runner.invoke(app, [*args, "--max-grade", "0.05", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    data = json.loads(out.read_text())
+    assert data["suite"]["events"] and data["routes"][0]["event_spacing"] > 0
+    assert "success" in result.output and "efficiency" in result.output
