@@ -3,7 +3,9 @@
 Drives the shipped ``nmr`` and ``planar`` files and the expert for ``STEPS`` steps of one short
 Graded route (town 907, episode seed 0, 60 m) with one torch thread and stores every action and
 the hazard each agent followed. ``tests/agent/driving/test_unchanged.py`` drives the same route
-and compares. It was written by the code before the driving stack became one component
+and compares; it replays the stored actions (``drive(name, replay=...)``) so that the states the
+agent sees are the reference's on any CPU, and compares each step's action the agent chose. It
+was written by the code before the driving stack became one component
 (commit 56315bc), so the test says the refactor left the closed loop as it was::
 
     git worktree add /tmp/nmr-56315bc 56315bc
@@ -36,12 +38,35 @@ def hazard_of(agent) -> str:
     return str(getattr(agent, "last", {}).get("hazard", ""))
 
 
-def drive(name: str) -> tuple[np.ndarray, list[str]]:
-    """Actions ``(STEPS, 3)`` and followed hazards of agent ``name`` on the route."""
+class _Replay:
+    """Drives ``actions`` in turn while ``agent`` chooses its own on the same observations."""
+
+    def __init__(self, agent, actions: np.ndarray) -> None:
+        self.agent, self.actions, self.chosen = agent, actions, []
+        self.privileged, self.needs_images = agent.privileged, agent.needs_images
+
+    def reset(self) -> None:
+        self.agent.reset()
+
+    def act(self, obs, snapshot):
+        self.chosen.append(np.asarray(self.agent.act(obs, snapshot), np.float32))
+        return self.actions[len(self.chosen) - 1]
+
+    def explain(self):
+        return self.agent.explain()
+
+
+def drive(name: str, replay: np.ndarray | None = None) -> tuple[np.ndarray, list[str]]:
+    """Actions ``(STEPS, 3)`` and followed hazards of agent ``name`` on the route.
+
+    With ``replay`` ``(STEPS, 3)`` the car drives those actions (the states are the stored
+    drive's) and the actions returned are the ones the agent chose at each step.
+    """
     torch.set_num_threads(1)
     env = gym.make("NMR-Graded-v0", route_length=ROUTE["route_length"],
                    cameras=4 if name != "expert" else None)  # fmt: skip
     agent = make_agent(name)
+    driver = agent if replay is None else _Replay(agent, replay)
     actions, hazards = [], []
 
     def on_step(step) -> None:
@@ -49,11 +74,11 @@ def drive(name: str) -> tuple[np.ndarray, list[str]]:
         hazards.append(hazard_of(agent))
 
     try:
-        rollout(env, agent, seed=ROUTE["seed"], options={"town_seed": ROUTE["town_seed"]},
+        rollout(env, driver, seed=ROUTE["seed"], options={"town_seed": ROUTE["town_seed"]},
                 max_steps=STEPS, on_step=on_step)  # fmt: skip
     finally:
         env.close()
-    return np.stack(actions), hazards
+    return (np.stack(actions) if replay is None else np.stack(driver.chosen)), hazards
 
 
 def main() -> None:

@@ -2,10 +2,12 @@
 
 ``data/short_route.npz`` holds every action of the shipped agents and the expert on a short
 Graded route, written by the code before the refactor (``scripts/short_route_reference.py``,
-at commit 56315bc). On the machine that wrote it the drive is bit-identical; on another CPU
-float32 rounding of the model (about 1e-5 of its outputs) moves the actions by far less than
-the tolerance below over these 60 steps, while any change of a rule or a gain moves them by
-more (or flips a followed hazard).
+at commit 56315bc). The test replays those actions, so the car passes through the stored
+states on any CPU, and compares the action the agent chooses at each step: float32 rounding of
+the model on another CPU (about 1e-5 of its outputs) moves it by far less than the tolerance,
+while any change of a rule or a gain moves it by more (or flips a followed hazard). (Driving
+the agent's own actions instead, another CPU's rounding grows over the closed loop: on an
+AVX-512 machine the first step off by more than 1e-3 was step 23.)
 """
 
 import importlib.util
@@ -32,6 +34,6 @@ def _script():
 @pytest.mark.parametrize("name", ["nmr", "planar", "expert"])
 def test_the_short_route_is_driven_as_before(name):
     reference = np.load(REFERENCE)
-    actions, hazards = _script().drive(name)
+    actions, hazards = _script().drive(name, replay=reference[f"{name}_actions"])
     np.testing.assert_allclose(actions, reference[f"{name}_actions"], rtol=0, atol=ACTION_ATOL)
     assert hazards == reference[f"{name}_hazards"].tolist()
