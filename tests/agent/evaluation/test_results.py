@@ -56,9 +56,11 @@ def test_results_on_two_short_routes_per_suite_writes_its_table(tiny_checkpoints
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     table = (tmp_path / "results.md").read_text()
-    for suite in ("graded", "flat", "steep", "crest"):
+    for suite in ("graded", "flat", "steep", "crest", "hills", "hard"):
         for agent in ("expert", "nmr", "planar"):
-            assert table.count(f"| {suite} | {agent} |") == 2  # scores and the analysis
+            assert table.count(f"| {suite} | {agent} |") == 3  # scores, metrics and the analysis
+        for pair in ("expert − nmr", "expert − planar", "nmr − planar"):
+            assert f"| {suite} | {pair} |" in table  # every two agents, paired
         paired = next(r for r in table.split("NMR − planar")[1].splitlines() if f"| {suite} |" in r)
         # the steeper and the more inclined half: one route of two each; none where all are flat
         assert paired.count("(1)") == (0 if suite == "flat" else 2)
