@@ -8,17 +8,22 @@ filesystem every node sees.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 from expert.config import CollectConfig
 from expert.recording import record_episode
 from expert.workers import worker_init
 
 
-def ray_episodes(
-    cfg: CollectConfig, todo: list, data_dir: str, workers: int, factory=None
-) -> Iterator[dict]:
-    """Yield the summaries of the episode plans ``todo`` recorded as Ray tasks, as they finish."""
+def ray_tasks(fn: Callable, calls: list[tuple], workers: int) -> Iterator[tuple[int, Any]]:
+    """Run ``fn(*c)`` for each ``c`` of ``calls`` as one-CPU Ray tasks: ``(index, result)``s.
+
+    They are yielded as each task finishes. ``ray.init()`` joins the cluster of
+    ``RAY_ADDRESS``, else starts a local one with ``workers`` CPUs (and shuts it down after);
+    tasks still pending when the caller stops or fails are cancelled. ``fn`` must be a
+    top-level function (Ray pickles it).
+    """
     try:
         import ray
     except ImportError:
@@ -28,12 +33,14 @@ def ray_episodes(
         address = os.environ.get("RAY_ADDRESS")
         kwargs = {} if address else {"num_cpus": workers}
         ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
-    task = ray.remote(num_cpus=1)(_ray_record)
-    pending = [task.remote(cfg, p, data_dir, factory) for p in todo]
+    task = ray.remote(num_cpus=1)(fn)
+    refs = [task.remote(*c) for c in calls]
+    index = {ref: k for k, ref in enumerate(refs)}
+    pending = list(refs)
     try:
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(done[0])
+            yield index[done[0]], ray.get(done[0])
     except BaseException:
         for ref in pending:
             ray.cancel(ref, force=True)
@@ -41,6 +48,15 @@ def ray_episodes(
     finally:
         if started:
             ray.shutdown()
+
+
+def ray_episodes(
+    cfg: CollectConfig, todo: list, data_dir: str, workers: int, factory=None
+) -> Iterator[dict]:
+    """Yield the summaries of the episode plans ``todo`` recorded as Ray tasks, as they finish."""
+    calls = [(cfg, p, data_dir, factory) for p in todo]
+    for _, summary in ray_tasks(_ray_record, calls, workers):
+        yield summary
 
 
 def _ray_record(cfg: CollectConfig, plan, data_dir: str, factory=None) -> dict:

@@ -186,10 +186,9 @@ class Events:
                 e.state = "not_reached"
 
 
-def _lane_clear(env, key: LaneKey, lo: float, hi: float, skip: int = -99) -> bool:
+def _lane_clear(env, key: LaneKey, lo: float, hi: float) -> bool:
     """Whether no vehicle's centre lies on lane ``key`` between ``lo`` and ``hi`` [m]."""
-    return not any(v.lane == key and lo <= v.s <= hi and v.actor_id != skip
-                   for v in env.traffic.vehicles)  # fmt: skip
+    return not any(v.lane == key and lo <= v.s <= hi for v in env.traffic.vehicles)
 
 
 def _on_route(env) -> list[tuple[TrafficVehicle, float]]:

@@ -51,34 +51,15 @@ def run_routes(
 def _ray_routes(route: Callable, args: list[tuple], workers: int, done) -> list[dict]:
     """``route(*a)`` of each ``args`` tuple as a Ray task; the entries in ``args``' order.
 
-    ``ray.init()`` joins the cluster of ``RAY_ADDRESS``, else starts a local one with
-    ``workers`` CPUs; ``done`` is called as each route finishes.
+    The tasks are :func:`expert.ray_backend.ray_tasks`'; ``done`` is called as each finishes.
     """
-    try:
-        import ray
-    except ImportError:
-        raise ValueError("--backend ray needs Ray: pip install 'nmr[ray]'") from None
-    started = not ray.is_initialized()
-    if started:
-        address = os.environ.get("RAY_ADDRESS")
-        kwargs = {} if address else {"num_cpus": workers}
-        ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
-    task = ray.remote(num_cpus=1)(_ray_route)
-    refs = [task.remote(route, *a) for a in args]
-    try:
-        pending, out = list(refs), {}
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            out[ready[0]] = ray.get(ready[0])
-            done()
-        return [out[r] for r in refs]
-    except BaseException:
-        for ref in refs:
-            ray.cancel(ref, force=True)
-        raise
-    finally:
-        if started:
-            ray.shutdown()
+    from expert.ray_backend import ray_tasks
+
+    out = {}
+    for k, entry in ray_tasks(_ray_route, [(route, *a) for a in args], workers):
+        out[k] = entry
+        done()
+    return [out[k] for k in range(len(args))]
 
 
 def _ray_route(route: Callable, *args):

@@ -247,8 +247,8 @@ def expert_mean_speed(spec: RouteSpec, max_steps: int = 0) -> float:
     try:
         run = drive_route(spec, env, agent, max_steps)
         score = env.unwrapped.score
-        driven = score.route_completion / 100 * score.route_length
-        return float(driven / max(run.info["time"], 1e-9))
+        driven = {"route_completion": score.route_completion, "length": score.route_length}
+        return mean_speed({**driven, "sim_time_s": run.info["time"]})
     finally:
         env.close()
 
