@@ -28,6 +28,7 @@ from expert.overtake import PASS_SPEED, Overtake
 from expert.sight_gate import EventSight
 from nmr_env.agent import Explanation
 from nmr_env.dynamics import VehicleParams, pitch_on
+from nmr_env.event_plan import route_spans
 from nmr_env.idm import IDMParams, idm_acceleration
 from nmr_env.snapshot import WorldSnapshot
 from nmr_env.town import CRUISE_SPEED, SPEED_LIMIT
@@ -90,6 +91,7 @@ class Autopilot:
         self.sight = EventSight()
         self.overtake = Overtake()
         self.actor_speed: dict[int, float] = {}  # vehicles' speeds at the last control [m/s]
+        self._spans: tuple = (None, [])  # (route, its lanes' arc ranges)
         self.last_hazard: Hazard | None = None
         self.brake_cause = ""
 
@@ -141,8 +143,10 @@ class Autopilot:
         hazards = actor_hazards(snap, window)
         if snap.events:  # give way in junctions (events make the conflicts)
             permissive = {e.actor_id for e in snap.events if e.kind == "give_way"}
+            if self._spans[0] is not snap.route:  # the route's lanes, once per route
+                self._spans = (snap.route, route_spans(snap.town, snap.route))
             hazards += junction_hazards(
-                snap, snap.actors, right_of_way=permissive, previous=self.actor_speed
+                snap, snap.actors, self._spans[1], permissive, self.actor_speed
             )
             self.actor_speed = {
                 a.actor_id: float(np.hypot(*a.velocity[:2]))

@@ -58,7 +58,7 @@ def conflict_zone(town: Town, mine: LaneKey, other: LaneKey) -> tuple | None:
     :data:`ZONE_WIDTH` of the other's centreline; ``None`` if they never come that close.
     Cached per town and pair (the geometry is fixed).
     """
-    key = (id(town), mine, other)
+    key = (town.seed, town.config, mine, other)
     if key not in _ZONES:
         a, b = town.lane(mine), town.lane(other)
         d = np.linalg.norm(a.points[:, None, :] - b.points[None], axis=2)

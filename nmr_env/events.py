@@ -123,12 +123,14 @@ class Events:
         events: the planned events, in route order.
         vehicles: each vehicle event's car (``None`` for a walker), by event index.
         walkers: each walker event's pedestrian, by event index.
+        spans: the route's lanes with their arc ranges (:func:`nmr_env.event_plan.route_spans`).
         vehicle_ids: the ids of every event car.
     """
 
     events: list[Event] = field(default_factory=list)
     vehicles: dict[int, TrafficVehicle] = field(default_factory=dict)
     walkers: dict[int, Pedestrian] = field(default_factory=dict)
+    spans: list[RouteSpan] = field(default_factory=list)
 
     @property
     def vehicle_ids(self) -> set[int]:
@@ -191,10 +193,10 @@ def _lane_clear(env, key: LaneKey, lo: float, hi: float) -> bool:
     return not any(v.lane == key and lo <= v.s <= hi for v in env.traffic.vehicles)
 
 
-def _on_route(env) -> list[tuple[TrafficVehicle, float]]:
+def _on_route(ev: Events, env) -> list[tuple[TrafficVehicle, float]]:
     """Vehicles on a lane of the route, each with the route arc where its lane starts [m]."""
-    spans = {sp.key: sp.s0 for sp in route_spans(env.town, env.route)}
-    return [(v, spans[v.lane]) for v in env.traffic.vehicles if v.lane in spans]
+    starts = {sp.key: sp.s0 for sp in ev.spans}
+    return [(v, starts[v.lane]) for v in env.traffic.vehicles if v.lane in starts]
 
 
 def _place(env, v: TrafficVehicle, key: LaneKey, s: float, speed: float, plan: list) -> None:
@@ -226,7 +228,7 @@ def _stage_lead(ev: Events, k: int, e: Event, env, front: float) -> bool:
     if spawn < 2.0 or spawn + LEAD_GAP > e.span.s1 - e.span.s0 - 10.0:
         return False
     between = [
-        (s0 + u.s, u) for u, s0 in _on_route(env) if front < s0 + u.s < e.span.s0 + spawn + 10.0
+        (s0 + u.s, u) for u, s0 in _on_route(ev, env) if front < s0 + u.s < e.span.s0 + spawn + 10.0
     ]
     if between:  # the car ahead becomes the leader that brakes
         arc, u = min(between, key=lambda p: p[0])
@@ -256,7 +258,7 @@ def _stage_blocked(ev: Events, k: int, e: Event, env, front: float) -> bool:
     if front < e.span.s0 + 2.0:
         return False
     v = ev.vehicles[k]
-    ahead = [sp_s0 + u.s - u.length / 2 for u, sp_s0 in _on_route(env) if sp_s0 + u.s > front]
+    ahead = [sp_s0 + u.s - u.length / 2 for u, sp_s0 in _on_route(ev, env) if sp_s0 + u.s > front]
     last = min([e.span.s1 - 25.0, *(a - 6.0 - v.length / 2 for a in ahead)])
     first = front + BLOCK_AHEAD
     if last < first:
@@ -359,7 +361,7 @@ def build_events(
     first_id: int,
 ) -> Events:
     """The episode's :class:`Events`, actors included (ids from ``first_id`` on)."""
-    out = Events(plan_events(town, route, rng, spacing, kinds))
+    out = Events(plan_events(town, route, rng, spacing, kinds), spans=route_spans(town, route))
     half = town.config.road_half_width + SIDEWALK_WIDTH / 2
     next_id = first_id
     for k, e in enumerate(out.events):

@@ -39,15 +39,26 @@ def sample_points(actor: ActorSnapshot) -> np.ndarray:
     ])  # fmt: skip
 
 
+def _buildings(town) -> tuple[list, list, list]:
+    """Centres, half sizes and yaws of the town's buildings (fixed: cached per town)."""
+    key = (town.seed, town.config)
+    if key not in _BUILDINGS:
+        centres, halves, yaws = [], [], []
+        for b in town.buildings:
+            z = float(town.terrain.height(*b.centre)) + b.size[2] / 2 - BUILDING_SINK
+            centres.append([*b.centre, z])
+            halves.append(np.asarray(b.size, float) / 2)
+            yaws.append(b.yaw)
+        _BUILDINGS[key] = (centres, halves, yaws)
+    return _BUILDINGS[key]
+
+
+_BUILDINGS: dict = {}
+
+
 def _boxes(snap: WorldSnapshot, skip: set[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centres ``(B, 3)``, half sizes ``(B, 3)`` and yaws ``(B,)`` of the occluding boxes."""
-    centres, halves, yaws = [], [], []
-    town = snap.town
-    for b in town.buildings:
-        z = float(town.terrain.height(*b.centre)) + b.size[2] / 2 - BUILDING_SINK
-        centres.append([*b.centre, z])
-        halves.append(np.asarray(b.size, float) / 2)
-        yaws.append(b.yaw)
+    centres, halves, yaws = (list(x) for x in _buildings(snap.town))
     for a in snap.actors:
         if a.kind != "vehicle" or a.actor_id in skip:
             continue
