@@ -11,12 +11,10 @@ rule reads no actor, so what the expert does here has its cause in the images.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from nmr_env.route import Route
-from nmr_env.sight import SIGHT_RANGE, sight_distance, sight_speed
+from nmr_env.sight import crest_speed_limit
 from nmr_env.terrain import Heightfield
 
 PREVIEW = 40.0  # [m] eye points ahead of the ego where sight is checked
@@ -43,20 +41,9 @@ class CrestSpeed:
     def limit(self, route: Route, terrain: Heightfield, progress: float) -> float:
         """Highest speed [m/s] at ``progress`` [m] that keeps every stop ahead within sight.
 
-        ``inf`` where no crest limits the sight within :data:`SIGHT_RANGE`.
+        ``inf`` where no crest limits the sight within :data:`nmr_env.sight.SIGHT_RANGE`.
         """
         self._profile(route, terrain)
-        s = route.s
-        best = math.inf
-        for ahead in np.arange(0.0, PREVIEW + 1e-9, PREVIEW_STEP):
-            at = progress + ahead
-            if at >= s[-1]:
-                break
-            sight = sight_distance(s, self._h, at)
-            if sight >= SIGHT_RANGE:
-                continue
-            lo, hi = np.searchsorted(s, [at, at + sight])
-            descent = float(self._grade[lo : max(hi, lo + 1)].min())
-            v = sight_speed(sight, min(descent, 0.0))
-            best = min(best, math.sqrt(v * v + 2 * CREST_DECEL * ahead))
-        return best
+        return crest_speed_limit(
+            route.s, self._h, self._grade, progress, PREVIEW, PREVIEW_STEP, CREST_DECEL
+        )

@@ -29,7 +29,9 @@ class ControlTerms:
     """The controller's terms of one step.
 
     Attributes:
-        target_speed: the speed the plan asks for [m/s] (NaN where the driver has none).
+        target_speed: the speed the plan asks for [m/s] (NaN where the driver has none),
+            within ``speed_limit``.
+        speed_limit: the cap on it from sight over the crests ahead [m/s] (``inf``: none).
         aim: the aim point ``(x, y)`` [m, ego frame] (``None`` where unknown).
         aim_angle: the heading to the aim point, route correction included [rad], left +.
         feedforward: the grade's acceleration term ``g·sin(θ)`` [m/s²].
@@ -40,6 +42,7 @@ class ControlTerms:
     """
 
     target_speed: float = math.nan
+    speed_limit: float = math.inf
     aim: tuple[float, float] | None = None
     aim_angle: float = math.nan
     feedforward: float = 0.0

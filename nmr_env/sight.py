@@ -85,6 +85,39 @@ def sight_speed(distance: float, grade: float, reaction: float = REACTION_TIME) 
     return a * (-reaction + math.sqrt(reaction**2 + 2 * max(distance, 0.0) / a))
 
 
+def crest_speed_limit(
+    s: np.ndarray,
+    h: np.ndarray,
+    grade: np.ndarray,
+    at: float,
+    preview: float,
+    step: float,
+    decel: float,
+) -> float:
+    """Highest speed [m/s] at arc length ``at`` [m] that keeps every stop ahead within sight.
+
+    The profile is ``(s, h)`` [m] with ``grade`` [m/m] per point. From every eye point up to
+    ``preview`` [m] ahead (``step`` [m] apart, each reachable with ``decel`` [m/s²] of
+    braking) whose :func:`sight_distance` is short of :data:`SIGHT_RANGE`, the speed must allow
+    a stop within that sight on the steepest descent inside it (:func:`sight_speed`): the car
+    slows *before* a blind crest, not on it. ``inf`` where nothing hides the road; a profile
+    that ends counts as open beyond its end.
+    """
+    best = math.inf
+    for ahead in np.arange(0.0, preview + 1e-9, step):
+        eye = at + ahead
+        if eye >= s[-1]:
+            break
+        sight = sight_distance(s, h, eye)
+        if sight >= SIGHT_RANGE:
+            continue
+        lo, hi = np.searchsorted(s, [eye, eye + sight])
+        descent = float(grade[lo : max(hi, lo + 1)].min())
+        v = sight_speed(sight, min(descent, 0.0))
+        best = min(best, math.sqrt(v * v + 2 * decel * ahead))
+    return best
+
+
 def aashto_sight_distance(
     break_pct: float,
     curve_length: float,

@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass, fields
 
 from expert.controllers import HOLD_SPEED
+from expert.crest import CREST_DECEL, PREVIEW, PREVIEW_STEP
 from nmr_env.dynamics import VehicleParams
 from nmr_env.town import CRUISE_SPEED
 
@@ -62,6 +63,12 @@ class DrivingConfig:
         grade_near: distance ahead where the predicted grade is measured from [m].
         grade_far: distance ahead where it is measured to [m].
         path_steer: a model with a path head steers along its path (else by its waypoints).
+        crest_sight: a model with a surface (NMR) caps its speed so that it can stop within
+            the sight over the predicted crests ahead (:mod:`nmr_agent.driving.surface`; the
+            expert's rule, :mod:`expert.crest`, on the predicted profile).
+        sight_preview: eye points of that rule up to this far ahead [m].
+        sight_step: between those eye points [m].
+        sight_decel: braking [m/s²] that reaches each eye point's speed.
 
     Decision rules (:mod:`nmr_agent.driving.rules`):
 
@@ -122,6 +129,10 @@ class DrivingConfig:
     grade_near: float = 4.0
     grade_far: float = 12.0
     path_steer: bool = True
+    crest_sight: bool = False
+    sight_preview: float = PREVIEW
+    sight_step: float = PREVIEW_STEP
+    sight_decel: float = CREST_DECEL
     light_on: float = 0.5
     light_off: float = 0.3
     commit_decel: float = 3.5
@@ -162,9 +173,9 @@ class DrivingConfig:
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name == "path_steer":
+            if f.type == "bool":
                 if not isinstance(v, bool):
-                    raise ValueError(f"driving setting 'path_steer' must be a bool, got {v!r}")
+                    raise ValueError(f"driving setting {f.name!r} must be a bool, got {v!r}")
             elif isinstance(v, tuple):
                 if not v or not all(math.isfinite(x) for x in v):
                     raise ValueError(f"driving setting {f.name!r} must be finite offsets, got {v}")

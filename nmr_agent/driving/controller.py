@@ -145,6 +145,7 @@ class WaypointController:
         target_point: np.ndarray | None = None,
         path: np.ndarray | None = None,
         creeping: bool = False,
+        speed_limit: float = math.inf,
     ) -> tuple[np.ndarray, ControlTerms]:
         """``(steer, throttle, brake)`` for ``waypoints`` ``(H, 3)`` at ``speed`` [m/s], and terms.
 
@@ -156,15 +157,19 @@ class WaypointController:
         [m], the route's lane centre ahead), the car steers by pure pursuit on it
         (:func:`path_aim`) instead, without the route correction. ``creeping`` raises the
         target speed to the creep speed (:class:`~nmr_agent.driving.rules.Creep`).
+        ``speed_limit`` [m/s] caps the target speed (the sight over predicted crests,
+        :func:`nmr_agent.driving.surface.sight_speed_limit`).
         """
         cfg = self.cfg
         wp = np.asarray(waypoints, np.float64)
         steer, aim, angle = self._lateral(wp, speed, target_point, path)
         spacing = np.linalg.norm(np.diff(np.vstack([np.zeros(2), wp[:, :2]]), axis=0), axis=1)
         target = float(min(np.mean(spacing[-cfg.speed_segments :]) / LABEL_DT, cfg.max_speed))
+        target = min(target, speed_limit)
         if creeping:
             target = max(target, cfg.creep_speed)
-        terms = {"target_speed": target, "aim": (float(aim[0]), float(aim[1])), "aim_angle": angle}
+        terms = {"target_speed": target, "speed_limit": speed_limit,
+                 "aim": (float(aim[0]), float(aim[1])), "aim_angle": angle}  # fmt: skip
         full_stop = (bool(hazard) and hazard_distance is None) or target < cfg.stop_speed
         if full_stop or speed > cfg.overspeed * target + cfg.overspeed_margin:
             self.longitudinal.reset()

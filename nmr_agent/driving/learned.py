@@ -6,7 +6,8 @@ on it (a red stop zone within stopping range, or an obstacle where the car will 
 there) and its distance, and drive the waypoints (steering along the predicted path, for a model
 with a path head) with the shared
 :class:`~nmr_agent.driving.controller.WaypointController`, which follows the hazard with the
-expert's car-following law (NMR adds the grade feed-forward from its predicted surface).
+expert's car-following law (NMR adds the grade feed-forward from its predicted surface, and with
+``crest_sight`` the sight limit over its predicted crests, :mod:`nmr_agent.driving.surface`).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from nmr_agent.driving.controller import WaypointController
 from nmr_agent.driving.planner import plan
 from nmr_agent.driving.queries import cell_points, lift_to_surface
 from nmr_agent.driving.rules import Creep, HeadReading, StopRules, path_hazard
+from nmr_agent.driving.surface import sight_speed_limit
 from nmr_agent.model.checkpoint import default_checkpoint, model_from_checkpoint
 from nmr_env import bezier
 from nmr_env.agent import BeliefMap, Explanation
@@ -95,8 +97,9 @@ class LearnedAgent:
         grade = self._grade(out["ctrl"]) if "ctrl" in out else 0.0
         path = out["path"][0].numpy() if "path" in out and cfg.path_steer else None
         hazard, creeping = self.creep.update(hazard, speed)
+        limit = self._sight_limit(out)
         action, terms = self.controller.control(
-            waypoints, speed, hazard, grade, distance, target_point, path, creeping
+            waypoints, speed, hazard, grade, distance, target_point, path, creeping, limit
         )
         self._explanation = self._explain(
             enc, target, waypoints, path, hazard, distance, creeping, heads, grade, terms
@@ -162,6 +165,20 @@ class LearnedAgent:
     def _adjust_decision(self, decision: dict | None, snapshot: WorldSnapshot | None):
         """The decision heads' outputs as the agent reads them (the model's own here)."""
         return decision
+
+    def _sight_limit(self, out: dict) -> float:
+        """The speed cap [m/s] from sight over the predicted crests (``crest_sight``; else inf).
+
+        On the predicted surface along the predicted path (straight ahead without a path head);
+        a model without a surface (planar) has none.
+        """
+        cfg = self.cfg
+        if not cfg.crest_sight or "ctrl" not in out:
+            return math.inf
+        path = out["path"][0].numpy() if "path" in out else None
+        return sight_speed_limit(
+            out["ctrl"][0], path, cfg.sight_preview, cfg.sight_step, cfg.sight_decel
+        )
 
     def _grade(self, ctrl: torch.Tensor) -> float:
         """Pitch [rad] of the predicted road ahead relative to the body."""
