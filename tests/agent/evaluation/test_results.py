@@ -71,6 +71,8 @@ def test_results_on_two_short_routes_per_suite_writes_its_table(tiny_checkpoints
     assert data["runs"]["nmr/crest"]["suite"]["relief"] == "crest"
     assert data["runs"]["nmr/steep"]["suite"]["max_grade"] == 0.18
     assert (tmp_path / "results.png").stat().st_size > 1000
+    assert (tmp_path / "results_inclination.png").stat().st_size > 1000
+    assert "| route's mean relative inclination |" in table
     # a rerun with the same parameters and checkpoints reuses what is there
     data["runs"]["nmr/steep"]["marker"] = 1
     (tmp_path / "results.json").write_text(json.dumps(data))
@@ -141,3 +143,33 @@ def test_oracles_are_paired_with_the_learned_agent_they_drive():
         "| graded | nmr-oracle-lights − nmr | +20.0 ± 10.0 | 2 / 0 / 3 |" in table
     )  # d = 30, 0, 30
     assert "oracle" not in paired_table({"nmr/graded": run([1.0])})
+
+
+def _route(index: int, ds: float, rel_deg: float | None) -> dict:
+    grades = {} if rel_deg is None else {"route_mean_rel_inclination": np.radians(rel_deg)}
+    return {"index": index, "driving_score": ds, "grades": grades}
+
+
+def test_nmr_minus_planar_is_binned_by_the_routes_inclination_over_the_suites(tmp_path):
+    from nmr_agent.evaluation.results import inclination_bins, inclination_table, plot_inclination
+
+    runs = {  # two suites; a route without its inclination (an older run) is left out
+        "nmr/graded": {"routes": [_route(0, 90, 0.5), _route(1, 80, 1.5), _route(2, 70, None)]},
+        "planar/graded": {"routes": [_route(0, 80, 0.5), _route(1, 90, 1.5), _route(2, 0, None)]},
+        "nmr/hills": {"routes": [_route(0, 60, 9.0), _route(1, 50, 1.2)]},
+        "planar/hills": {"routes": [_route(0, 30, 9.0), _route(1, 40, 1.2)]},
+        "expert/hills": {"routes": [_route(0, 100, 9.0), _route(1, 100, 1.2)]},
+    }
+    bins = inclination_bins(runs)
+    assert [(b["lo"], b["hi"], b["n"]) for b in bins] == [(0, 1, 1), (1, 2, 2), (8, np.inf, 1)]
+    assert bins[0]["mean"] == 10.0 and bins[2]["mean"] == 30.0
+    assert bins[1]["mean"] == 0.0 and bins[1]["se"] == pytest.approx(10.0)  # −10 and +10
+    assert (bins[1]["better"], bins[1]["worse"]) == (1, 1)
+    table = inclination_table(runs)
+    assert "| 0–1° | +10.0 ± 0.0 | 1 / 0 / 1 |" in table and "| ≥ 8° | +30.0" in table
+    plot_inclination(runs, tmp_path / "incl.png")
+    assert (tmp_path / "incl.png").stat().st_size > 1000
+    runs["planar/hills"]["routes"].reverse()  # other routes cannot be paired
+    with pytest.raises(ValueError, match="hills"):
+        inclination_bins(runs)
+    assert inclination_table({"nmr/flat": runs["nmr/graded"]}) == ""  # no planar: no table
