@@ -35,6 +35,7 @@ from expert.workers import RUN_LOCK, lock, wait_for_strays, worker_init
 ADDED_PLAN_FIELDS = {"signal_camera": False}
 NEW_PLAN_FIELDS = (
     "driver", "beta", "checkpoint_sha256", "counterfactual", "relief", "hills_fraction",
+    "hard_fraction",
 )  # fmt: skip
 
 
@@ -48,6 +49,11 @@ class EpisodePlan:
     flat: bool
     perturbed: bool
     hills: bool = False  # a Hills town (CollectConfig.hills_fraction), unless flat
+    hard: bool = False  # in the hard protocol's world (CollectConfig.hard_fraction), if Hills
+
+    def env_options(self, cfg: CollectConfig) -> dict:
+        """The env's options of this episode (:meth:`CollectConfig.env_options`)."""
+        return cfg.env_options(self.flat, self.hills, self.hard)
 
 
 def make_plan(cfg: CollectConfig) -> list[EpisodePlan]:
@@ -58,7 +64,8 @@ def make_plan(cfg: CollectConfig) -> list[EpisodePlan]:
     seeds = rng.integers(0, 2**31 - 1, cfg.episodes)
     flat = rng.random(cfg.episodes) < cfg.flat_fraction
     perturbed = rng.random(cfg.episodes) < cfg.perturb_fraction
-    hills = rng.random(cfg.episodes) < cfg.hills_fraction  # drawn last: older plans stay
+    hills = rng.random(cfg.episodes) < cfg.hills_fraction  # drawn after the others: older
+    hard = rng.random(cfg.episodes) < cfg.hard_fraction  # plans stay as they were
     if cfg.on_policy:  # the learner's own errors are the perturbation
         perturbed[:] = False
     return [
@@ -69,6 +76,7 @@ def make_plan(cfg: CollectConfig) -> list[EpisodePlan]:
             bool(flat[k]),
             bool(perturbed[k]),
             bool(hills[k] and not flat[k]),
+            bool(hard[k] and hills[k] and not flat[k]),
         )  # fmt: skip
         for k in range(cfg.episodes)
     ]
@@ -107,7 +115,7 @@ def prepare(out: Path, cfg: CollectConfig) -> tuple[Path, list[EpisodePlan], dic
     else:
         if out.exists() and any(out.iterdir()) and not data_dir.exists():
             raise ValueError(f"{out} exists and is not an NMR dataset; choose another --out")
-        probe = episode_env(cfg, cfg.terrain(False, False))
+        probe = episode_env(cfg, cfg.env_options(False, False))
         ds.create_metadata(data_dir, dataset_id_of(out), probe, wanted)
     run_lock = lock(data_dir / RUN_LOCK, fcntl.LOCK_EX, blocking=False)
     if run_lock is None:

@@ -5,7 +5,7 @@ Imports no simulator, dataset or image library, so the CLI can build its options
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 from nmr_env.config import ROUTE_LENGTHS
 from nmr_env.splits import split_seeds
@@ -14,6 +14,7 @@ from nmr_env.suites import (
     HILLS_MAX_GRADE,
     MAX_GRADE_LIMIT,
     ROUTE_LENGTH,
+    SUITE_WORLDS,
     check_hills_grade,
 )
 from nmr_env.terrain import check_relief
@@ -40,6 +41,10 @@ class CollectConfig:
         hills_fraction: share of the graded (not flat) episodes driven in Hills towns instead
             (``relief="hills"`` at :data:`nmr_env.suites.HILLS_MAX_GRADE`): a rolling and Hills
             mix for training.
+        hard_fraction: share of the Hills episodes driven in the hard protocol's world instead
+            (:data:`nmr_env.suites.SUITE_WORLDS` ``["hard"]``: one lane each way, denser
+            traffic and walkers, a scenario event every ~150 m; at this ``route_length``), so
+            the expert demonstrates the events.
         cameras: surround cameras (0: a state-only dataset).
         signal_camera: record the rig's signal camera too (``EnvConfig.signal_camera``; a
             dataset recorded before it existed resumes only with it off).
@@ -64,6 +69,7 @@ class CollectConfig:
     max_grade: float = GRADED_MAX_GRADE
     relief: str = "rolling"
     hills_fraction: float = 0.0
+    hard_fraction: float = 0.0
     cameras: int = 4
     signal_camera: bool = True
     max_steps: int = 0
@@ -75,7 +81,7 @@ class CollectConfig:
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
-        for name in ("flat_fraction", "perturb_fraction", "hills_fraction"):
+        for name in ("flat_fraction", "perturb_fraction", "hills_fraction", "hard_fraction"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {v}")
@@ -105,6 +111,18 @@ class CollectConfig:
         if hills and not flat:
             return {"flat": False, "max_grade": HILLS_MAX_GRADE, "relief": "hills"}
         return {"flat": flat, "max_grade": self.max_grade, "relief": self.relief}
+
+    def env_options(self, flat: bool, hills: bool, hard: bool = False) -> dict:
+        """The env's options of an episode beyond its seeds and route length.
+
+        Its :meth:`terrain`, and for a ``hard`` Hills episode the hard protocol's world.
+        """
+        options = self.terrain(flat, hills)
+        if hard and hills and not flat:
+            world = asdict(SUITE_WORLDS["hard"])
+            world.pop("route_length")
+            options.update(world)
+        return options
 
     @property
     def on_policy(self) -> bool:

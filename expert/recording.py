@@ -38,15 +38,15 @@ _LEARNERS: dict[tuple, Any] = {}
 _LABELLER: Labeller | None = None
 
 
-def episode_env(cfg: CollectConfig, terrain: dict) -> gym.Env:
-    """This process's environment for ``terrain`` (:meth:`CollectConfig.terrain`; made once)."""
+def episode_env(cfg: CollectConfig, options: dict) -> gym.Env:
+    """This process's environment for ``options`` (:meth:`CollectConfig.env_options`; made once)."""
     import nmr_env  # noqa: F401  (registers the ids)
 
-    key = (tuple(sorted(terrain.items())), cfg.route_length, cfg.cameras, cfg.signal_camera)
+    key = (tuple(sorted(options.items())), cfg.route_length, cfg.cameras, cfg.signal_camera)
     if key not in _ENVS:
         _ENVS[key] = gym.make(
             "NMR-Graded-v0",
-            **terrain,
+            **options,
             route_length=cfg.route_length,
             cameras=cfg.cameras or None,
             signal_camera=cfg.signal_camera,
@@ -164,7 +164,7 @@ def drive_episode(
     """
     from expert.autopilot import Autopilot
 
-    env = episode_env(cfg, cfg.terrain(plan.flat, plan.hills))
+    env = episode_env(cfg, plan.env_options(cfg))
     expert = Autopilot(env.unwrapped.config.vehicle, env.unwrapped.config.policy_dt)
     driver = _driver(cfg, plan, env, expert, learner_factory)
     buf = EpisodeBuffer()
@@ -179,7 +179,9 @@ def drive_episode(
                   max_steps=cfg.max_steps, on_step=keep_row if record else None)  # fmt: skip
     if record:
         buf.add_state(run.obs, env.unwrapped.snapshot())
-    return _summary(cfg, plan, run, env.unwrapped.route), (buf if record else None)
+    summary = _summary(cfg, plan, run, env.unwrapped.route)
+    summary["events"] = env.unwrapped.events.outcomes()  # what the episode demonstrates
+    return summary, (buf if record else None)
 
 
 def _summary(cfg: CollectConfig, plan: EpisodePlan, run, route) -> dict:
@@ -192,6 +194,7 @@ def _summary(cfg: CollectConfig, plan: EpisodePlan, run, route) -> dict:
         "town_seed": plan.town_seed,
         "seed": plan.seed,
         "flat": plan.flat,
+        "hard": plan.hard,
         "perturbed": plan.perturbed,
         "driver": cfg.driver,
         "max_grade": grade_bound(terrain["max_grade"], plan.flat),
@@ -261,7 +264,7 @@ def record_episode(
         _LABELLER = Labeller()
     t0 = time.perf_counter()
     summary, buf = drive_episode(cfg, plan, learner_factory=learner_factory)
-    env = episode_env(cfg, cfg.terrain(plan.flat, plan.hills))
+    env = episode_env(cfg, plan.env_options(cfg))
     labels = label_recording(buf, env.unwrapped.config.policy_dt, _LABELLER)
     if workers.orphaned():  # the collector is gone: write nothing
         os._exit(1)

@@ -252,3 +252,43 @@ def test_a_dataset_from_before_the_signal_camera_resumes_only_without_it(tiny):
     assert refused.exit_code != 0 and "signal_camera" in refused.output
     resumed = runner.invoke(app, [*args, "--no-signal-camera"])
     assert resumed.exit_code == 0 and "2 already there" in resumed.output
+
+
+def test_hard_fraction_drives_some_hills_episodes_in_the_hard_world():
+    from dataclasses import replace
+
+    from expert.collect import make_plan
+    from expert.config import CollectConfig
+    from nmr_env.suites import SUITE_WORLDS
+
+    hills = CollectConfig(episodes=60, seed=3, hills_fraction=0.5)
+    mixed = replace(hills, hard_fraction=0.5)
+    before, after = make_plan(hills), make_plan(mixed)
+    strip = [(p.town_seed, p.seed, p.flat, p.perturbed, p.hills) for p in before]
+    assert strip == [(p.town_seed, p.seed, p.flat, p.perturbed, p.hills) for p in after]
+    hard = [p for p in after if p.hard]
+    assert hard and all(p.hills for p in hard) and len(hard) < sum(p.hills for p in after)
+    opts = hard[0].env_options(mixed)
+    world = SUITE_WORLDS["hard"]
+    assert opts["relief"] == "hills" and opts["lanes_per_direction"] == 1
+    assert opts["event_spacing"] == world.event_spacing and opts["num_walkers"] == world.num_walkers
+    assert "route_length" not in opts  # the collection's own
+    assert next(p for p in after if p.hills and not p.hard).env_options(mixed) == mixed.terrain(
+        False, True
+    )
+    with pytest.raises(ValueError, match="hard_fraction"):
+        CollectConfig(hard_fraction=-0.1)
+
+
+@pytest.mark.slow
+def test_a_hard_world_episode_is_recorded_as_one_with_its_events(tmp_path):
+    out = tmp_path / "hard-v0"
+    args = ["collect", "--out", str(out), "--episodes", "1", "--flat-fraction", "0",
+            "--hills-fraction", "1", "--hard-fraction", "1", *TINY[2:],
+            "--route-length", "160", "--max-steps", "60"]  # fmt: skip
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    meta = json.loads((out / "data" / "0" / "metadata.json").read_text())
+    assert meta["hard"] is True and meta["relief"] == "hills"
+    assert meta["events"] and {"kind", "state"} <= set(meta["events"][0])  # planned on the route
+    assert verify_dataset(out).ok
