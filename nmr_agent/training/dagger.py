@@ -45,6 +45,9 @@ class DaggerConfig:
         beta: probability that a spell executes the expert's action.
         episode_steps: cap on an on-policy episode's steps.
         route_length: length of the collected and the benchmarked routes [m].
+        hills_fraction: share of the graded episodes collected in Hills towns
+            (:class:`expert.config.CollectConfig`).
+        hard_fraction: share of those driven in the hard protocol's world (its events).
         seed: the round-k collection draws its plan from ``seed + 10·k``.
         train_steps: optimizer steps of each round's fine-tuning.
         lr: peak learning rate of the fine-tuning.
@@ -69,6 +72,8 @@ class DaggerConfig:
     beta: float = 0.2
     episode_steps: int = 700
     route_length: float = ROUTE_LENGTH
+    hills_fraction: float = 0.0
+    hard_fraction: float = 0.0
     seed: int = 1
     train_steps: int = 3000
     lr: float = 3e-4
@@ -90,6 +95,9 @@ class DaggerConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.lr <= 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
+        for name in ("hills_fraction", "hard_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
 
     def dataset(self, k: int) -> Path:
         """Round ``k``'s on-policy dataset."""
@@ -148,6 +156,8 @@ def _collect(cfg: DaggerConfig, k: int) -> None:
         seed=cfg.seed + 10 * k,
         max_steps=cfg.episode_steps,
         route_length=cfg.route_length,
+        hills_fraction=cfg.hills_fraction,
+        hard_fraction=cfg.hard_fraction,
         driver=cfg.model,
         beta=cfg.beta,
         checkpoint_sha256=sha,

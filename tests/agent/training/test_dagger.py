@@ -21,6 +21,7 @@ def test_one_tiny_round_then_a_rerun_reuses_every_stage(tiny_dataset, tmp_path, 
     args += ["--routes", "1", "--workers", "1", "--calibrate-frames", "2", "--threads", "1"]
     args += ["--expert-data", str(tiny_dataset), "--val", str(tiny_dataset)]
     args += ["--data-root", str(tmp_path / "data"), "--out", str(tmp_path / "dagger")]
+    args += ["--hills-fraction", "1", "--hard-fraction", "1"]  # the training mix's worlds
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     assert "round 0: DS" in result.output and "round 1: DS" in result.output
@@ -29,7 +30,8 @@ def test_one_tiny_round_then_a_rerun_reuses_every_stage(tiny_dataset, tmp_path, 
     assert all(0.0 <= r["driving_score"] <= 100.0 for r in curve["rounds"])
     # Round 1's data was driven by the shipped file and labelled by the expert.
     onpolicy = tmp_path / "data" / "planar-dagger-r1"
-    assert read_metadata(onpolicy / "data")["nmr"]["plan"]["driver"] == "planar"
+    plan = read_metadata(onpolicy / "data")["nmr"]["plan"]
+    assert plan["driver"] == "planar" and plan["hills_fraction"] == plan["hard_fraction"] == 1.0
     assert len(FrameReader(onpolicy)) == 8
     # Its checkpoint was fine-tuned on the aggregate and calibrated.
     ckpt = load_checkpoint(tmp_path / "dagger" / "planar-r1.pt")
