@@ -11,6 +11,16 @@ On ``frames`` frames spread evenly over the dataset:
   covers at least :data:`RESOLVED_PX2` px² in its best camera, :meth:`CameraRig.ground_footprint`)
   and over the rest (``_subpixel``), with ``resolved_cell_share`` the share of the region's
   cells that are resolved and ``resolved_share_{class}`` that of the class's labelled cells;
+  the IoU by distance ahead (``iou_{class}_x{lo}_{hi}``, bands of ego X, :data:`DISTANCE_BANDS`);
+  and by the frame's relative inclination (``iou_{class}_incl{lo}_{hi}``, all label times: the
+  road :data:`~nmr_env.terrain.INCLINATION_LOOKAHEAD` ahead against the road under the car on
+  the labelled surface, :func:`frame_inclination`, binned at :data:`INCLINATION_BINS_DEG`;
+  ``frames_incl{lo}_{hi}`` frames each);
+* **localisation** (t = 0): the nearest obstacle in the corridor ahead (:func:`_corridor`,
+  :func:`nearest_obstacle`), where the label and the prediction both hold one:
+  ``obstacle_distance_mae_m``, its distance ahead predicted against labelled, overall and per
+  inclination bin (``obstacle_distance_mae_m_incl{lo}_{hi}``), with ``obstacle_distance_frames``;
+  the light head's stop-line distance error per bin too (``light_distance_mae_m_incl…``);
 * **waypoints** (frames whose next 2 s are inside the episode and unperturbed): the planner's
   waypoints (:func:`nmr_agent.driving.planner.plan`) against the expert's, 3-D Euclidean [m]:
   ``ade_m`` (mean over t = 1..4) and ``fde_m`` (t = 4, 2 s); ``ade_xy_m``/``fde_xy_m`` in the plan;
@@ -44,13 +54,21 @@ from nmr_agent.model.checkpoint import model_from_checkpoint
 from nmr_env import bezier
 from nmr_env.camera import CameraRig
 from nmr_env.config import EnvConfig
-from nmr_env.labels import CLASSES, LIGHT_CLASSES, RED_LIGHT
+from nmr_env.labels import CLASSES, LIGHT_CLASSES, OBSTACLE, RED_LIGHT
+from nmr_env.terrain import INCLINATION_LOOKAHEAD
 
 RED_MIN_CELLS = 2
 CHUNK = 4608  # queries per model call
 RESOLVED_PX2 = 1.0  # [px²] image area from which a ground cell counts as resolved
+#: [m] bands of ego X ahead the IoU is also reported in (``iou_{class}_x{lo}_{hi}``).
+DISTANCE_BANDS = ((0, 10), (10, 20), (20, 30), (30, 40))
 #: The cell subsets reported beside the whole region (rows 1, 2, … of :func:`_regions`).
-REGIONS = ("near", "far", "resolved", "subpixel")
+REGIONS = ("near", "far", "resolved", "subpixel", *(f"x{a}_{b}" for a, b in DISTANCE_BANDS))
+#: [°] edges of the bins of a frame's relative inclination (:func:`frame_inclination`; the last
+#: bin is open).
+INCLINATION_BINS_DEG = (0, 2, 5, 10)
+#: [m] half width of the stretch along ego X a slope of the labelled surface is fitted over.
+SLOPE_HALF_WIDTH = 2.0
 
 
 def near_region() -> np.ndarray:
@@ -73,7 +91,53 @@ def _regions(rig: CameraRig) -> np.ndarray:
     x_edges = bezier.X_MIN + bezier.CELL * np.arange(bezier.GRID_X + 1)
     y_edges = bezier.Y_MIN + bezier.CELL * np.arange(bezier.GRID_Y + 1)
     resolved = (rig.ground_footprint(x_edges, y_edges) >= RESOLVED_PX2).ravel()
-    return np.stack([np.ones_like(near), near, ~near, resolved, ~resolved])
+    x = bezier.cell_centres()[0].ravel()
+    bands = [(x >= a) & (x < b) for a, b in DISTANCE_BANDS]
+    return np.stack([np.ones_like(near), near, ~near, resolved, ~resolved, *bands])
+
+
+def inclination_bin_names() -> list[str]:
+    """The key suffixes of :data:`INCLINATION_BINS_DEG`' bins: ``incl0_2`` … ``incl10_up``."""
+    edges = [*INCLINATION_BINS_DEG, "up"]
+    return [f"incl{a}_{b}" for a, b in zip(edges[:-1], edges[1:], strict=True)]
+
+
+def frame_inclination(height: np.ndarray) -> float:
+    """|θ(25 m) − θ(0)| [rad] of a frame's labelled surface ``height`` ``(96, 96)`` [m, ego z].
+
+    The road's inclination ``θ = atan(dz/dx)`` along the ego's axis (the two cell columns
+    beside ``y = 0``), fitted over ±:data:`SLOPE_HALF_WIDTH` around
+    :data:`~nmr_env.terrain.INCLINATION_LOOKAHEAD` ahead and around the contact point: what a
+    plane through the car gets wrong about the road ahead (as the benchmark's
+    ``route_mean_rel_inclination``, on the frame).
+    """
+    x, _ = bezier.cell_centres()
+    mid = bezier.GRID_Y // 2
+    xs, zs = x[:, mid], np.asarray(height, float)[:, mid - 1 : mid + 1].mean(1)
+
+    def theta(at: float) -> float:
+        near = np.abs(xs - at) <= SLOPE_HALF_WIDTH
+        return float(np.arctan(np.polyfit(xs[near], zs[near], 1)[0]))
+
+    return abs(theta(INCLINATION_LOOKAHEAD) - theta(0.0))
+
+
+def inclination_bin(theta: float) -> int:
+    """The bin of :data:`INCLINATION_BINS_DEG` that the inclination ``theta`` [rad] falls in."""
+    return int(np.searchsorted(INCLINATION_BINS_DEG, np.degrees(theta), side="right") - 1)
+
+
+def nearest_obstacle(classes: np.ndarray, corridor: np.ndarray) -> float | None:
+    """Ego X [m] of the nearest obstacle cell in ``corridor`` of a ``(96, 96)`` class grid.
+
+    ``None`` unless at least :data:`RED_MIN_CELLS` corridor cells hold an obstacle (the path
+    checks' two-point rule).
+    """
+    cells = (classes == OBSTACLE) & corridor
+    if cells.sum() < RED_MIN_CELLS:
+        return None
+    x, _ = bezier.cell_centres()
+    return float(x[cells].min())
 
 
 def _corridor() -> np.ndarray:
@@ -142,6 +206,7 @@ def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -
 def _evaluate_frame(model: torch.nn.Module, f: dict, tally: _Tally) -> None:
     """Add the frame ``f``'s cells, red-light decision, surface and waypoints to ``tally``."""
     enc, target, pts = encode_frame(model, f)
+    tally.start_frame(frame_inclination(f["height"]))
     pred = np.zeros((tally.horizon + 1, pts.shape[1]), np.int64)
     for t in range(tally.horizon + 1):
         if not f["label_valid"][t]:
@@ -156,6 +221,8 @@ def _evaluate_frame(model: torch.nn.Module, f: dict, tally: _Tally) -> None:
             tally.arc_err.append((out["s"].double() - torch.stack(true_s, -1)[0]).abs().mean(-1))
         tally.add_cells(t, pred[t], f["semantics"][t].ravel())
     tally.add_red_light(f["semantics"][0], pred[0].reshape(tally.grid))
+    if f["label_valid"][0]:
+        tally.add_obstacle(f["semantics"][0], pred[0].reshape(tally.grid))
     if model.kind == "nmr":
         ctrl = torch.from_numpy(f["surface_ctrl"])
         tally.ctrl_err.append(float((enc["ctrl"][0] - ctrl).abs().mean()))
@@ -211,6 +278,25 @@ class _Tally:
         self.h_err_near: list[float] = []
         self.arc_err: list[torch.Tensor] = []
         self.decisions: list[tuple[int, int, float, float, int, int]] = []
+        # per inclination bin: cell counts (all label times, the whole region), frames
+        bins = len(INCLINATION_BINS_DEG)
+        self.incl_hits = np.zeros((bins, classes))
+        self.incl_pred, self.incl_true = np.zeros((bins, classes)), np.zeros((bins, classes))
+        self.incl_frames = np.zeros(bins, np.int64)
+        self.frame_bin = 0
+        self.obstacle_err: list[tuple[int, float]] = []  # (bin, |Δ distance| [m]) per frame
+        self.decision_bins: list[int] = []
+
+    def start_frame(self, inclination: float) -> None:
+        """A new frame, whose labelled road ahead is inclined ``inclination`` [rad] to the car's."""
+        self.frame_bin = inclination_bin(inclination)
+        self.incl_frames[self.frame_bin] += 1
+
+    def add_obstacle(self, label: np.ndarray, pred: np.ndarray) -> None:
+        """The nearest obstacle ahead at t = 0 (:func:`nearest_obstacle`), predicted vs true."""
+        truth, guess = nearest_obstacle(label, self.corridor), nearest_obstacle(pred, self.corridor)
+        if truth is not None and guess is not None:
+            self.obstacle_err.append((self.frame_bin, abs(guess - truth)))
 
     def add_decision(
         self,
@@ -223,6 +309,7 @@ class _Tally:
     ) -> None:
         """One frame's decision-head outputs (argmax classes, distance [m]) against the labels."""
         self.decisions.append((light, light_true, distance, distance_true, cause, cause_true))
+        self.decision_bins.append(self.frame_bin)
 
     def add_cells(self, t: int, pred: np.ndarray, label: np.ndarray) -> None:
         """Count the predicted and true classes of every cell at label time ``t``."""
@@ -232,6 +319,10 @@ class _Tally:
             self.hits[t, k] += self.regions @ (p & hit)
             self.predicted[t, k] += self.regions @ p
             self.true[t, k] += self.regions @ q
+            b = self.frame_bin
+            self.incl_hits[b, k] += np.sum(p & hit)
+            self.incl_pred[b, k] += np.sum(p)
+            self.incl_true[b, k] += np.sum(q)
 
     def add_red_light(self, label: np.ndarray, pred: np.ndarray) -> None:
         """The t = 0 decision "a red light ahead" (:func:`_corridor`), predicted against true."""
@@ -270,7 +361,23 @@ class _Tally:
             out[f"resolved_share_{name}"] = float(n_resolved / n_true) if n_true else None
             out[f"precision_{name}"] = float(n_hit / n_pred) if n_pred else None
             out[f"recall_{name}"] = float(n_hit / n_true) if n_true else None
-        return {**out, **self._errors(), **self._decision_metrics()}
+        return {**out, **self._inclination_metrics(), **self._errors(), **self._decision_metrics()}
+
+    def _inclination_metrics(self) -> dict:
+        """IoU per class and the nearest obstacle's distance error per inclination bin."""
+        iou = iou_from_counts(self.incl_hits, self.incl_pred, self.incl_true)
+        err = np.array(self.obstacle_err).reshape(-1, 2)
+        out: dict = {
+            "obstacle_distance_mae_m": float(err[:, 1].mean()) if len(err) else None,
+            "obstacle_distance_frames": int(len(err)),
+        }
+        for b, suffix in enumerate(inclination_bin_names()):
+            out[f"frames_{suffix}"] = int(self.incl_frames[b])
+            for k, name in enumerate(CLASSES):
+                out[f"iou_{name}_{suffix}"] = finite_or_none(iou[b, k])
+            mine = err[err[:, 0] == b, 1]
+            out[f"obstacle_distance_mae_m_{suffix}"] = float(mine.mean()) if len(mine) else None
+        return out
 
     def _decision_metrics(self) -> dict:
         """Light-state accuracy (and per class), stop-line distance error, brake P / R."""
@@ -290,6 +397,12 @@ class _Tally:
         out["light_distance_mae_m"] = (
             float(np.mean(np.abs(dist - dist_true)[governed])) if governed.any() else None
         )
+        bins = np.array(self.decision_bins)
+        for b, suffix in enumerate(inclination_bin_names()):
+            sel = governed & (bins == b)
+            out[f"light_distance_mae_m_{suffix}"] = (
+                float(np.mean(np.abs(dist - dist_true)[sel])) if sel.any() else None
+            )
         brake, brake_true = cause > 0, cause_true > 0
         tp = int(np.sum(brake & brake_true))
         out["brake_precision"] = float(tp / brake.sum()) if brake.any() else None

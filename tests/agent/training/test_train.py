@@ -209,6 +209,12 @@ def test_decision_heads_train_and_their_losses_fall(tiny_dataset, tmp_path):
     metrics = evaluate(tmp_path / "long" / "model.pt", tiny_dataset, frames=4, progress=False)
     assert metrics["decision_frames"] == 4 and 0 <= metrics["light_state_accuracy"] <= 1
     assert "brake_precision" in metrics and "brake_recall" in metrics
+    from nmr_agent.evaluation.offline import inclination_bin_names
+
+    bins = inclination_bin_names()  # every frame in one inclination bin; every figure reported
+    assert sum(metrics[f"frames_{b}"] for b in bins) == 4
+    assert all(f"light_distance_mae_m_{b}" in metrics and f"iou_road_{b}" in metrics for b in bins)
+    assert metrics["obstacle_distance_frames"] >= 0 and "iou_road_x0_10" in metrics
 
 
 @pytest.mark.slow
