@@ -9,7 +9,9 @@
 * **comfort**: the share of steps beyond nuPlan's comfort bounds, a longitudinal jerk of
   :data:`MAX_LON_JERK` or a lateral acceleration of :data:`MAX_LAT_ACCEL`, with the derivatives
   taken by a Savitzky-Golay filter over :data:`SMOOTHING_WINDOW` steps (as nuPlan smooths its
-  ego states).
+  ego states);
+* **paired differences**: one agent's DS minus another's route by route, with its standard
+  error (:func:`paired_differences`).
 """
 
 from __future__ import annotations
@@ -101,3 +103,19 @@ def route_metrics(
         out["expert_mean_speed"] = reference
         out["efficiency"] = speed / reference if reference > 0 else None
     return out
+
+
+def paired_differences(a: list[dict], b: list[dict], by_index: bool = True) -> dict:
+    """Route-by-route DS of ``a`` minus ``b`` (the same routes, in order).
+
+    ``by_index`` checks that the routes' indices agree (off for pairs pooled over suites,
+    each checked where it was made). Returns ``mean``, its standard error ``se`` (sample
+    standard deviation / √n; 0 for one route), ``better`` / ``worse`` (routes where ``a``
+    scores higher / lower) and ``n``.
+    """
+    if by_index and [x["index"] for x in a] != [x["index"] for x in b]:
+        raise ValueError("paired differences need the same routes in the same order")
+    d = np.array([x["driving_score"] for x in a]) - np.array([y["driving_score"] for y in b])
+    se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
+    return {"mean": float(d.mean()), "se": se, "better": int(np.sum(d > 0)),
+            "worse": int(np.sum(d < 0)), "n": len(d)}  # fmt: skip

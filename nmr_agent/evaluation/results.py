@@ -24,14 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from nmr_agent.evaluation.bench import Suite, run_suite
-from nmr_agent.evaluation.metrics import summary_metrics
+from nmr_agent.evaluation.inclination import inclination_table, plot_inclination
+from nmr_agent.evaluation.metrics import paired_differences, summary_metrics
 from nmr_env.records import machine, same_rounding, write_json_atomic
 from nmr_env.suites import SUITE_ROUTES
 
 AGENTS = ("expert", "nmr", "planar")
-#: [°] edges of the bins of a route's mean relative inclination (the road 25 m ahead against
-#: the road under the car) that NMR − planar is paired over; the last bin is open.
-INCLINATION_BINS_DEG = (0.0, 1.0, 2.0, 4.0, 8.0)
 SUITE_NAMES = ("graded", "flat", "steep", "crest", "hills", "hard")
 
 
@@ -282,22 +280,6 @@ def inclined_half(routes: list[dict]) -> np.ndarray | None:
     return rel > np.median(rel)
 
 
-def paired_differences(a: list[dict], b: list[dict], by_index: bool = True) -> dict:
-    """Route-by-route DS of ``a`` minus ``b`` (the same routes, in order).
-
-    ``by_index`` checks that the routes' indices agree (off for pairs pooled over suites,
-    each checked where it was made). Returns ``mean``, its standard error ``se`` (sample
-    standard deviation / √n; 0 for one route), ``better`` / ``worse`` (routes where ``a``
-    scores higher / lower) and ``n``.
-    """
-    if by_index and [x["index"] for x in a] != [x["index"] for x in b]:
-        raise ValueError("paired differences need the same routes in the same order")
-    d = np.array([x["driving_score"] for x in a]) - np.array([y["driving_score"] for y in b])
-    se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
-    return {"mean": float(d.mean()), "se": se, "better": int(np.sum(d > 0)),
-            "worse": int(np.sum(d < 0)), "n": len(d)}  # fmt: skip
-
-
 def paired_table(runs: dict) -> str:
     """NMR − planar DS paired over each suite's routes (where both drove it).
 
@@ -334,88 +316,6 @@ def paired_table(runs: dict) -> str:
             label = f"| {suite} | {agent} − {base[k].split('/')[0]} |"
             rows.append(_paired_row(label, runs[k], runs[base[k]]))
     return "\n".join(rows) + "\n"
-
-
-def inclination_bins(runs: dict, a: str = "nmr", b: str = "planar") -> list[dict]:
-    """``a`` − ``b`` DS paired by route, pooled over the suites and binned by inclination.
-
-    A route's inclination is its ``route_mean_rel_inclination`` (the road 25 m ahead against the
-    road under the car, :func:`nmr_env.terrain.profile_stats`), binned at
-    :data:`INCLINATION_BINS_DEG`. One entry per bin with routes: ``lo`` / ``hi`` [°] (``hi``
-    ``inf`` for the last), and :func:`paired_differences`' ``mean``, ``se``, ``better``,
-    ``worse`` and ``n``. Suites where either agent did not drive, and runs recorded before the
-    benchmark stored the inclination, are left out.
-    """
-    pairs: list[tuple[float, dict, dict]] = []
-    for key in runs:
-        agent, suite = key.split("/")
-        if agent != a or f"{b}/{suite}" not in runs:
-            continue
-        ra, rb = runs[key]["routes"], runs[f"{b}/{suite}"]["routes"]
-        if [x["index"] for x in ra] != [y["index"] for y in rb]:
-            raise ValueError(f"{a} and {b} drove other routes of {suite}: they cannot be paired")
-        for x, y in zip(ra, rb, strict=True):
-            rel = x.get("grades", {}).get("route_mean_rel_inclination")
-            if rel is not None:
-                pairs.append((float(np.degrees(rel)), x, y))
-    edges = (*INCLINATION_BINS_DEG, np.inf)
-    bins = []
-    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-        inside = [(x, y) for deg, x, y in pairs if lo <= deg < hi]
-        if inside:
-            p = paired_differences([x for x, _ in inside], [y for _, y in inside], by_index=False)
-            bins.append({"lo": lo, "hi": float(hi), **p})
-    return bins
-
-
-def inclination_table(runs: dict) -> str:
-    """NMR − planar DS by the route's relative inclination (:func:`inclination_bins`)."""
-    bins = inclination_bins(runs)
-    if not bins:
-        return ""
-    rows = [
-        "| route's mean relative inclination | NMR − planar DS (± s.e.) | "
-        "NMR better / worse / routes |",
-        "|---|---:|---:|",
-    ]
-    for x in bins:
-        rows.append(
-            f"| {_span(x)} | {x['mean']:+.1f} ± {x['se']:.1f} | "
-            f"{x['better']} / {x['worse']} / {x['n']} |"
-        )
-    return "\n".join(rows) + "\n"
-
-
-def _span(b: dict) -> str:
-    """An inclination bin's edges as text: ``1–2°``, ``≥ 8°``."""
-    return f"{b['lo']:g}–{b['hi']:g}°" if np.isfinite(b["hi"]) else f"≥ {b['lo']:g}°"
-
-
-def plot_inclination(runs: dict, path: Path) -> None:
-    """NMR − planar DS (± s.e.) against the route's relative inclination, per bin.
-
-    Nothing is written where no suite has both agents' routes with their inclination.
-    """
-    bins = inclination_bins(runs)
-    if not bins:
-        return
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    labels = [f"{_span(x)}\n({x['n']})" for x in bins]
-    fig, ax = plt.subplots(figsize=(5.5, 3.2))
-    ax.errorbar(range(len(bins)), [x["mean"] for x in bins], yerr=[x["se"] for x in bins],
-                fmt="o", capsize=4)  # fmt: skip
-    ax.axhline(0.0, color="0.6", lw=0.8)
-    ax.set_xticks(range(len(bins)))
-    ax.set_xticklabels(labels, fontsize=8)
-    ax.set_xlabel("route's mean relative inclination (routes)")
-    ax.set_ylabel("NMR − planar DS (± s.e.)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 def _half_cell(a: list[dict], b: list[dict], mask: np.ndarray | None) -> str:

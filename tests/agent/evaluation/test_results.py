@@ -7,7 +7,7 @@ from typer.testing import CliRunner
 
 from nmr_agent.cli import app
 from nmr_agent.evaluation.figures import flat_error, ray_plane, ray_surface
-from nmr_agent.evaluation.results import paired_differences
+from nmr_agent.evaluation.metrics import paired_differences
 from nmr_agent.training.config import TrainConfig
 from nmr_agent.training.train import train
 from nmr_env import bezier
@@ -151,7 +151,11 @@ def _route(index: int, ds: float, rel_deg: float | None) -> dict:
 
 
 def test_nmr_minus_planar_is_binned_by_the_routes_inclination_over_the_suites(tmp_path):
-    from nmr_agent.evaluation.results import inclination_bins, inclination_table, plot_inclination
+    from nmr_agent.evaluation.inclination import (
+        inclination_bins,
+        inclination_table,
+        plot_inclination,
+    )
 
     runs = {  # two suites; a route without its inclination (an older run) is left out
         "nmr/graded": {"routes": [_route(0, 90, 0.5), _route(1, 80, 1.5), _route(2, 70, None)]},
