@@ -14,7 +14,7 @@ On ``frames`` frames spread evenly over the dataset:
   the IoU by distance ahead (``iou_{class}_x{lo}_{hi}``, bands of ego X, :data:`DISTANCE_BANDS`);
   and by the frame's relative inclination (``iou_{class}_incl{lo}_{hi}``, all label times: the
   road :data:`~nmr_env.terrain.INCLINATION_LOOKAHEAD` ahead against the road under the car on
-  the labelled surface, :func:`frame_inclination`, binned at :data:`INCLINATION_BINS_DEG`;
+  the labelled surface, :func:`frame_inclination`, binned at :data:`FRAME_INCLINATION_BINS_DEG`;
   ``frames_incl{lo}_{hi}`` frames each);
 * **localisation** (t = 0): the nearest obstacle in the corridor ahead (:func:`_corridor`,
   :func:`nearest_obstacle`), where the label and the prediction both hold one:
@@ -48,6 +48,7 @@ import torch
 
 from expert.dataset import data_dir_of, read_metadata
 from expert.reader import FrameReader
+from nmr_agent.driving.config import DEFAULT
 from nmr_agent.driving.planner import plan
 from nmr_agent.driving.queries import cell_points, lift_to_surface
 from nmr_agent.model.checkpoint import model_from_checkpoint
@@ -66,7 +67,7 @@ DISTANCE_BANDS = ((0, 10), (10, 20), (20, 30), (30, 40))
 REGIONS = ("near", "far", "resolved", "subpixel", *(f"x{a}_{b}" for a, b in DISTANCE_BANDS))
 #: [°] edges of the bins of a frame's relative inclination (:func:`frame_inclination`; the last
 #: bin is open).
-INCLINATION_BINS_DEG = (0, 2, 5, 10)
+FRAME_INCLINATION_BINS_DEG = (0, 2, 5, 10)
 #: [m] half width of the stretch along ego X a slope of the labelled surface is fitted over.
 SLOPE_HALF_WIDTH = 2.0
 
@@ -97,8 +98,8 @@ def _regions(rig: CameraRig) -> np.ndarray:
 
 
 def inclination_bin_names() -> list[str]:
-    """The key suffixes of :data:`INCLINATION_BINS_DEG`' bins: ``incl0_2`` … ``incl10_up``."""
-    edges = [*INCLINATION_BINS_DEG, "up"]
+    """The key suffixes of :data:`FRAME_INCLINATION_BINS_DEG`' bins: ``incl0_2`` … ``incl10_up``."""
+    edges = [*FRAME_INCLINATION_BINS_DEG, "up"]
     return [f"incl{a}_{b}" for a, b in zip(edges[:-1], edges[1:], strict=True)]
 
 
@@ -123,18 +124,18 @@ def frame_inclination(height: np.ndarray) -> float:
 
 
 def inclination_bin(theta: float) -> int:
-    """The bin of :data:`INCLINATION_BINS_DEG` that the inclination ``theta`` [rad] falls in."""
-    return int(np.searchsorted(INCLINATION_BINS_DEG, np.degrees(theta), side="right") - 1)
+    """The bin of :data:`FRAME_INCLINATION_BINS_DEG` the inclination ``theta`` [rad] is in."""
+    return int(np.searchsorted(FRAME_INCLINATION_BINS_DEG, np.degrees(theta), side="right") - 1)
 
 
 def nearest_obstacle(classes: np.ndarray, corridor: np.ndarray) -> float | None:
     """Ego X [m] of the nearest obstacle cell in ``corridor`` of a ``(96, 96)`` class grid.
 
-    ``None`` unless at least :data:`RED_MIN_CELLS` corridor cells hold an obstacle (the path
-    checks' two-point rule).
+    ``None`` unless at least ``min_hazard_points`` corridor cells hold an obstacle (the path
+    checks' rule, :class:`~nmr_agent.driving.config.DrivingConfig`).
     """
     cells = (classes == OBSTACLE) & corridor
-    if cells.sum() < RED_MIN_CELLS:
+    if cells.sum() < DEFAULT.min_hazard_points:
         return None
     x, _ = bezier.cell_centres()
     return float(x[cells].min())
@@ -279,7 +280,7 @@ class _Tally:
         self.arc_err: list[torch.Tensor] = []
         self.decisions: list[tuple[int, int, float, float, int, int]] = []
         # per inclination bin: cell counts (all label times, the whole region), frames
-        bins = len(INCLINATION_BINS_DEG)
+        bins = len(FRAME_INCLINATION_BINS_DEG)
         self.incl_hits = np.zeros((bins, classes))
         self.incl_pred, self.incl_true = np.zeros((bins, classes)), np.zeros((bins, classes))
         self.incl_frames = np.zeros(bins, np.int64)
@@ -313,16 +314,17 @@ class _Tally:
 
     def add_cells(self, t: int, pred: np.ndarray, label: np.ndarray) -> None:
         """Count the predicted and true classes of every cell at label time ``t``."""
-        hit = pred == label
+        hit, b = pred == label, self.frame_bin
         for k in range(self.classes):
             p, q = pred == k, label == k
-            self.hits[t, k] += self.regions @ (p & hit)
-            self.predicted[t, k] += self.regions @ p
-            self.true[t, k] += self.regions @ q
-            b = self.frame_bin
-            self.incl_hits[b, k] += np.sum(p & hit)
-            self.incl_pred[b, k] += np.sum(p)
-            self.incl_true[b, k] += np.sum(q)
+            counts = [self.regions @ (p & hit), self.regions @ p, self.regions @ q]
+            self.hits[t, k] += counts[0]
+            self.predicted[t, k] += counts[1]
+            self.true[t, k] += counts[2]
+            # the whole region is row 0 of ``regions``: the frame's inclination bin counts it
+            self.incl_hits[b, k] += counts[0][0]
+            self.incl_pred[b, k] += counts[1][0]
+            self.incl_true[b, k] += counts[2][0]
 
     def add_red_light(self, label: np.ndarray, pred: np.ndarray) -> None:
         """The t = 0 decision "a red light ahead" (:func:`_corridor`), predicted against true."""
