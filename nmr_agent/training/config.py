@@ -106,7 +106,7 @@ class TrainConfig:
         workers: DataLoader worker processes.
         threads: torch intra-op threads per process.
         max_steps: stop after this many optimizer steps (0: run all epochs). The defaults
-            (2 epochs, 7000 steps) are the shipped files' budget.
+            (2 epochs, 3000 steps) are the shipped files' budget.
         init: start from this checkpoint's weights (fine-tuning; same model and config),
             empty: from scratch.
         val_frames: validation frames evaluated per epoch (0: all).
@@ -147,7 +147,7 @@ class TrainConfig:
     seed: int = 0
     workers: int = 1
     threads: int = 2
-    max_steps: int = 7000
+    max_steps: int = 3000
     val_frames: int = 512
     log_every: int = 20
     checkpoint_every: int = 200
