@@ -43,28 +43,26 @@ def test_both_chains_run_side_by_side_with_one_thread_each(tmp_path):
     result = _run(tmp_path)
     assert result.returncode == 0, result.stderr
     calls = (tmp_path / "calls.log").read_text().splitlines()
-    assert calls[0].startswith("collect --out data/nmr-train-v3") and calls[0].endswith("unset")
-    assert calls[1].startswith("collect --out data/nmr-val-v2")
-    assert calls[2].startswith("collect --out data/nmr-ft-path")
+    assert calls[0].startswith("collect --out data/nmr-train-mix") and calls[0].endswith("unset")
+    assert calls[1].startswith("collect --out data/nmr-val-mix")
+    mix = "--hills-fraction 0.5 --hard-fraction 0.5"
+    assert mix in calls[0] and mix in calls[1]  # the Hills towns and the hard protocol's events
     for model in ("nmr", "planar"):
-        mine = [c for c in calls[3:] if f"--model {model} " in c or f"train/{model}-" in c]
-        steps = ["train", "calibrate", "dagger", "train", "calibrate", "dagger"]
-        assert [c.split()[0] for c in mine] == steps
+        mine = [c for c in calls[2:] if f"--model {model} " in c or f"train/{model}-" in c]
+        assert [c.split()[0] for c in mine] == ["train", "calibrate", "dagger"]
         assert all(c.endswith("OMP=1") for c in mine)
-        assert "--threads 1" in mine[0] and "--workers 1 --threads 1" in mine[2]
-        assert "--set path_head=false" in mine[0]  # the base recipe had no path head
-        # The path head is fine-tuned into the first round's file; the second round ships.
-        assert f"--init runs/dagger/{model}-r1.pt" in mine[3] and "--set path_head=true" in mine[3]
-        assert f"--init runs/ckpt/{model}-ft-path.pt" in mine[5]
-        assert "--out runs/dagger-path" in mine[5] and "--workers 1 --threads 1" in mine[5]
+        # nmr train's defaults are the recipe: the path head from the start, no override.
+        assert "--threads 1" in mine[0] and "--set" not in mine[0] and "--max-steps" not in mine[0]
+        assert f"--init runs/ckpt/{model}-mix.pt" in mine[2]
+        assert "--workers 1 --threads 1" in mine[2] and "--episodes" not in mine[2]
         shipped = tmp_path / "nmr_agent" / "checkpoints" / f"{model}.pt"
-        assert shipped.read_text().split() == [model, "runs/dagger-path"]
+        assert shipped.read_text().split() == [model, "runs/dagger"]
     spans = [line.split()[0] for line in (tmp_path / "spans.log").read_text().splitlines()]
     assert spans[:2] == ["start", "start"]  # the two chains' trainings overlap
     # A rerun skips the finished trainings and calibrations (the stages resume).
     _run(tmp_path)
     again = (tmp_path / "calls.log").read_text().splitlines()[len(calls) :]
-    assert sorted(c.split()[0] for c in again) == ["collect"] * 3 + ["dagger"] * 4
+    assert sorted(c.split()[0] for c in again) == ["collect"] * 2 + ["dagger"] * 2
 
 
 def test_a_failing_chain_fails_the_script_and_is_named(tmp_path):

@@ -2,21 +2,22 @@
 
 ``data/shipped_outputs.npz`` holds the shipped files' logits, offsets, path offsets and surface
 on the fixed inputs below, computed with one torch thread by the code that shipped them (both
-files: the five-camera rig with decision and path heads, the path-head DAgger round of
-``scripts/reproduce.sh``).
+files: the five-camera rig with decision and path heads, the DAgger round of
+``scripts/reproduce.sh``); ``scripts/shipped_outputs_reference.py`` writes it.
 """
 
+import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
-from nmr_agent.model import ModelConfig, load_checkpoint, model_from_checkpoint
+from nmr_agent.model import ModelConfig, load_checkpoint
 from nmr_agent.model.checkpoint import default_checkpoint
 from nmr_agent.training.config import TrainConfig
 from nmr_agent.training.dagger import DaggerConfig
 
+ROOT = Path(__file__).resolve().parents[3]
 REFERENCE = Path(__file__).parent / "data" / "shipped_outputs.npz"
 #: Tolerance of a stored float32 output, relative to the largest |value| of its tensor. Another
 #: CPU's kernels (AVX-512 against AVX2, another summation order) round each float32 sum anew, at
@@ -28,10 +29,7 @@ REFERENCE_REL = 1e-5
 RUN_PLACES = {"data", "val", "out", "run_name", "workers", "threads", "log_every"}
 #: The training options of the shipped files that differ from the defaults on purpose: the
 #: seed of the draw and the precision ``auto`` picks on this machine's CPUs.
-CHOSEN = {"seed", "precision", "overrides"}
-#: The model options the shipped files' fine-tuning stage passed (``scripts/reproduce.sh``): the
-#: path head, which is now ``ModelConfig``'s default, so they change nothing.
-SHIPPED_OVERRIDES = ("path_head=true",)
+CHOSEN = {"seed", "precision"}
 
 
 def assert_matches_reference(actual: np.ndarray, reference: np.ndarray, name: str) -> None:
@@ -41,15 +39,13 @@ def assert_matches_reference(actual: np.ndarray, reference: np.ndarray, name: st
     np.testing.assert_allclose(actual, reference, rtol=0, atol=REFERENCE_REL * scale, err_msg=name)
 
 
-def _inputs(cameras: int = 4):
-    rng = np.random.default_rng(0)
-    images = torch.from_numpy(rng.integers(0, 256, (1, cameras, 96, 128, 3), dtype=np.uint8))
-    speed = torch.tensor([[5.0]])
-    target = torch.tensor([[20.0, 1.0, 0.5]])
-    xy = rng.uniform([-8, -24], [40, 24], (24, 2))
-    points = torch.tensor(np.c_[xy, rng.uniform(-1, 1, 24)], dtype=torch.float32)[None]
-    t = torch.from_numpy(rng.integers(0, 5, (1, 24)))
-    return images, speed, target, points, t
+def _script():
+    spec = importlib.util.spec_from_file_location(
+        "shipped_outputs_reference", ROOT / "scripts" / "shipped_outputs_reference.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 @pytest.mark.parametrize("kind", ["nmr", "planar"])
@@ -57,8 +53,7 @@ def test_the_default_recipe_is_the_shipped_one(kind):
     ckpt = load_checkpoint(default_checkpoint(kind), kind)
     stored = ModelConfig.from_dict(ckpt["config"]).to_dict()
     built = TrainConfig(model=kind).model_config().to_dict()  # the defaults, no override
-    assert stored == built and tuple(ckpt["train"]["overrides"]) == SHIPPED_OVERRIDES
-    assert TrainConfig(model=kind, overrides=SHIPPED_OVERRIDES).model_config().to_dict() == built
+    assert stored == built
     defaults = TrainConfig(model=kind).__dict__
     trained = {k: v for k, v in ckpt["train"].items() if k not in RUN_PLACES | CHOSEN}
     if trained.get("init"):  # a DAgger round: fine-tuned by nmr dagger with its defaults
@@ -67,31 +62,16 @@ def test_the_default_recipe_is_the_shipped_one(kind):
         rounds = [Path(d).name for d in ckpt["train"]["data"]][1:]
         k = len(rounds)
         assert rounds == [f"{kind}-dagger-r{j}" for j in range(1, k + 1)]
-        init = Path(trained.pop("init")).name  # round 1 starts from the path-head fine-tune
-        assert init == (f"{kind}-ft-path.pt" if k == 1 else f"{kind}-r{k - 1}.pt")
+        init = Path(trained.pop("init")).name  # round 1 starts from the calibrated base run
+        assert init == (f"{kind}-mix.pt" if k == 1 else f"{kind}-r{k - 1}.pt")
     assert trained == {k: defaults[k] for k in trained}
 
 
 @pytest.mark.parametrize("kind", ["nmr", "planar"])
 def test_shipped_checkpoints_give_the_same_outputs(kind):
     reference = np.load(REFERENCE)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        model, _ = model_from_checkpoint(default_checkpoint(kind), kind)
-        with torch.no_grad():
-            out = model(*_inputs(model.cfg.images_per_frame))
-    finally:
-        torch.set_num_threads(threads)
-    outputs = {
-        "logits": out["logits"],
-        "offsets": out["offsets"],
-        "path_offsets": out["path_offsets"],
-    }
-    if kind == "nmr":
-        outputs["ctrl"] = out["ctrl"]
-    for name, value in outputs.items():
-        assert_matches_reference(value.numpy(), reference[f"{kind}_{name}"], f"{kind}_{name}")
+    for name, value in _script().outputs(kind).items():
+        assert_matches_reference(value, reference[f"{kind}_{name}"], f"{kind}_{name}")
 
 
 def test_the_reference_tolerance_follows_the_magnitude_and_still_catches_a_change():
