@@ -68,14 +68,14 @@ class DaggerConfig:
     expert_data: str = TRAIN_DATA
     val: str = VAL_DATA
     data_root: str = "data"
-    episodes: int = 16
+    episodes: int = 6
     beta: float = 0.2
     episode_steps: int = 700
     route_length: float = ROUTE_LENGTH
     hills_fraction: float = 0.5
     hard_fraction: float = 0.5
     seed: int = 1
-    train_steps: int = 1200
+    train_steps: int = 1000
     lr: float = 3e-4
     calibrate_frames: int = 200
     suite: str = "graded"
