@@ -4,12 +4,12 @@ Drives the shipped ``nmr`` and ``planar`` files and the expert for ``STEPS`` ste
 Graded route (town 907, episode seed 0, 60 m) with one torch thread and stores every action and
 the hazard each agent followed. ``tests/agent/driving/test_unchanged.py`` drives the same route
 and compares; it replays the stored actions (``drive(name, replay=...)``) so that the states the
-agent sees are the reference's on any CPU, and compares each step's action the agent chose. It
-was written by the code before the driving stack became one component
-(commit 56315bc), so the test says the refactor left the closed loop as it was::
+agent sees are the reference's on any CPU, and compares each step's action the agent chose.
+First written by the code before the driving stack became one component (commit 56315bc), so
+the test said the refactor left the closed loop as it was; rewritten by this code when the
+shipped files changed (``scripts/reproduce.sh``)::
 
-    git worktree add /tmp/nmr-56315bc 56315bc
-    PYTHONPATH=/tmp/nmr-56315bc python scripts/short_route_reference.py
+    python scripts/short_route_reference.py
 """
 
 from __future__ import annotations
