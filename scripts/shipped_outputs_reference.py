@@ -28,7 +28,7 @@ def inputs(cameras: int = 4) -> tuple[torch.Tensor, ...]:
     """Fixed model inputs: cameras, speed, target, query points and their times.
 
     Images ``(1, cameras, 96, 128, 3)`` uint8, speed 5 m/s, a target point, 24 query points
-    ``(x, y, z)`` in the ego frame [m] and their future-time indices.
+    ``(x, y, z)`` in the ego frame [m] and their label-time indices.
     """
     rng = np.random.default_rng(0)
     images = torch.from_numpy(rng.integers(0, 256, (1, cameras, 96, 128, 3), dtype=np.uint8))

@@ -1,7 +1,25 @@
+import importlib.util
+from pathlib import Path
+
 import gymnasium as gym
 import pytest
 
 import nmr_env  # noqa: F401
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+@pytest.fixture
+def load_script():
+    """Imports ``scripts/{name}.py`` (the reference writers are scripts, not package modules)."""
+
+    def load(name: str):
+        spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load
 
 
 @pytest.fixture

@@ -11,30 +11,20 @@ the agent's own actions instead, another CPU's rounding grows over the closed lo
 AVX-512 machine the first step off by more than 1e-3 was step 23.)
 """
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[3]
 REFERENCE = Path(__file__).parent / "data" / "short_route.npz"
 ACTION_ATOL = 1e-3  # [1] of actions in [-1, 1]
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location(
-        "short_route_reference", ROOT / "scripts" / "short_route_reference.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["nmr", "planar", "expert"])
-def test_the_short_route_is_driven_as_before(name):
+def test_the_short_route_is_driven_as_before(name, load_script):
     reference = np.load(REFERENCE)
-    actions, hazards = _script().drive(name, replay=reference[f"{name}_actions"])
+    drive = load_script("short_route_reference").drive
+    actions, hazards = drive(name, replay=reference[f"{name}_actions"])
     np.testing.assert_allclose(actions, reference[f"{name}_actions"], rtol=0, atol=ACTION_ATOL)
     assert hazards == reference[f"{name}_hazards"].tolist()

@@ -1,12 +1,11 @@
 """The shipped checkpoints: the default recipe builds them, and they compute what they did.
 
 ``data/shipped_outputs.npz`` holds the shipped files' logits, offsets, path offsets and surface
-on the fixed inputs below, computed with one torch thread by the code that shipped them (both
+on the script's fixed inputs, computed with one torch thread by the code that shipped them (both
 files: the five-camera rig with decision and path heads, the DAgger round of
 ``scripts/reproduce.sh``); ``scripts/shipped_outputs_reference.py`` writes it.
 """
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +16,6 @@ from nmr_agent.model.checkpoint import default_checkpoint
 from nmr_agent.training.config import TrainConfig
 from nmr_agent.training.dagger import DaggerConfig
 
-ROOT = Path(__file__).resolve().parents[3]
 REFERENCE = Path(__file__).parent / "data" / "shipped_outputs.npz"
 #: Tolerance of a stored float32 output, relative to the largest |value| of its tensor. Another
 #: CPU's kernels (AVX-512 against AVX2, another summation order) round each float32 sum anew, at
@@ -37,15 +35,6 @@ def assert_matches_reference(actual: np.ndarray, reference: np.ndarray, name: st
     assert actual.shape == reference.shape, name
     scale = float(np.abs(reference).max())
     np.testing.assert_allclose(actual, reference, rtol=0, atol=REFERENCE_REL * scale, err_msg=name)
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location(
-        "shipped_outputs_reference", ROOT / "scripts" / "shipped_outputs_reference.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 @pytest.mark.parametrize("kind", ["nmr", "planar"])
@@ -68,9 +57,9 @@ def test_the_default_recipe_is_the_shipped_one(kind):
 
 
 @pytest.mark.parametrize("kind", ["nmr", "planar"])
-def test_shipped_checkpoints_give_the_same_outputs(kind):
+def test_shipped_checkpoints_give_the_same_outputs(kind, load_script):
     reference = np.load(REFERENCE)
-    for name, value in _script().outputs(kind).items():
+    for name, value in load_script("shipped_outputs_reference").outputs(kind).items():
         assert_matches_reference(value, reference[f"{kind}_{name}"], f"{kind}_{name}")
 
 
