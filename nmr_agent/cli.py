@@ -283,6 +283,9 @@ def eval_(
     data: Path = typer.Option(Path(VAL_DATA), help="dataset to evaluate on"),
     frames: int = typer.Option(100, min=0, help="frames, spread over the dataset (0: all)"),
     json_path: Path = typer.Option(None, "--json", help="write the metrics to this JSON file"),
+    heads_only: bool = typer.Option(
+        False, "--heads-only", help="the decision heads alone (light, brake): one encoding a frame"
+    ),
 ) -> None:
     """Offline metrics: IoU per class and time, ADE/FDE, surface errors, red-light P/R."""
     from expert.dataset import DatasetError
@@ -290,8 +293,8 @@ def eval_(
     from nmr_agent.model.checkpoint import CheckpointError
 
     try:
-        metrics = evaluate(ckpt, data, frames)
-    except (CheckpointError, DatasetError) as err:
+        metrics = evaluate(ckpt, data, frames, heads_only=heads_only)
+    except (CheckpointError, DatasetError, ValueError) as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
     for k, v in metrics.items():

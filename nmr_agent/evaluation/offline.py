@@ -184,24 +184,48 @@ def query_cells(model, enc: dict, target: torch.Tensor, pts: torch.Tensor, t: in
 
 
 @torch.no_grad()
-def evaluate(ckpt: Path, data: Path, frames: int = 100, progress: bool = True) -> dict:
-    """The metrics of the checkpoint ``ckpt`` on the dataset ``data``."""
+def evaluate(
+    ckpt: Path, data: Path, frames: int = 100, progress: bool = True, heads_only: bool = False
+) -> dict:
+    """The metrics of the checkpoint ``ckpt`` on the dataset ``data``.
+
+    With ``heads_only`` only the frame-level decision heads are evaluated (light state, stop-line
+    distance, brake cause: :meth:`_Tally.decision_metrics`); no query is made, so a frame costs
+    one encoding.
+    """
     from tqdm import tqdm
 
     model, meta = model_from_checkpoint(ckpt)
+    if heads_only and not model.cfg.decision_heads:
+        raise ValueError(f"{ckpt}: the model has no decision heads (heads_only)")
     reader = FrameReader(data)
     picks = frame_picks(len(reader), frames)
     tally = _Tally(model.cfg.classes, model.cfg.horizon, _regions(recording_rig(data)))
     for i in tqdm(picks, desc="eval", disable=not progress):
-        _evaluate_frame(model, reader[int(i)], tally)
+        if heads_only:
+            _evaluate_heads(model, reader[int(i)], tally)
+        else:
+            _evaluate_frame(model, reader[int(i)], tally)
     return {
         "checkpoint": str(ckpt),
         "model": model.kind,
         "frames": int(len(picks)),
-        **tally.metrics(),
+        **(tally.decision_metrics() if heads_only else tally.metrics()),
         "train_step": int(meta.get("step", 0)),
         "class_bias": model.class_bias.tolist(),  # zeros unless ``nmr calibrate`` fitted them
     }
+
+
+def _evaluate_heads(model: torch.nn.Module, f: dict, tally: _Tally) -> None:
+    """Add the frame ``f``'s decision-head outputs alone to ``tally``."""
+    images = model.cfg.views(torch.from_numpy(f["images"])[None])
+    d = model.encode(images, torch.from_numpy(f["speed"])[None])["decision"]
+    tally.start_frame(frame_inclination(f["height"]))
+    tally.add_decision(
+        int(d["light_logits"][0].argmax()), int(f["light_state"]),
+        float(d["light_distance"][0]), float(f["light_distance"]),
+        int(d["brake_logits"][0].argmax()), int(f["brake_cause"]),
+    )  # fmt: skip
 
 
 def _evaluate_frame(model: torch.nn.Module, f: dict, tally: _Tally) -> None:
@@ -363,7 +387,7 @@ class _Tally:
             out[f"resolved_share_{name}"] = float(n_resolved / n_true) if n_true else None
             out[f"precision_{name}"] = float(n_hit / n_pred) if n_pred else None
             out[f"recall_{name}"] = float(n_hit / n_true) if n_true else None
-        return {**out, **self._inclination_metrics(), **self._errors(), **self._decision_metrics()}
+        return {**out, **self._inclination_metrics(), **self._errors(), **self.decision_metrics()}
 
     def _inclination_metrics(self) -> dict:
         """IoU per class and the nearest obstacle's distance error per inclination bin."""
@@ -381,8 +405,12 @@ class _Tally:
             out[f"obstacle_distance_mae_m_{suffix}"] = float(mine.mean()) if len(mine) else None
         return out
 
-    def _decision_metrics(self) -> dict:
-        """Light-state accuracy (and per class), stop-line distance error, brake P / R."""
+    def decision_metrics(self) -> dict:
+        """Light state, stop-line distance and brake cause of the decision heads.
+
+        Light-state accuracy, recall per class and the confusion (``light_confusion[true][pred]``
+        frames, :data:`LIGHT_CLASSES` order); stop-line distance error [m]; brake P / R.
+        """
         if not self.decisions:
             return {}
         light, light_true, dist, dist_true, cause, cause_true = map(
@@ -395,6 +423,10 @@ class _Tally:
             out[f"light_state_recall_{name}"] = (
                 float(np.mean(light[sel] == k)) if sel.any() else None
             )
+        n = len(LIGHT_CLASSES)
+        confusion = np.zeros((n, n), np.int64)
+        np.add.at(confusion, (light_true, light), 1)
+        out["light_confusion"] = confusion.tolist()
         governed = light_true > 0
         out["light_distance_mae_m"] = (
             float(np.mean(np.abs(dist - dist_true)[governed])) if governed.any() else None

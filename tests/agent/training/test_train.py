@@ -215,6 +215,15 @@ def test_decision_heads_train_and_their_losses_fall(tiny_dataset, tmp_path):
     assert sum(metrics[f"frames_{b}"] for b in bins) == 4
     assert all(f"light_distance_mae_m_{b}" in metrics and f"iou_road_{b}" in metrics for b in bins)
     assert metrics["obstacle_distance_frames"] >= 0 and "iou_road_x0_10" in metrics
+    confusion = np.array(metrics["light_confusion"])  # rows: the label, columns: the argmax
+    assert confusion.shape == (4, 4) and confusion.sum() == 4
+    assert np.trace(confusion) / 4 == pytest.approx(metrics["light_state_accuracy"])
+    heads = evaluate(
+        tmp_path / "long" / "model.pt", tiny_dataset, frames=4, progress=False, heads_only=True
+    )  # one encoding a frame: the same decision figures, no cell query
+    decision = [k for k in metrics if k.startswith(("light_", "brake_", "decision_"))]
+    assert {k: heads[k] for k in decision} == {k: metrics[k] for k in decision}
+    assert "miou" not in heads and "iou_road" not in heads
 
 
 @pytest.mark.slow
