@@ -539,6 +539,24 @@ def bench(
 
 
 @app.command()
+def compare(
+    a: Path = typer.Argument(..., help="an `nmr bench --json` file: the change"),
+    b: Path = typer.Argument(..., help="an `nmr bench --json` file of the same suite: the base"),
+    json_path: Path = typer.Option(None, "--json", help="write the comparison to this JSON file"),
+) -> None:
+    """Two bench runs of one suite paired by route: DS of A minus B (± s.e.), causes of each."""
+    from nmr_agent.evaluation.compare import CompareError, compare_runs, load_run, report
+
+    try:
+        result = compare_runs(load_run(a), load_run(b))
+    except CompareError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(report(result))
+    _write_json(json_path, result)
+
+
+@app.command()
 @config_options(TraceConfig)
 def trace(fields: dict, agent_set: list[str] = _agent_set_option()) -> None:
     """One bench route step by step: offset from the route, action, hazard, target, plan."""

@@ -1,0 +1,101 @@
+"""``nmr compare``: two ``nmr bench --json`` runs of one suite, paired by route.
+
+The A/B of a driver change (a checkpoint, an agent setting): both runs drove the same suite
+(same name, seed and options), so route *k* is the same route in both and the difference of
+their driving scores is paired. Suites are prefix-stable (route *k* is drawn from
+``(seed, k)``), so runs of different lengths pair over the routes both drove. The pairing is
+exact only where both ran on a machine that rounds alike (:func:`nmr_env.records.same_rounding`).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from nmr_agent.evaluation.attribution import CAUSES, cause_counts
+from nmr_agent.evaluation.metrics import paired_differences, summary_metrics
+from nmr_env.records import same_rounding
+
+
+class CompareError(ValueError):
+    """Two runs that cannot be paired (another suite, another machine, no route in common)."""
+
+
+def load_run(path: Path) -> dict:
+    """A ``nmr bench --json`` file, with a clear error for a file that is not one."""
+    try:
+        run = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise CompareError(f"{path}: not a readable bench JSON ({err})") from None
+    if not isinstance(run, dict) or not {"suite", "routes", "agent"} <= run.keys():
+        raise CompareError(f"{path}: not an `nmr bench --json` file (no suite, agent or routes)")
+    return run
+
+
+def compare_runs(a: dict, b: dict) -> dict:
+    """``a`` against ``b`` over the routes both drove: each one's summary, the paired DS.
+
+    Returns ``routes`` (the common count), ``a`` / ``b`` (mean ``driving_score`` and
+    ``route_completion`` [%] and :func:`summary_metrics` of each over those routes, plus
+    ``causes``: attributed events per cause), ``paired`` (DS of ``a`` minus
+    ``b``: :func:`paired_differences`) and ``per_route`` (``(index, DS a, DS b)``).
+    """
+    if a["suite"] != b["suite"]:
+        raise CompareError(f"the runs drove different suites: {a['suite']} and {b['suite']}")
+    if not same_rounding(a.get("machine"), b.get("machine")):
+        raise CompareError(
+            f"the runs come from different machines ({a.get('machine')} and {b.get('machine')}):"
+            " closed-loop routes pair only on one machine"
+        )
+    n = min(len(a["routes"]), len(b["routes"]))
+    if n == 0:
+        raise CompareError("a run holds no route")
+    ra, rb = a["routes"][:n], b["routes"][:n]
+    paired = paired_differences(ra, rb)  # checks that the indices agree
+
+    def side(run: dict, routes: list[dict]) -> dict:
+        counts = cause_counts(routes)
+        return {
+            "agent": run["agent"],
+            "ckpt": run.get("ckpt"),
+            "agent_settings": run.get("agent_settings", {}),
+            "driving_score": float(np.mean([r["driving_score"] for r in routes])),
+            "route_completion": float(np.mean([r["route_completion"] for r in routes])),
+            **summary_metrics(routes),
+            "causes": {c: counts[c] for c in CAUSES if counts[c]},
+        }
+
+    return {
+        "suite": a["suite"],
+        "routes": n,
+        "a": side(a, ra),
+        "b": side(b, rb),
+        "paired": paired,
+        "per_route": [
+            (x["index"], x["driving_score"], y["driving_score"])
+            for x, y in zip(ra, rb, strict=True)
+        ],
+    }
+
+
+def report(result: dict) -> str:
+    """The comparison as text: both runs' figures, then the paired difference."""
+    lines = [f"{result['suite']['name']}: {result['routes']} routes in common"]
+    for key in ("a", "b"):
+        s = result[key]
+        who = s["agent"] + (f" ({s['ckpt']})" if s["ckpt"] else "")
+        if s["agent_settings"]:
+            who += " " + ",".join(f"{k}={v}" for k, v in s["agent_settings"].items())
+        causes = ", ".join(f"{c} {k}" for c, k in s["causes"].items()) or "none"
+        lines.append(
+            f"{key}: {who}: DS {s['driving_score']:.1f}  RC {s['route_completion']:.1f}  "
+            f"success {100 * s['success_rate']:.0f} %  causes: {causes}"
+        )
+    p = result["paired"]
+    lines.append(
+        f"a − b: {p['mean']:+.1f} ± {p['se']:.1f} DS (s.e.; a better on {p['better']}, "
+        f"worse on {p['worse']} of {p['n']})"
+    )
+    return "\n".join(lines)
