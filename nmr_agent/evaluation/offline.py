@@ -51,11 +51,12 @@ from expert.reader import FrameReader
 from nmr_agent.driving.config import DEFAULT
 from nmr_agent.driving.planner import plan
 from nmr_agent.driving.queries import cell_points, lift_to_surface
+from nmr_agent.evaluation.decision_heads import decision_metrics, decision_of
 from nmr_agent.model.checkpoint import model_from_checkpoint
 from nmr_env import bezier
 from nmr_env.camera import CameraRig
 from nmr_env.config import EnvConfig
-from nmr_env.labels import CLASSES, LIGHT_CLASSES, OBSTACLE, RED_LIGHT
+from nmr_env.labels import CLASSES, OBSTACLE, RED_LIGHT
 from nmr_env.terrain import INCLINATION_LOOKAHEAD
 
 RED_MIN_CELLS = 2
@@ -189,9 +190,9 @@ def evaluate(
 ) -> dict:
     """The metrics of the checkpoint ``ckpt`` on the dataset ``data``.
 
-    With ``heads_only`` only the frame-level decision heads are evaluated (light state, stop-line
-    distance, brake cause: :meth:`_Tally.decision_metrics`); no query is made, so a frame costs
-    one encoding.
+    With ``heads_only`` only the frame-level decision heads are evaluated (light state,
+    stop-line distance, brake cause: :func:`~nmr_agent.evaluation.decision_heads.decision_metrics`);
+    no query is made, so a frame costs one encoding.
     """
     from tqdm import tqdm
 
@@ -221,11 +222,7 @@ def _evaluate_heads(model: torch.nn.Module, f: dict, tally: _Tally) -> None:
     images = model.cfg.views(torch.from_numpy(f["images"])[None])
     d = model.encode(images, torch.from_numpy(f["speed"])[None])["decision"]
     tally.start_frame(frame_inclination(f["height"]))
-    tally.add_decision(
-        int(d["light_logits"][0].argmax()), int(f["light_state"]),
-        float(d["light_distance"][0]), float(f["light_distance"]),
-        int(d["brake_logits"][0].argmax()), int(f["brake_cause"]),
-    )  # fmt: skip
+    tally.add_decision(*decision_of(d, f))
 
 
 def _evaluate_frame(model: torch.nn.Module, f: dict, tally: _Tally) -> None:
@@ -256,12 +253,7 @@ def _evaluate_frame(model: torch.nn.Module, f: dict, tally: _Tally) -> None:
         z = np.zeros(tally.grid)  # the coplanar assumption
     tally.add_height(z, f["height"])
     if "decision" in enc:
-        d = enc["decision"]
-        tally.add_decision(
-            int(d["light_logits"][0].argmax()), int(f["light_state"]),
-            float(d["light_distance"][0]), float(f["light_distance"]),
-            int(d["brake_logits"][0].argmax()), int(f["brake_cause"]),
-        )  # fmt: skip
+        tally.add_decision(*decision_of(enc["decision"], f))
     has_path = model.cfg.path_head and bool(np.abs(f["path"]).max() > 0)
     if (f["label_valid"].all() and f["clean_future"]) or has_path:
         out = plan(model, enc, target, float(f["speed"][0]))
@@ -406,43 +398,8 @@ class _Tally:
         return out
 
     def decision_metrics(self) -> dict:
-        """Light state, stop-line distance and brake cause of the decision heads.
-
-        Light-state accuracy, recall per class and the confusion (``light_confusion[true][pred]``
-        frames, :data:`LIGHT_CLASSES` order); stop-line distance error [m]; brake P / R.
-        """
-        if not self.decisions:
-            return {}
-        light, light_true, dist, dist_true, cause, cause_true = map(
-            np.array, zip(*self.decisions, strict=True)
-        )
-        out = {"decision_frames": int(len(light)),
-               "light_state_accuracy": float(np.mean(light == light_true))}  # fmt: skip
-        for k, name in enumerate(LIGHT_CLASSES):
-            sel = light_true == k
-            out[f"light_state_recall_{name}"] = (
-                float(np.mean(light[sel] == k)) if sel.any() else None
-            )
-        n = len(LIGHT_CLASSES)
-        confusion = np.zeros((n, n), np.int64)
-        np.add.at(confusion, (light_true, light), 1)
-        out["light_confusion"] = confusion.tolist()
-        governed = light_true > 0
-        out["light_distance_mae_m"] = (
-            float(np.mean(np.abs(dist - dist_true)[governed])) if governed.any() else None
-        )
-        bins = np.array(self.decision_bins)
-        for b, suffix in enumerate(inclination_bin_names()):
-            sel = governed & (bins == b)
-            out[f"light_distance_mae_m_{suffix}"] = (
-                float(np.mean(np.abs(dist - dist_true)[sel])) if sel.any() else None
-            )
-        brake, brake_true = cause > 0, cause_true > 0
-        tp = int(np.sum(brake & brake_true))
-        out["brake_precision"] = float(tp / brake.sum()) if brake.any() else None
-        out["brake_recall"] = float(tp / brake_true.sum()) if brake_true.any() else None
-        out["brake_cause_accuracy"] = float(np.mean(cause == cause_true))
-        return out
+        """The decision heads' figures over the frames so far (:func:`decision_metrics`)."""
+        return decision_metrics(self.decisions, self.decision_bins, inclination_bin_names())
 
     def _errors(self) -> dict:
         h, tp, fp, fn = self.horizon, self.tp, self.fp, self.fn
