@@ -294,7 +294,7 @@ def eval_(
 
     try:
         metrics = evaluate(ckpt, data, frames, heads_only=heads_only)
-    except (CheckpointError, DatasetError, ValueError) as err:
+    except (CheckpointError, DatasetError) as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
     for k, v in metrics.items():

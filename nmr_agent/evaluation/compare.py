@@ -12,10 +12,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
-
-from nmr_agent.evaluation.attribution import CAUSES, cause_counts
-from nmr_agent.evaluation.metrics import paired_differences, summary_metrics
+from nmr_agent.evaluation.bench import summarise
+from nmr_agent.evaluation.metrics import paired_differences
 from nmr_env.records import same_rounding
 
 
@@ -37,9 +35,9 @@ def load_run(path: Path) -> dict:
 def compare_runs(a: dict, b: dict) -> dict:
     """``a`` against ``b`` over the routes both drove: each one's summary, the paired DS.
 
-    Returns ``routes`` (the common count), ``a`` / ``b`` (mean ``driving_score`` and
-    ``route_completion`` [%] and :func:`summary_metrics` of each over those routes, plus
-    ``causes``: attributed events per cause), ``paired`` (DS of ``a`` minus
+    Returns ``routes`` (the common count), ``a`` / ``b`` (each run's agent, checkpoint and
+    settings, and the bench's suite aggregates over those routes,
+    :func:`~nmr_agent.evaluation.bench.summarise`), ``paired`` (DS of ``a`` minus
     ``b``: :func:`paired_differences`) and ``per_route`` (``(index, DS a, DS b)``).
     """
     if a["suite"] != b["suite"]:
@@ -56,15 +54,11 @@ def compare_runs(a: dict, b: dict) -> dict:
     paired = paired_differences(ra, rb)  # checks that the indices agree
 
     def side(run: dict, routes: list[dict]) -> dict:
-        counts = cause_counts(routes)
         return {
             "agent": run["agent"],
             "ckpt": run.get("ckpt"),
             "agent_settings": run.get("agent_settings", {}),
-            "driving_score": float(np.mean([r["driving_score"] for r in routes])),
-            "route_completion": float(np.mean([r["route_completion"] for r in routes])),
-            **summary_metrics(routes),
-            "causes": {c: counts[c] for c in CAUSES if counts[c]},
+            **summarise(routes),
         }
 
     return {
@@ -88,7 +82,7 @@ def report(result: dict) -> str:
         who = s["agent"] + (f" ({s['ckpt']})" if s["ckpt"] else "")
         if s["agent_settings"]:
             who += " " + ",".join(f"{k}={v}" for k, v in s["agent_settings"].items())
-        causes = ", ".join(f"{c} {k}" for c, k in s["causes"].items()) or "none"
+        causes = ", ".join(f"{c} {k}" for c, k in s["causes"].items() if k) or "none"
         lines.append(
             f"{key}: {who}: DS {s['driving_score']:.1f}  RC {s['route_completion']:.1f}  "
             f"success {100 * s['success_rate']:.0f} %  causes: {causes}"

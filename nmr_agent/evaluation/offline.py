@@ -52,7 +52,7 @@ from nmr_agent.driving.config import DEFAULT
 from nmr_agent.driving.planner import plan
 from nmr_agent.driving.queries import cell_points, lift_to_surface
 from nmr_agent.evaluation.decision_heads import decision_metrics, decision_of
-from nmr_agent.model.checkpoint import model_from_checkpoint
+from nmr_agent.model.checkpoint import CheckpointError, model_from_checkpoint
 from nmr_env import bezier
 from nmr_env.camera import CameraRig
 from nmr_env.config import EnvConfig
@@ -160,12 +160,17 @@ def encode_frame(model, f: dict) -> tuple[dict, torch.Tensor, torch.Tensor]:
     predicted surface for NMR (on the ego plane for planar).
     """
     pts = cell_points()
-    images = model.cfg.views(torch.from_numpy(f["images"])[None])
-    enc = model.encode(images, torch.from_numpy(f["speed"])[None])
+    enc = _encoding(model, f)
     if model.kind == "nmr":
         pts = lift_to_surface(pts, enc["ctrl"])
     target = np.asarray(f["target_point"], np.float32)
     return enc, torch.from_numpy(target)[None], pts
+
+
+def _encoding(model, f: dict) -> dict:
+    """The model's encoding of the dataset frame ``f`` (its cameras of the rig, its speed)."""
+    images = model.cfg.views(torch.from_numpy(f["images"])[None])
+    return model.encode(images, torch.from_numpy(f["speed"])[None])
 
 
 def query_cells(model, enc: dict, target: torch.Tensor, pts: torch.Tensor, t: int) -> dict:
@@ -198,7 +203,7 @@ def evaluate(
 
     model, meta = model_from_checkpoint(ckpt)
     if heads_only and not model.cfg.decision_heads:
-        raise ValueError(f"{ckpt}: the model has no decision heads (heads_only)")
+        raise CheckpointError(f"{ckpt}: the model has no decision heads (--heads-only)")
     reader = FrameReader(data)
     picks = frame_picks(len(reader), frames)
     tally = _Tally(model.cfg.classes, model.cfg.horizon, _regions(recording_rig(data)))
@@ -219,10 +224,8 @@ def evaluate(
 
 def _evaluate_heads(model: torch.nn.Module, f: dict, tally: _Tally) -> None:
     """Add the frame ``f``'s decision-head outputs alone to ``tally``."""
-    images = model.cfg.views(torch.from_numpy(f["images"])[None])
-    d = model.encode(images, torch.from_numpy(f["speed"])[None])["decision"]
     tally.start_frame(frame_inclination(f["height"]))
-    tally.add_decision(*decision_of(d, f))
+    tally.add_decision(*decision_of(_encoding(model, f)["decision"], f))
 
 
 def _evaluate_frame(model: torch.nn.Module, f: dict, tally: _Tally) -> None:

@@ -8,6 +8,7 @@ from typer.testing import CliRunner
 from nmr_agent.cli import app
 from nmr_agent.evaluation.compare import CompareError, compare_runs, load_run
 from nmr_env.records import machine
+from nmr_env.scoring import PENALTIES
 
 SUITE = {"name": "hills", "routes": 4, "seed": 0}
 
@@ -15,9 +16,9 @@ SUITE = {"name": "hills", "routes": 4, "seed": 0}
 def _route(index: int, ds: float, rc: float, causes: tuple[str, ...] = ()) -> dict:
     clean = ds == rc == 100.0
     return {
-        "index": index, "driving_score": ds, "route_completion": rc,
-        "end_reason": "completed" if rc == 100.0 else "blocked",
-        "infractions": {"red_light": 0 if clean else 1},
+        "index": index, "driving_score": ds, "route_completion": rc, "length": 300.0,
+        "infraction_penalty": ds / rc, "end_reason": "completed" if rc == 100.0 else "blocked",
+        "infractions": {**dict.fromkeys(PENALTIES, 0), "red_light": 0 if clean else 1},
         "attribution": [{"event": "red_light", "cause": c, "time": 1.0} for c in causes],
         "efficiency": 0.5, "comfort": {"uncomfortable": 0.1},
     }  # fmt: skip
@@ -43,8 +44,9 @@ def test_the_difference_is_paired_by_route_over_the_routes_both_drove():
     assert (out["paired"]["better"], out["paired"]["worse"]) == (1, 1)
     assert out["a"]["driving_score"] == pytest.approx(70.0)
     assert out["b"]["route_completion"] == pytest.approx(230.0 / 3)
-    assert out["a"]["causes"] == {"red_released": 1, "red_overridden": 1}
-    assert out["b"]["causes"] == {} and out["a"]["success_rate"] == pytest.approx(1 / 3)
+    assert {c: k for c, k in out["a"]["causes"].items() if k} == {
+        "red_released": 1, "red_overridden": 1}  # fmt: skip
+    assert not any(out["b"]["causes"].values()) and out["a"]["success_rate"] == pytest.approx(1 / 3)
 
 
 def test_runs_that_cannot_be_paired_are_refused():
