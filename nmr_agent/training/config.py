@@ -33,7 +33,9 @@ class LossWeights:
         eta_path: the path-offset L1 [1/m] (path head).
         light_weights: class weights of the light-state cross-entropy, in the order of
             :data:`~nmr_env.labels.LIGHT_CLASSES` (none, green, yellow, red): yellow lasts 2.5 s
-            of a cycle and is about 1 % of the frames, and unweighted it was never predicted.
+            of a cycle and is about 1 % of the frames, and unweighted it was never predicted;
+            green is about 7 % of the Hills mix's frames (red 44 %), and weighted 1 it was
+            read as red (docs/experiments.md rows 77–78).
     """
 
     eta_pc: float = 1.0
@@ -44,7 +46,7 @@ class LossWeights:
     eta_light_distance: float = 0.05
     eta_brake: float = 1.0
     eta_path: float = 1.0
-    light_weights: tuple[float, ...] = (1.0, 1.0, 8.0, 1.0)
+    light_weights: tuple[float, ...] = (1.0, 4.0, 8.0, 1.0)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
