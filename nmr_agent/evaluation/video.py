@@ -31,7 +31,7 @@ CLASS_BGR = np.array(
     [(40, 40, 40), (120, 120, 120), (230, 120, 30), (40, 40, 240), (60, 220, 60)], np.uint8
 )  # none, road, obstacle, red light, green light
 STRIDE = 3  # cells of the 0.5 m grid per panel cell (1.5 m)
-MAP_PERIOD = 2  # video frames per refresh of the occupancy map (5 Hz at the env's 10 fps)
+MAP_PERIOD = 3  # video frames per refresh of the occupancy map (3.3 Hz at the env's 10 fps)
 
 
 def prediction_map(explanation: Explanation) -> np.ndarray:

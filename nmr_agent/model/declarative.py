@@ -16,7 +16,11 @@ is ``−(∂g/∂θ)ᵀ λ`` with ``H λ = w`` — one 2 × 2 solve per point an
 
 from __future__ import annotations
 
+from functools import lru_cache
+from math import comb
+
 import torch
+import torch.nn.functional as F
 
 from nmr_env import bezier
 
@@ -49,30 +53,67 @@ def _masked_solve(h: torch.Tensor, w: torch.Tensor, free: torch.Tensor) -> torch
     return torch.linalg.solve(hm, (w * f)[..., None])[..., 0] * f
 
 
-def _basis(n: int, t: torch.Tensor) -> torch.Tensor:
-    """Bernstein basis of degree ``n`` and its first two derivatives: ``(3, ..., n + 1)``."""
-    return torch.stack(
-        [
-            bezier.bernstein(n, t),
-            bezier.bernstein_derivative(n, t),
-            bezier.bernstein_second_derivative(n, t),
-        ]
-    )
+#: The jets ``S, S_u, S_v, S_uu, S_uv, S_vv``: the degree drop of each in ``u`` and in ``v``.
+_JET_DROP_U = (0, 1, 0, 2, 1, 0)
+_JET_DROP_V = (0, 0, 1, 0, 1, 2)
 
 
-def _surface_jets(ctrl: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> tuple:
-    """``S, S_u, S_v, S_uu, S_uv, S_vv`` at ``(u, v)`` ``(B, Q)``, each ``(B, Q, 3)``.
+@lru_cache(maxsize=8)
+def _basis_tables(n: int, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Exponents of ``t`` and ``1 − t`` and the coefficients of the bases of degree ``n − d``.
 
-    One contraction over the ``v`` basis, then cheap sums over the ``u`` basis.
+    Each ``(3, n + 1)``, row ``d`` for the degree ``n − d`` basis, zero-padded at the end (a
+    padded entry is ``1 · 0 = 0``).
     """
-    bu = _basis(ctrl.shape[-3] - 1, u)  # (3, B, Q, E)
-    bv = _basis(ctrl.shape[-2] - 1, v)  # (3, B, Q, F)
-    w = torch.einsum("kbqj,bijc->kbqic", bv, ctrl)  # (3, B, Q, E, 3)
+    kt, ks, c = torch.zeros(3, n + 1), torch.zeros(3, n + 1), torch.zeros(3, n + 1)
+    for d in range(3):
+        m = max(n - d, 0)
+        for i in range(m + 1):
+            kt[d, i], ks[d, i], c[d, i] = i, m - i, comb(m, i)
+    with torch.inference_mode(False):  # usable under autograd when first made in inference
+        return kt.to(dtype), ks.to(dtype), c.to(dtype)
 
-    def along(a: int, b: int) -> torch.Tensor:
-        return (bu[a][..., None] * w[b]).sum(-2)
 
-    return along(0, 0), along(1, 0), along(0, 1), along(2, 0), along(1, 1), along(0, 2)
+def _bases(n: int, t: torch.Tensor) -> torch.Tensor:
+    """Bernstein bases of degrees ``n``, ``n − 1``, ``n − 2`` at ``t`` ``(B, Q)``.
+
+    ``(B, Q, 3, n + 1)``, zero-padded at the end, to pair with :func:`_difference_nets`.
+    """
+    kt, ks, c = _basis_tables(n, t.dtype)
+    t = t[..., None, None]
+    return c * t**kt * (1 - t) ** ks
+
+
+def _difference_nets(ctrl: torch.Tensor) -> torch.Tensor:
+    """The nets of the six jets of ``ctrl`` ``(B, E, F, 3)``: ``(B, 6, E, F, 3)``.
+
+    ``S_u = (E−1) Σ B^{E−2}_i(u) B^{F−1}_j(v) (P[i+1, j] − P[i, j])`` and likewise: each jet is
+    the patch of a scaled difference net, zero-padded to ``E × F`` (in the order of
+    :data:`_JET_DROP_U`).
+    """
+    n, m = ctrl.shape[-3] - 1, ctrl.shape[-2] - 1
+    du = n * (ctrl[:, 1:] - ctrl[:, :-1])
+    dv = m * (ctrl[:, :, 1:] - ctrl[:, :, :-1])
+    duu = (n - 1) * (du[:, 1:] - du[:, :-1])
+    duv = n * (dv[:, 1:] - dv[:, :-1])
+    dvv = (m - 1) * (dv[:, :, 1:] - dv[:, :, :-1])
+
+    def pad(a: torch.Tensor) -> torch.Tensor:
+        return F.pad(a, (0, 0, 0, m + 1 - a.shape[2], 0, n + 1 - a.shape[1]))
+
+    return torch.stack([ctrl, pad(du), pad(dv), pad(duu), pad(duv), pad(dvv)], 1)
+
+
+def _surface_jets(nets: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """``S, S_u, S_v, S_uu, S_uv, S_vv`` at ``(u, v)`` ``(B, Q)``: ``(B, Q, 6, 3)``.
+
+    ``nets`` are :func:`_difference_nets`; one contraction over the ``v`` bases, then one sum
+    over the ``u`` bases.
+    """
+    bu = _bases(nets.shape[-3] - 1, u)[..., _JET_DROP_U, :]  # (B, Q, 6, E)
+    bv = _bases(nets.shape[-2] - 1, v)[..., _JET_DROP_V, :]  # (B, Q, 6, F)
+    w = torch.einsum("bqkj,bkijc->bqkic", bv, nets)  # (B, Q, 6, E, 3)
+    return (bu[..., None] * w).sum(-2)
 
 
 def solve(q: torch.Tensor, ctrl: torch.Tensor, iterations: int = ITERATIONS) -> torch.Tensor:
@@ -80,23 +121,37 @@ def solve(q: torch.Tensor, ctrl: torch.Tensor, iterations: int = ITERATIONS) -> 
     with torch.no_grad():
         u0, v0 = bezier.xy_to_uv(q[..., 0], q[..., 1])  # exact for a regular net, a start else
         uv = torch.stack([u0, v0], -1).clamp(0.0, 1.0)
-        eye = torch.eye(2, dtype=q.dtype, device=q.device)
+        nets = _difference_nets(ctrl)
         for _ in range(iterations):
-            s, su, sv, suu, suv, svv = _surface_jets(ctrl, uv[..., 0], uv[..., 1])
-            r = s - q
-            g = torch.stack([(r * su).sum(-1), (r * sv).sum(-1)], -1)
-            j = torch.stack([su, sv], -1)  # (B, Q, 3, 2)
-            gn = j.transpose(-1, -2) @ j  # Gauss-Newton JᵀJ
-            curv = torch.stack([(r * suu).sum(-1), (r * suv).sum(-1), (r * svv).sum(-1)], -1)
-            full = gn + torch.stack(
-                [curv[..., :2], torch.stack([curv[..., 1], curv[..., 2]], -1)], -2
-            )
-            convex = (full[..., 0, 0] > 0) & (torch.linalg.det(full) > 0)
-            h = torch.where(convex[..., None, None], full, gn)
-            h = h + eye * (DAMPING * h.diagonal(dim1=-2, dim2=-1).sum(-1) + 1e-12)[..., None, None]
-            step = -_masked_solve(h, g, _free(uv, g))
+            jets = _surface_jets(nets, uv[..., 0], uv[..., 1])
+            r = jets[..., 0, :] - q
+            # g_u, g_v, then the curvature terms r·S_uu, r·S_uv, r·S_vv
+            dots = (jets[..., 1:, :] * r[..., None, :]).sum(-1)
+            # Gauss-Newton JᵀJ as (h_uu, h_uv, h_vv)
+            gn = (jets[..., (1, 1, 2), :] * jets[..., (1, 2, 2), :]).sum(-1)
+            full = gn + dots[..., 2:]
+            convex = (full[..., 0] > 0) & (full[..., 0] * full[..., 2] > full[..., 1] ** 2)
+            h = torch.where(convex[..., None], full, gn)
+            g = dots[..., :2]
+            step = -_solve_2x2(h, g, _free(uv, g))
             uv = (uv + step.clamp(-MAX_STEP, MAX_STEP)).clamp(0.0, 1.0)
     return uv
+
+
+def _solve_2x2(h: torch.Tensor, w: torch.Tensor, free: torch.Tensor) -> torch.Tensor:
+    """:func:`_masked_solve` for symmetric ``H`` as ``(h_uu, h_uv, h_vv)`` ``(..., 3)``, damped.
+
+    The diagonal gets :data:`DAMPING` of the trace (plus 1e-12); the 2 × 2 system in closed form.
+    """
+    f = free.to(h.dtype)
+    damp = DAMPING * (h[..., 0] + h[..., 2]) + 1e-12
+    a = (h[..., 0] + damp) * f[..., 0] + (1 - f[..., 0])
+    d = (h[..., 2] + damp) * f[..., 1] + (1 - f[..., 1])
+    b = h[..., 1] * f[..., 0] * f[..., 1]
+    r = w * f
+    det = a * d - b * b
+    x = torch.stack([d * r[..., 0] - b * r[..., 1], a * r[..., 1] - b * r[..., 0]], -1)
+    return x / det[..., None] * f
 
 
 class _Projection(torch.autograd.Function):

@@ -103,7 +103,8 @@ class TokenSampler(nn.Module):
         token_map = tokens[:, : s * p].reshape(b * s, self.side, self.side, c).permute(0, 3, 1, 2)
         grids = [token_map, *(maps or [])]
         grid, shown = self.pixels(points)
-        grid = grid.permute(0, 2, 1, 3).reshape(b * s, q, 1, 2)
+        # contiguous: grid_sample reads a strided grid some 10x slower on CPUs
+        grid = grid.permute(0, 2, 1, 3).reshape(b * s, q, 1, 2).contiguous()
         feat = torch.cat(
             [
                 F.grid_sample(m, grid, mode="bilinear", padding_mode="border", align_corners=False)
