@@ -58,8 +58,10 @@ _JET_DROP_U = (0, 1, 0, 2, 1, 0)
 _JET_DROP_V = (0, 0, 1, 0, 1, 2)
 
 
-@lru_cache(maxsize=8)
-def _basis_tables(n: int, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+@lru_cache(maxsize=16)
+def _basis_tables(
+    n: int, dtype: torch.dtype, device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Exponents of ``t`` and ``1 − t`` and the coefficients of the bases of degree ``n − d``.
 
     Each ``(3, n + 1)``, row ``d`` for the degree ``n − d`` basis, zero-padded at the end (a
@@ -71,7 +73,7 @@ def _basis_tables(n: int, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tenso
         for i in range(m + 1):
             kt[d, i], ks[d, i], c[d, i] = i, m - i, comb(m, i)
     with torch.inference_mode(False):  # usable under autograd when first made in inference
-        return kt.to(dtype), ks.to(dtype), c.to(dtype)
+        return tuple(a.to(device=device, dtype=dtype) for a in (kt, ks, c))
 
 
 def _bases(n: int, t: torch.Tensor) -> torch.Tensor:
@@ -79,7 +81,7 @@ def _bases(n: int, t: torch.Tensor) -> torch.Tensor:
 
     ``(B, Q, 3, n + 1)``, zero-padded at the end, to pair with :func:`_difference_nets`.
     """
-    kt, ks, c = _basis_tables(n, t.dtype)
+    kt, ks, c = _basis_tables(n, t.dtype, t.device)
     t = t[..., None, None]
     return c * t**kt * (1 - t) ** ks
 

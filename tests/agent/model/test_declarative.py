@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from nmr_agent.model.declarative import project, solve
+from nmr_agent.model.declarative import _difference_nets, _surface_jets, project, solve
 from nmr_env import bezier
 
 
@@ -18,6 +18,23 @@ def _wavy(seed=0):
     z = 0.8 * torch.randn(5, 7, 1, generator=g, dtype=torch.float64)
     jitter = 0.3 * torch.randn(5, 7, 2, generator=g, dtype=torch.float64)
     return torch.cat([xy + jitter, z], -1)[None]
+
+
+def test_the_jets_are_the_surface_its_partials_and_their_finite_differences():
+    ctrl = _wavy(3)
+    uv = torch.rand(1, 40, 2, dtype=torch.float64) * 0.9 + 0.05
+    u, v = uv[..., 0], uv[..., 1]
+    jets = _surface_jets(_difference_nets(ctrl), u, v)  # S, S_u, S_v, S_uu, S_uv, S_vv
+    su, sv = bezier.partials(ctrl, u, v)
+    torch.testing.assert_close(jets[..., 0, :], bezier.evaluate(ctrl, u, v), rtol=0, atol=1e-12)
+    torch.testing.assert_close(jets[..., 1, :], su, rtol=0, atol=1e-11)
+    torch.testing.assert_close(jets[..., 2, :], sv, rtol=0, atol=1e-11)
+    h = 1e-5
+    suu = (bezier.partials(ctrl, u + h, v)[0] - bezier.partials(ctrl, u - h, v)[0]) / (2 * h)
+    suv = (bezier.partials(ctrl, u, v + h)[0] - bezier.partials(ctrl, u, v - h)[0]) / (2 * h)
+    svv = (bezier.partials(ctrl, u, v + h)[1] - bezier.partials(ctrl, u, v - h)[1]) / (2 * h)
+    for k, fd in ((3, suu), (4, suv), (5, svv)):
+        torch.testing.assert_close(jets[..., k, :], fd, rtol=0, atol=1e-5)
 
 
 def test_points_on_the_surface_come_back_with_their_own_uv():
