@@ -34,7 +34,8 @@ class ControlTerms:
         speed_limit: the cap on it from sight over the crests ahead [m/s] (``inf``: none).
         aim: the aim point ``(x, y)`` [m, ego frame] (``None`` where unknown).
         aim_angle: the heading to the aim point, route correction included [rad], left +.
-        feedforward: the grade's acceleration term ``g·sin(θ)`` [m/s²].
+        feedforward: the feed-forward acceleration [m/s²]: the grade's ``g·sin(θ)`` plus the
+            observed resistance of a slope observer.
         follow_accel: the car-following law's acceleration behind the hazard [m/s²]
             (``None`` without a hazard at a distance).
         mode: ``drive``, ``follow`` (the hazard caps the acceleration), ``hazard_brake``,

@@ -98,6 +98,11 @@ class DrivingConfig:
             of ``accel_scale``.
         accel_scale: acceleration of throttle = 1, roughly, at low speed [m/s²].
         grade_gain: share of the predicted grade fed forward as ``g·sin(θ)``.
+        slope_observer: the speed loop adds the resistance it observes from its own speed and
+            throttle (a disturbance observer: on a grade, ``g·sin(θ)`` of the slope under the
+            car, which no camera frame gives), so it holds and climbs a 30 % street and does
+            not roll back behind a hazard (:class:`~nmr_agent.driving.controller.SlopeObserver`).
+        observer_tau: the observer's time constant [s].
         integral_window: error the PID integrators remember [s].
         speed_segments: last waypoint segments whose spacing sets the target speed.
         brake_deadband: decelerations below this coast instead of braking [m/s²].
@@ -155,6 +160,8 @@ class DrivingConfig:
     speed_kd: float = 0.0
     accel_scale: float = 4.0
     grade_gain: float = 1.0
+    slope_observer: bool = False
+    observer_tau: float = 0.5
     integral_window: float = 2.0
     speed_segments: int = 2
     brake_deadband: float = 0.3

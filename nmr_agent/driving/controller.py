@@ -10,7 +10,9 @@ From four waypoints (ego frame [m], 0.5 s apart) to ``(steer, throttle, brake)``
   ``speed_segments`` waypoint segments over 0.5 s (the mean over the whole plan lags behind an
   expert that accelerates from a stop), capped; a PID on
   the speed error gives the acceleration command, plus a grade feed-forward ``g·sin(θ)`` from the
-  road ahead when the agent predicts a surface (NMR); brake when the target is (nearly) zero or
+  road ahead when the agent predicts a surface (NMR) and, with ``slope_observer``, the
+  resistance observed from the car's own speed response (:class:`SlopeObserver`: the slope
+  under the car, relative to gravity); brake when the target is (nearly) zero or
   when the ego is much faster than the target;
 * **hazards**: a flagged hazard with its distance along the path becomes the standing leader of
   the expert's Intelligent Driver Model (:func:`expert.autopilot.idm_accel`), which caps the
@@ -115,6 +117,43 @@ class PID:
         return self.kp * error + self.ki * self.integral + self.kd * deriv
 
 
+class SlopeObserver:
+    """The resistance to the car's motion [m/s²] seen from its own speed and throttle.
+
+    After a step with throttle ``τ`` and no brake, the car's acceleration is about
+    ``τ · accel_scale − d`` with ``d = g·sin(θ) + rolling + drag`` (:mod:`nmr_env.dynamics`,
+    engine force-limited below 15 m/s); ``d`` observed as ``τ · accel_scale − Δv / dt`` is
+    low-passed with time constant ``tau``. Steps that braked say nothing (the brake's force
+    depends on the motion) and keep the estimate.
+
+    Args:
+        dt: control period [s].
+        accel_scale: acceleration of throttle = 1 [m/s²].
+        tau: time constant [s].
+    """
+
+    def __init__(self, dt: float, accel_scale: float, tau: float) -> None:
+        self.dt, self.accel_scale, self.gain = dt, accel_scale, min(dt / tau, 1.0)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the estimate and the last step."""
+        self.resistance = 0.0
+        self.last: tuple[float, float, float] | None = None  # speed, throttle, brake
+
+    def update(self, speed: float) -> float:
+        """The estimate [m/s²] after observing ``speed`` [m/s] (signed) now."""
+        if self.last is not None and self.last[2] == 0.0:
+            v0, throttle, _ = self.last
+            seen = throttle * self.accel_scale - (speed - v0) / self.dt
+            self.resistance += self.gain * (seen - self.resistance)
+        return self.resistance
+
+    def record(self, speed: float, action: np.ndarray) -> None:
+        """The step's ``speed`` [m/s] and ``(steer, throttle, brake)`` command."""
+        self.last = (float(speed), float(action[1]), float(action[2]))
+
+
 class WaypointController:
     """Waypoints + the hazard to follow → ``(steer, throttle, brake)`` and its terms.
 
@@ -128,14 +167,25 @@ class WaypointController:
         w = cfg.integral_window
         self.lateral = PID(cfg.steer_kp, cfg.steer_ki, cfg.steer_kd, dt, w)
         self.longitudinal = PID(cfg.speed_kp, cfg.speed_ki, cfg.speed_kd, dt, w)
+        self.slope = SlopeObserver(dt, cfg.accel_scale, cfg.observer_tau)
         self.reset()
 
     def reset(self) -> None:
         """Start a new route."""
         self.lateral.reset()
         self.longitudinal.reset()
+        self.slope.reset()
 
     def control(
+        self, waypoints: np.ndarray, speed: float, *args, **kwargs
+    ) -> tuple[np.ndarray, ControlTerms]:
+        """:meth:`_control`, with the slope observer (``slope_observer``) fed its result."""
+        resistance = self.slope.update(speed) if self.cfg.slope_observer else 0.0
+        action, terms = self._control(waypoints, speed, *args, resistance=resistance, **kwargs)
+        self.slope.record(speed, action)
+        return action, terms
+
+    def _control(
         self,
         waypoints: np.ndarray,
         speed: float,
@@ -146,6 +196,7 @@ class WaypointController:
         path: np.ndarray | None = None,
         creeping: bool = False,
         speed_limit: float = math.inf,
+        resistance: float = 0.0,
     ) -> tuple[np.ndarray, ControlTerms]:
         """``(steer, throttle, brake)`` for ``waypoints`` ``(H, 3)`` at ``speed`` [m/s], and terms.
 
@@ -158,7 +209,8 @@ class WaypointController:
         (:func:`path_aim`) instead, without the route correction. ``creeping`` raises the
         target speed to the creep speed (:class:`~nmr_agent.driving.rules.Creep`).
         ``speed_limit`` [m/s] caps the target speed (the sight over predicted crests,
-        :func:`nmr_agent.driving.surface.sight_speed_limit`).
+        :func:`nmr_agent.driving.surface.sight_speed_limit`). ``resistance`` [m/s²] (from
+        :class:`SlopeObserver`) joins the grade's feed-forward.
         """
         cfg = self.cfg
         wp = np.asarray(waypoints, np.float64)
@@ -176,7 +228,7 @@ class WaypointController:
             brake = 1.0 if full_stop else cfg.overspeed_brake
             mode = "full_stop" if full_stop else "overspeed"
             return np.array([steer, 0.0, brake], np.float32), ControlTerms(**terms, mode=mode)
-        ff = cfg.grade_gain * GRAVITY * math.sin(grade)
+        ff = cfg.grade_gain * GRAVITY * math.sin(grade) + resistance
         accel = cfg.accel_scale * self.longitudinal(target - speed) + ff
         terms["feedforward"], mode = ff, "drive"
         if hazard:

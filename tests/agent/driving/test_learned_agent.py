@@ -4,7 +4,7 @@ import pytest
 from nmr_agent.driving.config import DrivingConfig
 from nmr_agent.driving.controller import PID, WaypointController
 from nmr_agent.driving.rules import Creep, HeadReading, StopRules, path_hazard
-from nmr_env.dynamics import VehicleParams, longitudinal_accel
+from nmr_env.dynamics import EgoState, VehicleParams, longitudinal_accel, step_ego
 
 CFG = DrivingConfig()
 FRONT = CFG.front
@@ -328,3 +328,53 @@ def test_pure_pursuit_on_a_circular_path_steers_for_its_curvature():
     expected = np.arctan(VEHICLE.wheelbase / radius) / VEHICLE.max_steer  # on the circle: exact
     assert steer == pytest.approx(expected, rel=1e-5)
     assert ctl.control(wp, 3.0)[0][0] == pytest.approx(0.0, abs=1e-6)  # no path: the waypoints
+
+
+class _Incline:
+    """A plane rising at ``grade`` along +x (the gradient :func:`step_ego` reads)."""
+
+    def __init__(self, grade: float) -> None:
+        self.grade = grade
+
+    def gradient(self, x: float, y: float) -> tuple[float, float]:
+        return self.grade, 0.0
+
+
+def _climb(cfg: DrivingConfig, grade: float, hazard_at: float | None = None, steps: int = 400):
+    """Drive straight up a constant ``grade`` with the env's dynamics; speeds [m/s], gaps [m].
+
+    ``hazard_at``: a standing obstacle this far ahead of the start [m] (bumper to it).
+    """
+    params, dt = VehicleParams(), 0.1
+    ctl = WaypointController(dt, cfg)
+    state, speeds, gaps = EgoState(0.0, 0.0, 0.0), [], []
+    for _ in range(steps):
+        gap = None if hazard_at is None else hazard_at - state.x * np.hypot(1.0, grade)
+        kw = {} if gap is None else {"hazard": "obstacle", "hazard_distance": gap}
+        steer, throttle, brake = ctl.control(_straight(6.0), state.speed, **kw)[0]
+        state = step_ego(state, 0.0, throttle, brake, _Incline(grade), params, dt)
+        speeds.append(state.speed)
+        gaps.append(gap)
+    return np.array(speeds), gaps, ctl
+
+
+def test_the_slope_observer_sees_the_grade_and_climbs_a_30_percent_street():
+    pitch = float(np.arctan(0.30))  # 16.7°: g·sin θ = 2.82 m/s², the engine's limit is 4
+    observed = CFG.with_changes({"slope_observer": True, "max_throttle": 1.0})
+    speeds, _, ctl = _climb(observed, 0.30)
+    assert speeds.min() > -0.05 and speeds[-50:].mean() == pytest.approx(6.0, abs=0.3)
+    resist = 9.81 * np.sin(pitch) + VehicleParams().rolling_coeff * 9.81 * np.cos(pitch)
+    drag = VehicleParams().drag_coeff * 36.0 / VehicleParams().mass
+    assert ctl.slope.resistance == pytest.approx(resist + drag, abs=0.05)
+    # Without it (and with 0.75 of the throttle) the car crawls: 2.6 m/s after 40 s.
+    speeds, _, _ = _climb(CFG, 0.30)
+    assert speeds.max() < 3.0
+
+
+def test_with_the_observer_a_car_behind_a_hazard_on_a_30_percent_street_does_not_roll_back():
+    observed = CFG.with_changes({"slope_observer": True, "max_throttle": 1.0})
+    speeds, gaps, _ = _climb(observed, 0.30, hazard_at=30.0, steps=300)
+    assert speeds.min() > -0.1 and speeds[-1] == 0.0 and 1.0 < gaps[-1] < 6.0
+    # Without it the car-following law's throttle is below gravity's pull: it rolls back.
+    speeds, _, _ = _climb(CFG.with_changes({"max_throttle": 1.0}), 0.30, hazard_at=30.0)
+    assert speeds.min() < -5.0
