@@ -26,13 +26,16 @@ def run_routes(
 ) -> list[dict]:
     """``route(*a)`` for each ``a`` of ``args`` on ``backend``; the results in ``args``' order.
 
-    ``processes``: one in this process when ``workers`` is 1, else a spawn pool of ``workers``
-    single-threaded processes; ``ray``: :func:`_ray_routes`. ``done`` is called per route.
+    ``processes``: one in this process when ``workers`` is 1 (single-threaded too, as a worker:
+    the same rounding, and no oversubscription beside other jobs), else a spawn pool of
+    ``workers`` single-threaded processes; ``ray``: :func:`_ray_routes`. ``done`` is called per
+    route.
     """
     check_backend(backend)
     if backend == "ray":
         return _ray_routes(route, args, workers, done)
     if workers == 1:
+        one_thread()
         out = []
         for a in args:
             out.append(route(*a))
