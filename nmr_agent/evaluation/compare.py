@@ -40,7 +40,11 @@ def compare_runs(a: dict, b: dict) -> dict:
     :func:`~nmr_agent.evaluation.bench.summarise`), ``paired`` (DS of ``a`` minus
     ``b``: :func:`paired_differences`) and ``per_route`` (``(index, DS a, DS b)``).
     """
-    if a["suite"] != b["suite"]:
+
+    def suite(run: dict) -> dict:  # route k is the same whatever the count (prefix-stable)
+        return {k: v for k, v in run["suite"].items() if k != "routes"}
+
+    if suite(a) != suite(b):
         raise CompareError(f"the runs drove different suites: {a['suite']} and {b['suite']}")
     if not same_rounding(a.get("machine"), b.get("machine")):
         raise CompareError(

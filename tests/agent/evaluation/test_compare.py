@@ -26,15 +26,15 @@ def _route(index: int, ds: float, rc: float, causes: tuple[str, ...] = ()) -> di
 
 def _run(agent: str, routes: list[dict], **extra) -> dict:
     return {"agent": agent, "ckpt": None, "suite": SUITE, "routes": routes,
-            "machine": machine(), **extra}  # fmt: skip
+            "machine": machine()} | extra  # fmt: skip
 
 
 def test_the_difference_is_paired_by_route_over_the_routes_both_drove():
     a = _run("nmr", [_route(0, 100.0, 100.0), _route(1, 70.0, 100.0, ("red_overridden",)),
                      _route(2, 40.0, 80.0, ("red_released",))])  # fmt: skip
     b = _run("nmr", [_route(0, 90.0, 90.0), _route(1, 100.0, 100.0), _route(2, 40.0, 40.0),
-                     _route(3, 10.0, 10.0)])  # fmt: skip
-    out = compare_runs(a, b)
+                     _route(3, 10.0, 10.0)], suite={**SUITE, "routes": 40})  # fmt: skip
+    out = compare_runs(a, b)  # a drove 4 routes of the suite, b 40 of it
     assert out["routes"] == 3  # route 3 only in b: prefix-stable suites pair the common prefix
     d = [10.0, -30.0, 0.0]
     assert out["paired"]["mean"] == pytest.approx(sum(d) / 3)
