@@ -366,7 +366,7 @@ def test_the_slope_observer_sees_the_grade_and_climbs_a_30_percent_street():
     resist = 9.81 * np.sin(pitch) + VehicleParams().rolling_coeff * 9.81 * np.cos(pitch)
     drag = VehicleParams().drag_coeff * 36.0 / VehicleParams().mass
     assert ctl.slope.resistance == pytest.approx(resist + drag, abs=0.05)
-    # Without it (and with 0.75 of the throttle) the car crawls: 2.6 m/s after 40 s.
+    # Without it (and with 0.75 of the throttle) the car crawls: 2.7 m/s after 40 s.
     speeds, _, _ = _climb(CFG, 0.30)
     assert speeds.max() < 3.0
 
