@@ -112,22 +112,6 @@ def bernstein_derivative(n: int, t: Any) -> Any:
     return n * (pad_left - pad_right)
 
 
-def bernstein_second_derivative(n: int, t: Any) -> Any:
-    """``d²/dt²`` of the Bernstein basis of degree ``n``: shape ``(..., n + 1)``."""
-    if n < 2:
-        return bernstein(n, t) * 0
-    low = bernstein(n - 2, t)  # (..., n - 1)
-    zero = low[..., :1] * 0
-    parts = [[zero, zero, low], [zero, low, zero], [low, zero, zero]]
-    if _is_torch(t):
-        import torch
-
-        shifted = [torch.cat(p, -1) for p in parts]
-    else:
-        shifted = [np.concatenate(p, -1) for p in parts]
-    return n * (n - 1) * (shifted[0] - 2 * shifted[1] + shifted[2])
-
-
 def evaluate(ctrl: Any, u: Any, v: Any) -> Any:
     """Surface points ``S(u, v)``: ctrl ``(..., E, F, 3)``, u, v ``(..., N)`` → ``(..., N, 3)``."""
     e, f = ctrl.shape[-3], ctrl.shape[-2]
