@@ -151,7 +151,7 @@ class DrivingConfig:
     overspeed: float = 1.25
     overspeed_margin: float = 0.5
     overspeed_brake: float = 0.5
-    max_throttle: float = 0.75
+    max_throttle: float = 1.0
     steer_kp: float = 1.0
     steer_ki: float = 0.2
     steer_kd: float = 0.1
@@ -160,7 +160,7 @@ class DrivingConfig:
     speed_kd: float = 0.0
     accel_scale: float = 4.0
     grade_gain: float = 1.0
-    slope_observer: bool = False
+    slope_observer: bool = True
     observer_tau: float = 0.5
     integral_window: float = 2.0
     speed_segments: int = 2

@@ -360,21 +360,21 @@ def _climb(cfg: DrivingConfig, grade: float, hazard_at: float | None = None, ste
 
 def test_the_slope_observer_sees_the_grade_and_climbs_a_30_percent_street():
     pitch = float(np.arctan(0.30))  # 16.7°: g·sin θ = 2.82 m/s², the engine's limit is 4
-    observed = CFG.with_changes({"slope_observer": True, "max_throttle": 1.0})
-    speeds, _, ctl = _climb(observed, 0.30)
+    assert CFG.slope_observer and CFG.max_throttle == 1.0  # both the defaults
+    speeds, _, ctl = _climb(CFG, 0.30)
     assert speeds.min() > -0.05 and speeds[-50:].mean() == pytest.approx(6.0, abs=0.3)
     resist = 9.81 * np.sin(pitch) + VehicleParams().rolling_coeff * 9.81 * np.cos(pitch)
     drag = VehicleParams().drag_coeff * 36.0 / VehicleParams().mass
     assert ctl.slope.resistance == pytest.approx(resist + drag, abs=0.05)
-    # Without it (and with 0.75 of the throttle) the car crawls: 2.7 m/s after 40 s.
-    speeds, _, _ = _climb(CFG, 0.30)
+    # Without it (and with 0.75 of the throttle, the default before) the car crawls: 2.7 m/s
+    # after 40 s.
+    speeds, _, _ = _climb(CFG.with_changes({"slope_observer": False, "max_throttle": 0.75}), 0.30)
     assert speeds.max() < 3.0
 
 
 def test_with_the_observer_a_car_behind_a_hazard_on_a_30_percent_street_does_not_roll_back():
-    observed = CFG.with_changes({"slope_observer": True, "max_throttle": 1.0})
-    speeds, gaps, _ = _climb(observed, 0.30, hazard_at=30.0, steps=300)
+    speeds, gaps, _ = _climb(CFG, 0.30, hazard_at=30.0, steps=300)
     assert speeds.min() > -0.1 and speeds[-1] == 0.0 and 1.0 < gaps[-1] < 6.0
     # Without it the car-following law's throttle is below gravity's pull: it rolls back.
-    speeds, _, _ = _climb(CFG.with_changes({"max_throttle": 1.0}), 0.30, hazard_at=30.0)
+    speeds, _, _ = _climb(CFG.with_changes({"slope_observer": False}), 0.30, hazard_at=30.0)
     assert speeds.min() < -5.0
