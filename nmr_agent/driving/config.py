@@ -28,7 +28,8 @@ VEHICLE = VehicleParams()
 #: Fields that may be 0 (all others must be > 0).
 _MAY_BE_ZERO = frozenset({"steer_ki", "steer_kd", "speed_ki", "speed_kd", "grade_gain",
                           "route_gain", "brake_deadband", "commit_reaction", "speed_floor",
-                          "light_off", "actor_on", "actor_override"})  # fmt: skip
+                          "light_off", "actor_on", "actor_override",
+                          "red_hold_gap"})  # fmt: skip
 #: Fields that are probabilities.
 _PROBABILITIES = frozenset({"light_on", "light_off", "actor_on"})
 
@@ -109,6 +110,10 @@ class DrivingConfig:
         standstill_speed: below this the car counts as standing for the timers [m/s].
         hold_speed: below this a hazard that still asks to slow holds the full brake [m/s]
             (the expert's speed loop's hold).
+        red_hold_gap: a car below ``hold_speed`` behind a predicted red whose line is predicted
+            within the IDM's standstill gap plus this [m] holds the full brake instead of
+            creeping on to the gap (0: it creeps, as the expert does on the true distance). The
+            light head's line distance is least certain at the line, and creeping moves it.
         route_gain: share of the route target's bearing miss added to the aim.
         route_min_x, route_max_x: where ahead the next route target corrects the aim [m].
         route_max_miss: a larger plan-to-target miss is a turn the plan knows better [m].
@@ -167,6 +172,7 @@ class DrivingConfig:
     brake_deadband: float = 0.3
     standstill_speed: float = 0.1
     hold_speed: float = HOLD_SPEED
+    red_hold_gap: float = 0.0
     route_gain: float = 1.0
     route_min_x: float = 10.0
     route_max_x: float = 40.0

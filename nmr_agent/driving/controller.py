@@ -31,7 +31,7 @@ import math
 
 import numpy as np
 
-from expert.autopilot import idm_accel
+from expert.autopilot import STANDSTILL_GAP, idm_accel
 from expert.controllers import lookahead_distance, pure_pursuit_steer
 from expert.hazards import Hazard
 from nmr_agent.driving.config import DEFAULT, VEHICLE, DrivingConfig
@@ -235,6 +235,15 @@ class WaypointController:
             leader = Hazard(max(float(hazard_distance), 0.0), 0.0, IDM_LEADER[hazard])
             follow = idm_accel(speed, target, leader)
             terms["follow_accel"] = follow
+            if (
+                hazard == "red_light"
+                and cfg.red_hold_gap > 0
+                and speed < cfg.hold_speed
+                and hazard_distance <= STANDSTILL_GAP["red_light"] + cfg.red_hold_gap
+            ):  # stopped at a predicted red's line: held, not crept on (``red_hold_gap``)
+                self.longitudinal.reset()
+                action = np.array([steer, 0.0, 1.0], np.float32)
+                return action, ControlTerms(**terms, mode="hazard_brake")
             if follow < accel - ff:
                 if follow < -cfg.brake_deadband or (speed < cfg.hold_speed and follow < 0):
                     self.longitudinal.reset()

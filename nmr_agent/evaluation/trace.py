@@ -30,6 +30,10 @@ class TraceRow:
         speed: [m/s].
         action: ``(steer, throttle, brake)`` of the step.
         hazard: what the agent followed (``red_light``, ``obstacle`` or empty).
+        hazard_distance: front bumper to it along the path as the agent reads it [m] (NaN:
+            none, or a stop in full without a distance).
+        light: the true state of the light governing the ego's lane within 60 m (empty: none).
+        light_distance: the true front bumper to that light's stop line [m] (NaN: none).
         aim: the controller's aim angle, left positive [deg] (NaN for the expert).
         target: the route target the agent steered for, ego frame ``(x, y)`` [m].
         waypoints: the planned ``(x, y)`` [m] in the ego frame (empty for the expert).
@@ -42,6 +46,9 @@ class TraceRow:
     speed: float
     action: tuple[float, float, float]
     hazard: str
+    hazard_distance: float
+    light: str
+    light_distance: float
     aim: float
     target: tuple[float, float]
     waypoints: list[tuple[float, float]] = field(default_factory=list)
@@ -53,23 +60,27 @@ class TraceRow:
         return (
             f"{self.time:6.1f} {self.progress:6.1f} {self.lateral:+6.2f} "
             f"{self.heading_error:+6.1f} {self.speed:4.1f} {st:+5.2f} {th:4.2f} {br:4.2f} "
-            f"{self.aim:+6.1f} {self.hazard:9s} ({self.target[0]:5.1f},{self.target[1]:+5.1f}) "
+            f"{self.aim:+6.1f} {self.hazard:9s} {self.hazard_distance:5.1f} "
+            f"{self.light:6s} {self.light_distance:5.1f} "
+            f"({self.target[0]:5.1f},{self.target[1]:+5.1f}) "
             f"{wp}"
         )
 
 
 HEADER = (
-    "   t s  prog m  lat m  head°  v m/s steer  thr   brk   aim° hazard    target (x, y) m"
-    "  waypoints (x, y) m"
+    "   t s  prog m  lat m  head°  v m/s steer  thr   brk   aim° hazard     at m"
+    " light  line m  target (x, y) m  waypoints (x, y) m"
 )
 
 
 def trace_row(snap, step, e: Explanation) -> TraceRow:
     """The row of the state ``snap`` after ``step``, with the agent's explanation ``e``."""
     from nmr_agent.evaluation.attribution import route_heading_error, route_offset
+    from nmr_env.lights import governing_light
 
     target = step.obs["target_point"] if e.target is None else e.target
     waypoints = [] if e.waypoints is None else [(float(x), float(y)) for x, y, *_ in e.waypoints]
+    light = governing_light(snap, 60.0)
     return TraceRow(
         time=float(snap.time),
         progress=float(snap.route_progress),
@@ -78,6 +89,9 @@ def trace_row(snap, step, e: Explanation) -> TraceRow:
         speed=float(snap.ego.speed),
         action=tuple(float(a) for a in step.action),
         hazard=e.hazard,
+        hazard_distance=math.nan if e.hazard_distance is None else float(e.hazard_distance),
+        light=light.light.state if light else "",
+        light_distance=float(light.distance) if light else math.nan,
         aim=math.degrees(e.control.aim_angle),
         target=(float(target[0]), float(target[1])),
         waypoints=waypoints,

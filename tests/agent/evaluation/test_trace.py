@@ -19,6 +19,11 @@ def test_the_expert_starts_on_its_route_and_the_trace_says_so():
     assert all(abs(r.lateral) < 0.3 and abs(r.heading_error) < 5.0 for r in rows)
     assert rows[-1].progress > rows[0].progress > 0
     assert all(math.isnan(r.aim) and r.waypoints == [] for r in rows)  # no plan to show
+    # the true light governing the lane: none within 60 m, or a state and its line's distance
+    for r in rows:
+        assert (r.light == "" and math.isnan(r.light_distance)) or (
+            r.light in ("red", "yellow", "green") and -5.0 < r.light_distance <= 60.0
+        )
     # the expert's target is the observation's: ahead, tens of metres away
     assert 0 < rows[0].target[0] < 45
 
@@ -35,8 +40,11 @@ def test_trace_cli_prints_the_rows_and_the_score_and_checks_its_arguments():
 
 
 def test_trace_row_line_is_one_fixed_width_line():
-    row = TraceRow(1.0, 2.0, -0.5, 3.0, 4.0, (0.1, 0.5, 0.0), "obstacle", 2.5, (20.0, -1.0),
-                   [(1.0, 0.0), (2.0, 0.1)])  # fmt: skip
+    row = TraceRow(1.0, 2.0, -0.5, 3.0, 4.0, (0.1, 0.5, 0.0), "obstacle", 7.25, "red", 12.5,
+                   2.5, (20.0, -1.0), [(1.0, 0.0), (2.0, 0.1)])  # fmt: skip
     text = row.line()
     assert "\n" not in text and "obstacle" in text and "( 2.0,+0.1)" in text
-    assert np.isclose(float(text.split()[2]), -0.5)
+    fields = text.split()
+    assert np.isclose(float(fields[2]), -0.5)
+    # the hazard's distance as the agent reads it, then the true light and its stop line
+    assert fields[9:13] == ["obstacle", "7.2", "red", "12.5"]
