@@ -208,9 +208,8 @@ class WaypointController:
         [m], the route's lane centre ahead), the car steers by pure pursuit on it
         (:func:`path_aim`) instead, without the route correction. ``creeping`` raises the
         target speed to the creep speed (:class:`~nmr_agent.driving.rules.Creep`).
-        ``speed_limit`` [m/s] caps the target speed (the sight over predicted crests,
-        :func:`nmr_agent.driving.surface.sight_speed_limit`). ``resistance`` [m/s²] (from
-        :class:`SlopeObserver`) joins the grade's feed-forward.
+        ``speed_limit`` [m/s] caps the target speed (:func:`~.surface.sight_speed_limit`);
+        ``resistance`` [m/s²] (:class:`SlopeObserver`) joins the grade's feed-forward.
         """
         cfg = self.cfg
         wp = np.asarray(waypoints, np.float64)
@@ -235,17 +234,9 @@ class WaypointController:
             leader = Hazard(max(float(hazard_distance), 0.0), 0.0, IDM_LEADER[hazard])
             follow = idm_accel(speed, target, leader)
             terms["follow_accel"] = follow
-            if (
-                hazard == "red_light"
-                and cfg.red_hold_gap > 0
-                and speed < cfg.hold_speed
-                and hazard_distance <= STANDSTILL_GAP["red_light"] + cfg.red_hold_gap
-            ):  # stopped at a predicted red's line: held, not crept on (``red_hold_gap``)
-                self.longitudinal.reset()
-                action = np.array([steer, 0.0, 1.0], np.float32)
-                return action, ControlTerms(**terms, mode="hazard_brake")
-            if follow < accel - ff:
-                if follow < -cfg.brake_deadband or (speed < cfg.hold_speed and follow < 0):
+            held = self._held_at_red(hazard, speed, float(hazard_distance))
+            if held or follow < accel - ff:
+                if held or follow < -cfg.brake_deadband or (speed < cfg.hold_speed and follow < 0):
                     self.longitudinal.reset()
                     hold = speed < cfg.hold_speed
                     brake = 1.0 if hold else -follow / cfg.max_brake_decel
@@ -254,6 +245,20 @@ class WaypointController:
                 accel, mode = follow + ff, "follow"
         throttle = float(np.clip(accel / cfg.accel_scale, 0.0, cfg.max_throttle))
         return np.array([steer, throttle, 0.0], np.float32), ControlTerms(**terms, mode=mode)
+
+    def _held_at_red(self, hazard: str, speed: float, distance: float) -> bool:
+        """Stopped at a predicted red's line (``distance`` [m]): held, not crept on.
+
+        Only with ``red_hold_gap`` > 0: below ``hold_speed`` within the IDM's standstill gap
+        plus ``red_hold_gap`` of the line.
+        """
+        cfg = self.cfg
+        return (
+            hazard == "red_light"
+            and cfg.red_hold_gap > 0
+            and speed < cfg.hold_speed
+            and distance <= STANDSTILL_GAP["red_light"] + cfg.red_hold_gap
+        )
 
     def _lateral(
         self,

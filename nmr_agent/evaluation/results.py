@@ -17,12 +17,14 @@ show the agents and suites asked for.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from pathlib import Path
 
 import numpy as np
 
+from nmr_agent.driving.config import DEFAULT, DrivingConfig
 from nmr_agent.evaluation.bench import Suite, run_suite
 from nmr_agent.evaluation.inclination import inclination_table, plot_inclination
 from nmr_agent.evaluation.metrics import paired_differences, summary_metrics
@@ -97,8 +99,12 @@ def check_one_machine(runs: dict, here: dict) -> None:
         )
 
 
-def agent_identity(agent: str, ckpt: str | None) -> str:
-    """``agent`` plus the SHA-256 of its checkpoint (the shipped one by default)."""
+def agent_identity(agent: str, ckpt: str | None, driving: DrivingConfig = DEFAULT) -> str:
+    """``agent`` with the SHA-256 of its checkpoint and of its driving stack's numbers.
+
+    The checkpoint is the shipped one by default, ``driving`` the default numbers: a run is
+    reused only where both are unchanged.
+    """
     from nmr_agent.driving.registry import learned_kind
 
     kind = learned_kind(agent)
@@ -107,7 +113,9 @@ def agent_identity(agent: str, ckpt: str | None) -> str:
     from nmr_agent.model.checkpoint import default_checkpoint
 
     path = Path(ckpt) if ckpt else default_checkpoint(kind)
-    return f"{agent}:{hashlib.sha256(path.read_bytes()).hexdigest()[:16]}"
+    numbers = json.dumps(dataclasses.asdict(driving), sort_keys=True).encode()
+    weights = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    return f"{agent}:{weights}:{hashlib.sha256(numbers).hexdigest()[:8]}"
 
 
 def _previous_runs(path: Path, params: dict) -> dict:

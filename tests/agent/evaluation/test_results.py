@@ -177,3 +177,17 @@ def test_nmr_minus_planar_is_binned_by_the_routes_inclination_over_the_suites(tm
     with pytest.raises(ValueError, match="hills"):
         inclination_bins(runs)
     assert inclination_table({"nmr/flat": runs["nmr/graded"]}) == ""  # no planar: no table
+
+
+def test_a_run_is_reused_only_with_the_same_checkpoint_and_driving_numbers(tmp_path):
+    from nmr_agent.driving.config import DEFAULT
+    from nmr_agent.evaluation.results import agent_identity
+
+    ckpt = tmp_path / "a.pt"
+    ckpt.write_bytes(b"weights")
+    same = agent_identity("nmr", str(ckpt))
+    assert same == agent_identity("nmr", str(ckpt), DEFAULT) and same.startswith("nmr:")
+    assert agent_identity("nmr", str(ckpt), DEFAULT.with_changes({"red_hold_gap": 2.0})) != same
+    ckpt.write_bytes(b"other weights")
+    assert agent_identity("nmr", str(ckpt)) != same
+    assert agent_identity("expert", None) == "expert"  # no checkpoint, no learned driving stack
