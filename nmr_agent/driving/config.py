@@ -172,7 +172,7 @@ class DrivingConfig:
     brake_deadband: float = 0.3
     standstill_speed: float = 0.1
     hold_speed: float = HOLD_SPEED
-    red_hold_gap: float = 0.0
+    red_hold_gap: float = 2.0
     route_gain: float = 1.0
     route_min_x: float = 10.0
     route_max_x: float = 40.0

@@ -384,10 +384,12 @@ def test_red_hold_gap_holds_a_car_stopped_at_its_line_while_the_predicted_line_d
     # A car stopped 1.6 m before a red (the IDM's standstill gap is 1.5 m) whose predicted line
     # drifts away as the light head's distance does at the line (route 8 of Hills: 1.5 → 3.9 m).
     wp = np.array([[0.5, 0, 0], [1.0, 0, 0], [1.5, 0, 0], [2.0, 0, 0]])
+    assert CFG.red_hold_gap == 2.0  # the default
+    creeping = CFG.with_changes({"red_hold_gap": 0.0})
     for drift in (1.8, 2.5, 3.4):
-        creep = WaypointController(0.1, CFG).control(wp, 0.0, hazard="red_light",
-                                                     hazard_distance=drift)[0]  # fmt: skip
-        assert creep[1] > 0.0 and creep[2] == 0.0  # the default creeps on to the gap
+        creep = WaypointController(0.1, creeping).control(wp, 0.0, hazard="red_light",
+                                                          hazard_distance=drift)[0]  # fmt: skip
+        assert creep[1] > 0.0 and creep[2] == 0.0  # without it the car creeps on to the gap
         held = WaypointController(0.1, CFG.with_changes({"red_hold_gap": 2.0}))
         action, terms = held.control(wp, 0.0, hazard="red_light", hazard_distance=drift)
         assert action[1] == 0.0 and action[2] == 1.0 and terms.mode == "hazard_brake"
@@ -395,8 +397,8 @@ def test_red_hold_gap_holds_a_car_stopped_at_its_line_while_the_predicted_line_d
     held = WaypointController(0.1, CFG.with_changes({"red_hold_gap": 2.0}))
     assert held.control(wp, 0.0, hazard="red_light", hazard_distance=6.0)[0][1] > 0.0
     assert held.control(wp, 0.0, hazard="obstacle", hazard_distance=4.0)[0][1] > 0.0
-    for speed in (0.5, 2.0):  # a moving car: the default's action exactly
+    for speed in (0.5, 2.0):  # a moving car: the creeping stack's action exactly
         kw = {"hazard": "red_light", "hazard_distance": 3.0}
-        default = WaypointController(0.1, CFG).control(wp, speed, **kw)[0]
+        default = WaypointController(0.1, creeping).control(wp, speed, **kw)[0]
         latched = WaypointController(0.1, CFG.with_changes({"red_hold_gap": 2.0}))
         np.testing.assert_array_equal(latched.control(wp, speed, **kw)[0], default)
