@@ -187,7 +187,7 @@ def test_a_run_is_reused_only_with_the_same_checkpoint_and_driving_numbers(tmp_p
     ckpt.write_bytes(b"weights")
     same = agent_identity("nmr", str(ckpt))
     assert same == agent_identity("nmr", str(ckpt), DEFAULT) and same.startswith("nmr:")
-    assert agent_identity("nmr", str(ckpt), DEFAULT.with_changes({"red_hold_gap": 2.0})) != same
+    assert agent_identity("nmr", str(ckpt), DEFAULT.with_changes({"red_hold_gap": 3.0})) != same
     ckpt.write_bytes(b"other weights")
     assert agent_identity("nmr", str(ckpt)) != same
     assert agent_identity("expert", None) == "expert"  # no checkpoint, no learned driving stack
