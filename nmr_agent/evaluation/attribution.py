@@ -46,6 +46,7 @@ STANDING = 0.1  # [m/s]
 STRUCK_SPEED = 0.3  # [m/s] at most this fast when hit: struck while standing
 RELEASE_STEPS = 3  # records without the red belief before a crossing that make it a release
 CROSSING_NEAR = 5.0  # [m] a record this close to a stop line is about the line being crossed
+LIGHT_HORIZON = 60.0  # [m] ahead within which a record names the light governing the lane
 STOP_LIGHTS = ("yellow", "red")  # light states whose stop line is an infraction to cross
 
 
@@ -94,7 +95,7 @@ class Tracer:
     def add(self, snap: WorldSnapshot, explanation: Explanation) -> None:
         """Record the state ``snap`` with the agent's ``explanation`` of its last action."""
         self.shadow.control(snap)
-        light = governing_light(snap, 60.0)
+        light = governing_light(snap, LIGHT_HORIZON)
         e = explanation
         self.records.append(
             StepRecord(

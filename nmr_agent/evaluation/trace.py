@@ -32,7 +32,8 @@ class TraceRow:
         hazard: what the agent followed (``red_light``, ``obstacle`` or empty).
         hazard_distance: front bumper to it along the path as the agent reads it [m] (NaN:
             none, or a stop in full without a distance).
-        light: the true state of the light governing the ego's lane within 60 m (empty: none).
+        light: the true state of the light governing the ego's lane within ``LIGHT_HORIZON``
+            of :mod:`~nmr_agent.evaluation.attribution` (empty: none).
         light_distance: the true front bumper to that light's stop line [m] (NaN: none).
         aim: the controller's aim angle, left positive [deg] (NaN for the expert).
         target: the route target the agent steered for, ego frame ``(x, y)`` [m].
@@ -75,12 +76,12 @@ HEADER = (
 
 def trace_row(snap, step, e: Explanation) -> TraceRow:
     """The row of the state ``snap`` after ``step``, with the agent's explanation ``e``."""
-    from nmr_agent.evaluation.attribution import route_heading_error, route_offset
+    from nmr_agent.evaluation.attribution import LIGHT_HORIZON, route_heading_error, route_offset
     from nmr_env.lights import governing_light
 
     target = step.obs["target_point"] if e.target is None else e.target
     waypoints = [] if e.waypoints is None else [(float(x), float(y)) for x, y, *_ in e.waypoints]
-    light = governing_light(snap, 60.0)
+    light = governing_light(snap, LIGHT_HORIZON)
     return TraceRow(
         time=float(snap.time),
         progress=float(snap.route_progress),
