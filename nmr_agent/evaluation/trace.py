@@ -37,6 +37,11 @@ class TraceRow:
         light_distance: the true front bumper to that light's stop line [m] (NaN: none).
         aim: the controller's aim angle, left positive [deg] (NaN for the expert).
         target: the route target the agent steered for, ego frame ``(x, y)`` [m].
+        brake_p: p(the expert would brake) as the agent reads it (its brake head; NaN where
+            unknown).
+        actor: the nearest actor the privileged expert would stop for here
+            (:func:`expert.hazards.actor_hazards`: ``vehicle``, ``pedestrian`` or empty).
+        actor_distance: the ego's front bumper to that actor along the route [m] (NaN: none).
         waypoints: the planned ``(x, y)`` [m] in the ego frame (empty for the expert).
     """
 
@@ -52,6 +57,9 @@ class TraceRow:
     light_distance: float
     aim: float
     target: tuple[float, float]
+    brake_p: float = math.nan
+    actor: str = ""
+    actor_distance: float = math.nan
     waypoints: list[tuple[float, float]] = field(default_factory=list)
 
     def line(self) -> str:
@@ -64,24 +72,26 @@ class TraceRow:
             f"{self.aim:+6.1f} {self.hazard:9s} {self.hazard_distance:5.1f} "
             f"{self.light:6s} {self.light_distance:5.1f} "
             f"({self.target[0]:5.1f},{self.target[1]:+5.1f}) "
-            f"{wp}"
+            f"{self.brake_p:4.2f} {self.actor[:4]:4s} {self.actor_distance:5.1f} {wp}"
         )
 
 
 HEADER = (
     "   t s  prog m  lat m  head°  v m/s steer  thr   brk   aim° hazard     at m"
-    " light  line m  target (x, y) m  waypoints (x, y) m"
+    " light  line m  target (x, y) m  brkp actr  at m  waypoints (x, y) m"
 )
 
 
 def trace_row(snap, step, e: Explanation) -> TraceRow:
     """The row of the state ``snap`` after ``step``, with the agent's explanation ``e``."""
+    from expert.hazards import RouteWindow, actor_hazards
     from nmr_agent.evaluation.attribution import LIGHT_HORIZON, route_heading_error, route_offset
     from nmr_env.lights import governing_light
 
     target = step.obs["target_point"] if e.target is None else e.target
     waypoints = [] if e.waypoints is None else [(float(x), float(y)) for x, y, *_ in e.waypoints]
     light = governing_light(snap, LIGHT_HORIZON)
+    actors = sorted(actor_hazards(snap, RouteWindow(snap)), key=lambda h: h.distance)
     return TraceRow(
         time=float(snap.time),
         progress=float(snap.route_progress),
@@ -95,6 +105,9 @@ def trace_row(snap, step, e: Explanation) -> TraceRow:
         light_distance=float(light.distance) if light else math.nan,
         aim=math.degrees(e.control.aim_angle),
         target=(float(target[0]), float(target[1])),
+        brake_p=float(e.brake_p),
+        actor=actors[0].kind if actors else "",
+        actor_distance=actors[0].distance if actors else math.nan,
         waypoints=waypoints,
     )
 
