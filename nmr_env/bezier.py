@@ -52,18 +52,31 @@ def _like(a: Any, values: np.ndarray) -> Any:
     )
 
 
-def _einsum(eq: str, *ops: Any) -> Any:
-    if _is_torch(ops[0]):
-        import torch
+def _rows(b: Any, ctrl: Any) -> Any:
+    """``Σ_i b[..., n, i] ctrl[..., i, j, c]``: ``(..., N, J, C)`` (torch: one matmul)."""
+    if _is_torch(b):
+        return (b @ ctrl.flatten(-2)).unflatten(-1, tuple(ctrl.shape[-2:]))
+    return np.einsum("...ni,...ijc->...njc", b, ctrl)
 
-        return torch.einsum(eq, *ops)
-    return np.einsum(eq, *ops)
+
+def _columns(b: Any, ctrl: Any) -> Any:
+    """``Σ_j b[..., n, j] ctrl[..., i, j, c]``: ``(..., N, I, C)`` (torch: one matmul)."""
+    if _is_torch(b):
+        flat = ctrl.transpose(-3, -2).flatten(-2)  # (..., J, I·C)
+        return (b @ flat).unflatten(-1, (ctrl.shape[-3], ctrl.shape[-1]))
+    return np.einsum("...nj,...ijc->...nic", b, ctrl)
+
+
+def _weigh(b: Any, rows: Any) -> Any:
+    """``Σ_j b[..., n, j] rows[..., n, j, c]``: ``(..., N, C)``."""
+    if _is_torch(b):
+        return (b[..., None, :] @ rows)[..., 0, :]
+    return np.einsum("...nj,...njc->...nc", b, rows)
 
 
 def _contract(bu: Any, bv: Any, ctrl: Any) -> Any:
     """``Σ_ij bu[..., n, i] bv[..., n, j] ctrl[..., i, j, c]`` in two cheap contractions."""
-    tmp = _einsum("...ni,...ijc->...njc", bu, ctrl)
-    return _einsum("...nj,...njc->...nc", bv, tmp)
+    return _weigh(bv, _rows(bu, ctrl))
 
 
 def bernstein(n: int, t: Any) -> Any:
@@ -177,12 +190,12 @@ def arc_lengths(
     # Along the iso-u line the u-basis is constant: contract it first, (..., N, F, 3), then
     # differentiate in v at the Q nodes only; s_u likewise with the roles swapped.
     vq = v0 + (v[..., None] - v0) * half  # (..., N, Q)
-    along_u = _einsum("...ni,...ijc->...njc", bernstein(e - 1, u), ctrl)
-    dv = _einsum("...nqj,...njc->...nqc", bernstein_derivative(f - 1, vq), along_u)
+    along_u = _rows(bernstein(e - 1, u), ctrl)  # (..., N, F, 3)
+    dv = bernstein_derivative(f - 1, vq) @ along_u  # (..., N, Q, 3)
     s_v = (v - v0) / 2 * (_norm(dv) * w).sum(-1)
     uq = u0 + (u[..., None] - u0) * half
-    along_v = _einsum("...nj,...ijc->...nic", bernstein(f - 1, v), ctrl)
-    du = _einsum("...nqi,...nic->...nqc", bernstein_derivative(e - 1, uq), along_v)
+    along_v = _columns(bernstein(f - 1, v), ctrl)  # (..., N, E, 3)
+    du = bernstein_derivative(e - 1, uq) @ along_v
     s_u = (u - u0) / 2 * (_norm(du) * w).sum(-1)
     return s_u, s_v
 

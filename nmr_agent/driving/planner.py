@@ -22,7 +22,10 @@ from nmr_agent.driving.queries import (
 )
 from nmr_env import bezier
 
-ARC_NEWTON = 3  # iterations of the arc-length inversion (converged to float precision after 2)
+#: What each of the planner's queries reads of the heads (last iteration only).
+_GOAL_HEADS = frozenset({"offsets", "path_offsets"})
+_CHECK_HEADS = frozenset({"logits"})
+ARC_NEWTON = 2  # arc-length inversion iterations (6 m random relief: 8e-7 in (u, v) from 10)
 
 
 def arc_to_uv(ctrl: torch.Tensor, s: torch.Tensor, iterations: int = ARC_NEWTON) -> torch.Tensor:
@@ -93,7 +96,7 @@ def plan(
     t = t[None].expand(b, -1)
     if model.kind == "nmr":
         points = lift_to_surface(points, enc["ctrl"])
-    out = model.query(enc, target, points, t)
+    out = model.query(enc, target, points, t, heads=_GOAL_HEADS)
     goals = _goals(model, enc, points, out, nw)
     waypoints = goals[:, : mc.horizon]
     checks = path_checks(waypoints[0].numpy(), speed, mc.horizon, not mc.decision_heads, cfg)
@@ -101,7 +104,7 @@ def plan(
     c_t = torch.from_numpy(checks["t"])[None].expand(b, -1)
     if model.kind == "nmr":
         c_pts = lift_to_surface(c_pts, enc["ctrl"])
-    c_out = model.query(enc, target, c_pts, c_t)
+    c_out = model.query(enc, target, c_pts, c_t, heads=_CHECK_HEADS)
     result = {
         "waypoints": waypoints,
         "check_points": c_pts,

@@ -74,9 +74,10 @@ class AttentionField(nn.Module):
         if extra is not None:
             encoded = torch.cat([encoded, extra], -1)
         out = []
-        for _ in range(self.cfg.iterations):
+        for i in range(self.cfg.iterations):
             pooled = attention @ tokens  # (B, Q, C)
             hidden = torch.relu(self.trunk(torch.cat([encoded, pooled], -1)))
             out.append((hidden, attention))
-            attention = torch.softmax(self.attend(hidden), -1)
+            if i + 1 < self.cfg.iterations:  # the last iteration's attention is never used
+                attention = torch.softmax(self.attend(hidden), -1)
         return out

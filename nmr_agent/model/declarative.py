@@ -112,10 +112,11 @@ def _surface_jets(nets: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch
     ``nets`` are :func:`_difference_nets`; one contraction over the ``v`` bases, then one sum
     over the ``u`` bases.
     """
-    bu = _bases(nets.shape[-3] - 1, u)[..., _JET_DROP_U, :]  # (B, Q, 6, E)
-    bv = _bases(nets.shape[-2] - 1, v)[..., _JET_DROP_V, :]  # (B, Q, 6, F)
-    w = torch.einsum("bqkj,bkijc->bqkic", bv, nets)  # (B, Q, 6, E, 3)
-    return (bu[..., None] * w).sum(-2)
+    e, f = nets.shape[-3], nets.shape[-2]
+    bu = _bases(e - 1, u)[..., _JET_DROP_U, :].transpose(1, 2)  # (B, 6, Q, E)
+    bv = _bases(f - 1, v)[..., _JET_DROP_V, :].transpose(1, 2)  # (B, 6, Q, F)
+    w = (bv @ nets.transpose(-3, -2).flatten(-2)).unflatten(-1, (e, 3))  # (B, 6, Q, E, 3)
+    return (bu[..., None, :] @ w)[..., 0, :].transpose(1, 2)
 
 
 def solve(q: torch.Tensor, ctrl: torch.Tensor, iterations: int = ITERATIONS) -> torch.Tensor:

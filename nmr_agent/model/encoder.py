@@ -50,8 +50,12 @@ class Encoder(nn.Module):
         self.mixer = nn.TransformerEncoder(
             layer, cfg.transformer_layers, enable_nested_tensor=False
         )
-        self.register_buffer("mean", torch.tensor(PIXEL_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(PIXEL_STD).view(1, 3, 1, 1), persistent=False)
+        # (x − mean) / std as one multiply-add: x · gain + shift
+        mean = torch.tensor(PIXEL_MEAN).view(1, 3, 1, 1)
+        std = torch.tensor(PIXEL_STD).view(1, 3, 1, 1)
+        self.register_buffer("gain", 1.0 / std, persistent=False)
+        self.register_buffer("gain_uint8", 1.0 / (255.0 * std), persistent=False)
+        self.register_buffer("shift", -mean / std, persistent=False)
         #: dtype the ResNet computes in under autocast; ``None``: float32.
         self.compute_dtype: torch.dtype | None = None
 
@@ -78,8 +82,8 @@ class Encoder(nn.Module):
                 f"images: expected S = {self.cfg.images_per_frame} images per sample, got {n}"
             )
         x = images.reshape(b * n, h, w, 3).permute(0, 3, 1, 2)
-        x = x.float() / 255.0 if images.dtype == torch.uint8 else x.float()
-        x = (x - self.mean) / self.std
+        gain = self.gain_uint8 if images.dtype == torch.uint8 else self.gain
+        x = torch.addcmul(self.shift, x.float(), gain)
         feat, maps = self._backbone(x)
         feat = F.adaptive_avg_pool2d(feat.float(), (self.side, self.side))  # (BS, C', s, s)
         tokens = self.project(feat.flatten(2).transpose(1, 2))  # (BS, P, C)

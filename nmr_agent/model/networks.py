@@ -34,6 +34,8 @@ POS_SCALE = 24.0  # [m] plan coordinates are divided by this
 POS_CENTRE_X = 16.0  # [m] centre of the ego region along X
 Z_SCALE = 4.0  # [m] heights are divided by this
 TARGET_CLIP = 3.0  # normalised route-target coordinates are clipped to ±this
+#: The per-query heads: occupancy class logits, waypoint offsets, path offsets.
+HEADS = frozenset({"logits", "offsets", "path_offsets"})
 
 
 def _norm_xy(xy: torch.Tensor) -> torch.Tensor:
@@ -77,22 +79,37 @@ class _Base(nn.Module):
             extra = self.sampler(tokens, points, enc.get("maps"))
         return self.field(tokens, queries, extra)
 
-    def _heads(self, field_out, coords: torch.Tensor, t: torch.Tensor) -> dict:
+    def _heads(
+        self, field_out, coords: torch.Tensor, t: torch.Tensor, heads: frozenset[str] | None = None
+    ) -> dict:
+        """Per iteration the heads' outputs on the field's hidden states.
+
+        ``heads`` (a subset of :data:`HEADS`) runs only those heads, on the last iteration only
+        (the outputs keep their leading iteration axis, of length one): what the planner's step
+        reads. ``None``: every head on every iteration (training, offline evaluation).
+        """
+        if heads is not None:
+            if not heads <= HEADS:
+                raise ValueError(f"heads must be a subset of {sorted(HEADS)}, got {sorted(heads)}")
+            field_out = field_out[-1:]
+        run = HEADS if heads is None else heads
         enc = self.coords(coords)
         tt = (t.float() / self.cfg.horizon)[..., None]
         logits, offsets, paths, attention = [], [], [], []
         for hidden, att in field_out:
             x = torch.cat([hidden, enc, tt], -1)
-            logits.append(self.cls_head(x) + self.class_bias)
-            offsets.append(self.off_head(x) * POS_SCALE / 4)
-            if self.path_head is not None:
+            if "logits" in run:
+                logits.append(self.cls_head(x) + self.class_bias)
+            if "offsets" in run:
+                offsets.append(self.off_head(x) * POS_SCALE / 4)
+            if self.path_head is not None and "path_offsets" in run:
                 paths.append(self.path_head(x) * POS_SCALE / 4)
             attention.append(att)
-        out = {
-            "logits": torch.stack(logits),  # (N, B, Q, M)
-            "offsets": torch.stack(offsets),  # (N, B, Q, 2) [m]
-            "attention": attention,
-        }
+        out: dict = {"attention": attention}
+        if logits:
+            out["logits"] = torch.stack(logits)  # (N, B, Q, M)
+        if offsets:
+            out["offsets"] = torch.stack(offsets)  # (N, B, Q, 2) [m]
         if paths:  # offsets to the path points of the path priors (meaningful only there)
             out["path_offsets"] = torch.stack(paths)  # (N, B, Q, 2) [m]
         return out
@@ -196,12 +213,19 @@ class NMRModel(_Base):
         shape = ((ctrl - self.prior) / Z_SCALE).flatten(1)[:, None, :].expand(-1, uv.shape[1], -1)
         return flat + self.arc_mlp(torch.cat([self.arc_uv(uv * 2 - 1), shape], -1))
 
-    def query(self, enc: dict, target: torch.Tensor, points: torch.Tensor, t: torch.Tensor) -> dict:
+    def query(
+        self,
+        enc: dict,
+        target: torch.Tensor,
+        points: torch.Tensor,
+        t: torch.Tensor,
+        heads: frozenset[str] | None = None,
+    ) -> dict:
         """Query ``points`` ``(B, Q, 3)`` [m] at label times ``t`` ``(B, Q)``.
 
         Returns the surface ``ctrl``, the points' ``uv`` and arc lengths ``s`` ``(B, Q, 2)``,
         and per iteration ``logits`` ``(N, B, Q, M)``, ``offsets`` ``(N, B, Q, 2)`` in
-        ``(s_u, s_v)`` [m] and the ``attention`` rows.
+        ``(s_u, s_v)`` [m] and the ``attention`` rows (``heads``: as :meth:`_heads`).
         """
         ctrl = enc["ctrl"]
         uv = project(points, ctrl, self.cfg.newton_iterations)
@@ -215,7 +239,7 @@ class NMRModel(_Base):
             ],
             -1,
         )
-        out = self._heads(self._field(enc, q, points), s / POS_SCALE, t)
+        out = self._heads(self._field(enc, q, points), s / POS_SCALE, t, heads)
         return {"ctrl": ctrl, "uv": uv, "s": s, **out}
 
 
@@ -230,11 +254,18 @@ class PlanarModel(_Base):
         tokens, maps, local = self.encoder.encode(images, speed)
         return self._encoded(tokens, maps, local)
 
-    def query(self, enc: dict, target: torch.Tensor, points: torch.Tensor, t: torch.Tensor) -> dict:
+    def query(
+        self,
+        enc: dict,
+        target: torch.Tensor,
+        points: torch.Tensor,
+        t: torch.Tensor,
+        heads: frozenset[str] | None = None,
+    ) -> dict:
         """Query plan ``points`` ``(B, Q, 2+)`` [m] (z ignored) at label times ``t`` ``(B, Q)``.
 
         Offsets are in ``(x, y)`` [m]; with ``projected_tokens`` the points are projected from
-        the ego plane (``z = 0``).
+        the ego plane (``z = 0``); ``heads``: as :meth:`_heads`.
         """
         xy = _norm_xy(points[..., :2])
         plane = torch.cat([points[..., :2], torch.zeros_like(points[..., :1])], -1)
@@ -246,7 +277,7 @@ class PlanarModel(_Base):
             ],
             -1,
         )
-        return self._heads(self._field(enc, q, plane), xy, t)
+        return self._heads(self._field(enc, q, plane), xy, t, heads)
 
 
 def build_model(kind: str, cfg: ModelConfig) -> _Base:

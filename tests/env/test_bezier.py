@@ -122,3 +122,16 @@ def test_basis_first_built_in_inference_mode_still_serves_autograd():
     t = torch.rand(4, dtype=torch.float64, requires_grad=True)
     bezier.bernstein(5, t).sum().backward()
     assert t.grad is not None and torch.isfinite(t.grad).all()
+
+
+def test_arc_to_uv_inverts_the_arc_lengths_on_steep_relief():
+    from nmr_agent.driving.planner import arc_to_uv
+
+    g = torch.Generator().manual_seed(3)
+    ctrl = torch.zeros(2, bezier.NET_E, bezier.NET_F, 3)
+    ctrl[..., :2] = torch.as_tensor(bezier.regular_net_xy(), dtype=torch.float32)
+    ctrl[..., 2] = 6.0 * torch.randn(ctrl.shape[:-1], generator=g)  # grades of 30 % and more
+    uv = 0.15 + 0.7 * torch.rand(2, 30, 2, generator=g)  # inside the patch: no clamp
+    s = torch.stack(bezier.arc_lengths(ctrl, uv[..., 0], uv[..., 1]), -1)
+    back = arc_to_uv(ctrl, s)
+    assert torch.allclose(back, uv, atol=1e-5)  # 1e-5 of the patch: under a millimetre

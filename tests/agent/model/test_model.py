@@ -48,6 +48,22 @@ def test_shapes_and_attention(kind, name):
         assert torch.all((out["uv"] >= 0) & (out["uv"] <= 1))
 
 
+@pytest.mark.parametrize("kind", ["nmr", "planar"])
+def test_a_query_for_some_heads_is_the_full_querys_last_iteration(kind):
+    cfg = preset("cpu")
+    model = build_model(kind, cfg).eval()
+    images, speed, target, points, t = _inputs(cfg)
+    with torch.no_grad():
+        enc = model.encode(images, speed)
+        full = model.query(enc, target, points, t)
+        some = model.query(enc, target, points, t, heads=frozenset({"logits", "path_offsets"}))
+        with pytest.raises(ValueError, match="heads"):
+            model.query(enc, target, points, t, heads=frozenset({"logit"}))
+    assert "offsets" not in some and some["logits"].shape == (1, 2, 10, cfg.classes)
+    assert torch.allclose(some["logits"][0], full["logits"][-1], atol=1e-6)
+    assert torch.allclose(some["path_offsets"][0], full["path_offsets"][-1], atol=1e-6)
+
+
 def test_config_round_trip_and_errors():
     cfg = preset("paper")
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
