@@ -38,11 +38,14 @@ class Hazard:
         distance: free route distance from the ego's front bumper to the hazard's near edge [m].
         speed: the hazard's speed along the route [m/s] (0 for a stop line).
         kind: ``"vehicle" | "pedestrian" | "red_light"``.
+        actor_id: the actor's :attr:`~nmr_env.snapshot.ActorSnapshot.actor_id` (``None`` for a
+            stop line).
     """
 
     distance: float
     speed: float
     kind: str
+    actor_id: int | None = None
 
 
 class RouteWindow:
@@ -143,7 +146,7 @@ def _actor_hazard(
         along = float(a.velocity[0] * np.cos(head[0]) + a.velocity[1] * np.sin(head[0]))
     else:
         along = 0.0  # entering the path: treat it as standing where it will be
-    return Hazard(max(float(gap[k]), 0.0), max(along, 0.0), a.kind)
+    return Hazard(max(float(gap[k]), 0.0), max(along, 0.0), a.kind, a.actor_id)
 
 
 def _passes_first(gap: float, length: float, speed: float, arrival: float) -> bool:

@@ -42,6 +42,8 @@ class TraceRow:
         actor: the nearest actor the privileged expert would stop for here
             (:func:`expert.hazards.actor_hazards`: ``vehicle``, ``pedestrian`` or empty).
         actor_distance: the ego's front bumper to that actor along the route [m] (NaN: none).
+        actor_visible: whether a line of sight from the ego's cameras to it is clear
+            (:func:`nmr_env.line_of_sight.visible`; ``False`` where there is none).
         waypoints: the planned ``(x, y)`` [m] in the ego frame (empty for the expert).
     """
 
@@ -60,6 +62,7 @@ class TraceRow:
     brake_p: float = math.nan
     actor: str = ""
     actor_distance: float = math.nan
+    actor_visible: bool = False
     waypoints: list[tuple[float, float]] = field(default_factory=list)
 
     def line(self) -> str:
@@ -72,13 +75,14 @@ class TraceRow:
             f"{self.aim:+6.1f} {self.hazard:9s} {self.hazard_distance:5.1f} "
             f"{self.light:6s} {self.light_distance:5.1f} "
             f"({self.target[0]:5.1f},{self.target[1]:+5.1f}) "
-            f"{self.brake_p:4.2f} {self.actor[:4]:4s} {self.actor_distance:5.1f} {wp}"
+            f"{self.brake_p:4.2f} {self.actor[:4]:4s} {self.actor_distance:5.1f} "
+            f"{'seen' if self.actor_visible else '-':4s} {wp}"
         )
 
 
 HEADER = (
     "   t s  prog m  lat m  head°  v m/s steer  thr   brk   aim° hazard     at m"
-    " light  line m  target (x, y) m  brkp actr  at m  waypoints (x, y) m"
+    " light  line m  target (x, y) m  brkp actr  at m sight waypoints (x, y) m"
 )
 
 
@@ -87,11 +91,14 @@ def trace_row(snap, step, e: Explanation) -> TraceRow:
     from expert.hazards import RouteWindow, actor_hazards
     from nmr_agent.evaluation.attribution import LIGHT_HORIZON, route_heading_error, route_offset
     from nmr_env.lights import governing_light
+    from nmr_env.line_of_sight import visible
 
     target = step.obs["target_point"] if e.target is None else e.target
     waypoints = [] if e.waypoints is None else [(float(x), float(y)) for x, y, *_ in e.waypoints]
     light = governing_light(snap, LIGHT_HORIZON)
     actors = sorted(actor_hazards(snap, RouteWindow(snap)), key=lambda h: h.distance)
+    by_id = {a.actor_id: a for a in snap.actors}
+    seen = bool(actors) and visible(snap, by_id[actors[0].actor_id])
     return TraceRow(
         time=float(snap.time),
         progress=float(snap.route_progress),
@@ -108,6 +115,7 @@ def trace_row(snap, step, e: Explanation) -> TraceRow:
         brake_p=float(e.brake_p),
         actor=actors[0].kind if actors else "",
         actor_distance=actors[0].distance if actors else math.nan,
+        actor_visible=seen,
         waypoints=waypoints,
     )
 

@@ -41,7 +41,7 @@ def test_trace_cli_prints_the_rows_and_the_score_and_checks_its_arguments():
 
 def test_trace_row_line_is_one_fixed_width_line():
     row = TraceRow(1.0, 2.0, -0.5, 3.0, 4.0, (0.1, 0.5, 0.0), "obstacle", 7.25, "red", 12.5,
-                   2.5, (20.0, -1.0), 0.75, "pedestrian", 9.5,
+                   2.5, (20.0, -1.0), 0.75, "pedestrian", 9.5, True,
                    waypoints=[(1.0, 0.0), (2.0, 0.1)])  # fmt: skip
     text = row.line()
     assert "\n" not in text and "obstacle" in text and "( 2.0,+0.1)" in text
@@ -50,4 +50,4 @@ def test_trace_row_line_is_one_fixed_width_line():
     # the hazard's distance as the agent reads it, then the true light and its stop line
     assert fields[9:13] == ["obstacle", "7.2", "red", "12.5"]
     # the agent's brake p, then the actor the expert would stop for and its distance
-    assert fields[16:19] == ["0.75", "pede", "9.5"]
+    assert fields[16:20] == ["0.75", "pede", "9.5", "seen"]
