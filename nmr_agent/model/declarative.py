@@ -6,7 +6,8 @@
 coordinates (a coordinate on a bound whose gradient pushes outward is held there), with the full
 Hessian ``H = JᵀJ + Σ_k r_k ∇²S_k`` (``J = [S_u, S_v]``, ``r = S − q``) where it is positive
 definite and the Gauss-Newton ``JᵀJ`` where it is not, a step length bound, and a projection
-onto the box. It runs without building a graph.
+onto the box, until a step moves no coordinate by :data:`STEP_TOL` (at most ``iterations``).
+It runs without building a graph.
 
 **Backward**: the implicit function theorem on the optimality condition ``g(x*, θ) = ∇_x f = 0``
 on the free coordinates (``θ = (q, P)``): ``dx*/dθ = −H⁻¹ ∂g/∂θ``, so the vector-Jacobian product
@@ -24,7 +25,8 @@ import torch.nn.functional as F
 
 from nmr_env import bezier
 
-ITERATIONS = 8  # Newton iterations of the forward solve
+ITERATIONS = 8  # Newton iterations of the forward solve, at most
+STEP_TOL = 1e-5  # the solve stops after a step this small in every coordinate (0.6 mm on 60 m)
 MAX_STEP = 0.3  # bound on each coordinate's step per iteration (parameter units)
 DAMPING = 1e-6  # relative diagonal damping of the Hessian
 
@@ -120,7 +122,11 @@ def _surface_jets(nets: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch
 
 
 def solve(q: torch.Tensor, ctrl: torch.Tensor, iterations: int = ITERATIONS) -> torch.Tensor:
-    """The constrained minimiser ``(u, v)`` ``(B, Q, 2)`` for queries ``q`` ``(B, Q, 3)``."""
+    """The constrained minimiser ``(u, v)`` ``(B, Q, 2)`` for queries ``q`` ``(B, Q, 3)``.
+
+    At most ``iterations`` Newton steps; fewer once a step moves no coordinate by
+    :data:`STEP_TOL`.
+    """
     with torch.no_grad():
         u0, v0 = bezier.xy_to_uv(q[..., 0], q[..., 1])  # exact for a regular net, a start else
         uv = torch.stack([u0, v0], -1).clamp(0.0, 1.0)
@@ -136,8 +142,10 @@ def solve(q: torch.Tensor, ctrl: torch.Tensor, iterations: int = ITERATIONS) -> 
             convex = (full[..., 0] > 0) & (full[..., 0] * full[..., 2] > full[..., 1] ** 2)
             h = torch.where(convex[..., None], full, gn)
             g = dots[..., :2]
-            step = -_solve_2x2(h, g, _free(uv, g))
-            uv = (uv + step.clamp(-MAX_STEP, MAX_STEP)).clamp(0.0, 1.0)
+            step = -_solve_2x2(h, g, _free(uv, g)).clamp(-MAX_STEP, MAX_STEP)
+            uv = (uv + step).clamp(0.0, 1.0)
+            if float(step.abs().max()) < STEP_TOL:  # converged (quadratically: the next is ~0)
+                break
     return uv
 
 

@@ -112,3 +112,23 @@ def test_backward_does_not_unroll_the_solver():
 def test_bad_shapes_name_the_arguments():
     with pytest.raises(ValueError, match="ctrl"):
         project(torch.zeros(1, 4, 2), torch.zeros(1, 5, 7, 3))
+
+
+def test_the_solve_stops_once_a_step_is_below_the_tolerance(monkeypatch):
+    from nmr_agent.model import declarative
+
+    calls = []
+    jets = declarative._surface_jets
+    monkeypatch.setattr(declarative, "_surface_jets", lambda *a: calls.append(1) or jets(*a))
+    # on a regular net the start is the answer: one step, of ~0, and the solve stops
+    q = torch.tensor([[[3.0, -2.0, 0.5], [10.0, 4.0, -0.2]]], dtype=torch.float64)
+    solve(q, _plane(0.0, 0.0), 8)
+    assert len(calls) == 1
+    # on a wavy net it takes more steps, and stopping early loses nothing
+    calls.clear()
+    ctrl = _wavy(1)
+    q = torch.rand(1, 30, 3, dtype=torch.float64) * torch.tensor([40.0, 30.0, 1.0]) - 15.0
+    uv = solve(q, ctrl, 8)
+    assert 1 < len(calls) < 8
+    monkeypatch.setattr(declarative, "STEP_TOL", 0.0)  # every iteration
+    torch.testing.assert_close(uv, solve(q, ctrl, 8), rtol=0, atol=1e-8)
