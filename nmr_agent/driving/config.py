@@ -28,10 +28,10 @@ VEHICLE = VehicleParams()
 #: Fields that may be 0 (all others must be > 0).
 _MAY_BE_ZERO = frozenset({"steer_ki", "steer_kd", "speed_ki", "speed_kd", "grade_gain",
                           "route_gain", "brake_deadband", "commit_reaction", "speed_floor",
-                          "light_off", "actor_on", "actor_override",
+                          "light_off", "actor_on", "actor_hysteresis", "actor_override",
                           "red_hold_gap"})  # fmt: skip
 #: Fields that are probabilities.
-_PROBABILITIES = frozenset({"light_on", "light_off", "actor_on"})
+_PROBABILITIES = frozenset({"light_on", "light_off", "actor_on", "actor_hysteresis"})
 
 
 @dataclass(frozen=True)
@@ -82,6 +82,7 @@ class DrivingConfig:
         commit_reset: growth of the stop-line distance [m] that ends a commitment (the next
             light).
         actor_on: p(the expert brakes for a pedestrian or a vehicle) that brakes the car.
+        actor_hysteresis: how far below ``actor_on`` p must fall to end that brake (0: none).
         actor_patience: standstill held by the actor cause alone before it is ignored [s].
         actor_override: how long it is then ignored [s] (long enough for a creep).
 
@@ -149,6 +150,7 @@ class DrivingConfig:
     commit_reaction: float = 0.3
     commit_reset: float = 10.0
     actor_on: float = 0.5
+    actor_hysteresis: float = 0.0
     actor_patience: float = 8.0
     actor_override: float = 6.0
     max_speed: float = CRUISE_SPEED
@@ -206,6 +208,8 @@ class DrivingConfig:
                     raise ValueError(f"driving setting {f.name!r} is a probability, got {v}")
         if self.light_off > self.light_on:
             raise ValueError("driving setting 'light_off' must not exceed 'light_on'")
+        if self.actor_hysteresis > self.actor_on:
+            raise ValueError("driving setting 'actor_hysteresis' must not exceed 'actor_on'")
         if self.grade_far <= self.grade_near:
             raise ValueError("driving setting 'grade_far' must exceed 'grade_near'")
         if self.route_max_x <= self.route_min_x:

@@ -148,12 +148,12 @@ class ActorBrake:
     """The brake head's actor cause: brake in full, but not for ever at standstill.
 
     Where the head says the expert would brake for a pedestrian or a vehicle (p above
-    ``actor_on``) and the path checks found no obstacle, the car brakes in full. Held at
-    standstill by that cause alone for ``actor_patience`` it ignores the cause for
-    ``actor_override``, long enough for the controller's creep: a walker waiting on the kerb
-    for the car to pass otherwise holds both for good (the head reads it as a crossing walker;
-    the expert, which never stops there, does not). The path checks still stop the car for an
-    obstacle on the plan meanwhile.
+    ``actor_on``, then until p falls ``actor_hysteresis`` below it) and the path checks found
+    no obstacle, the car brakes in full. Held at standstill by that cause alone for
+    ``actor_patience`` it ignores the cause for ``actor_override``, long enough for the
+    controller's creep: a walker waiting on the kerb for the car to pass otherwise holds both
+    for good (the head reads it as a crossing walker; the expert, which never stops there, does
+    not). The path checks still stop the car for an obstacle on the plan meanwhile.
     """
 
     def __init__(self, cfg: DrivingConfig, dt: float) -> None:
@@ -164,15 +164,17 @@ class ActorBrake:
         """No hold, no override."""
         self.hold = 0.0  # [s] stood for the actor cause alone
         self.override = 0.0  # [s] left of ignoring that cause
+        self.active = False  # p is above the hysteresis threshold
 
     def update(self, actor_p: float, obstacle_on_plan: bool, speed: float) -> bool:
         """Whether the car brakes in full for the actor cause this step."""
         cfg = self.cfg
         self.override = max(self.override - self.dt, 0.0)
+        self.active = actor_p > cfg.actor_on - (cfg.actor_hysteresis if self.active else 0.0)
         if obstacle_on_plan:
             self.hold = 0.0
             return False
-        if actor_p > cfg.actor_on and self.override <= 0:
+        if self.active and self.override <= 0:
             self.hold = self.hold + self.dt if abs(speed) < cfg.standstill_speed else 0.0
             if self.hold <= cfg.actor_patience:
                 return True

@@ -402,3 +402,17 @@ def test_red_hold_gap_holds_a_car_stopped_at_its_line_while_the_predicted_line_d
         default = WaypointController(0.1, creeping).control(wp, speed, **kw)[0]
         latched = WaypointController(0.1, CFG.with_changes({"red_hold_gap": 2.0}))
         np.testing.assert_array_equal(latched.control(wp, speed, **kw)[0], default)
+
+
+def test_the_actor_brake_holds_through_a_dip_of_the_head_only_with_hysteresis():
+    v = 4.0  # [m/s]
+    dips = [0.6, 0.35, 0.45, 0.2]  # p(brake for an actor) over four steps
+    plain = StopRules(CFG, 0.1)
+    assert [plain.decide(_heads(0.0, p), "", None, v)[0] for p in dips] == [
+        "obstacle", "", "", ""]  # fmt: skip
+    held = StopRules(CFG.with_changes({"actor_hysteresis": "0.2"}), 0.1)
+    assert [held.decide(_heads(0.0, p), "", None, v)[0] for p in dips] == [
+        "obstacle", "obstacle", "obstacle", ""]  # fmt: skip
+    assert held.decide(_heads(0.0, 0.45), "", None, v) == ("", None)  # a new start needs 0.5
+    with pytest.raises(ValueError, match="actor_hysteresis"):
+        CFG.with_changes({"actor_hysteresis": "0.6"})
