@@ -4,7 +4,8 @@ It reads the privileged :class:`~nmr_env.snapshot.WorldSnapshot`, never the pixe
 
 * **lateral**: pure pursuit on the dense route polyline (lane centres, junction connectors);
 * **target speed**: a cruise speed under the town's limit, lowered ahead of curves so the lateral
-  acceleration stays below :data:`LATERAL_ACCEL`, and ahead of blind crests so that it can stop
+  acceleration stays below :data:`expert.controllers.LATERAL_ACCEL`
+  (:func:`expert.controllers.curve_speed_limit`), and ahead of blind crests so that it can stop
   within the sight distance (:mod:`expert.crest`);
 * **hazards** (:mod:`expert.hazards`): the nearest of a lead vehicle, a pedestrian in or entering
   the path (seen through crests: the snapshot is privileged) and a stop line it must stop at
@@ -20,7 +21,12 @@ import math
 
 import numpy as np
 
-from expert.controllers import SpeedController, lookahead_distance, pure_pursuit_steer
+from expert.controllers import (
+    SpeedController,
+    curve_speed_limit,
+    lookahead_distance,
+    pure_pursuit_steer,
+)
 from expert.crest import CrestSpeed
 from expert.give_way import junction_hazards
 from expert.hazards import Hazard, RouteWindow, actor_hazards, light_hazard
@@ -33,8 +39,6 @@ from nmr_env.idm import IDMParams, idm_acceleration
 from nmr_env.snapshot import WorldSnapshot
 from nmr_env.town import CRUISE_SPEED, SPEED_LIMIT
 
-LATERAL_ACCEL = 2.0  # comfortable lateral acceleration in curves [m/s²]
-CURVE_DECEL = 2.0  # deceleration used to slow down ahead of a curve [m/s²]
 GRADE_PREVIEW = 0.6  # [s] of look-ahead for the grade feed-forward
 #: The expert's car following (:mod:`nmr_env.idm`), behind any hazard it follows.
 EXPERT_IDM = IDMParams(accel=2.0, decel=2.5, headway=1.2, gap=3.0)
@@ -186,25 +190,15 @@ class Autopilot:
         return pure_pursuit_steer(self.params, c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1])
 
     def _curve_speed(self, snap: WorldSnapshot) -> float:
-        """Highest speed [m/s] from which every curve of the next stretch is taken comfortably."""
+        """Highest speed [m/s] from which every curve of the next 40 m is taken comfortably."""
         route = snap.route
         lo = int(np.searchsorted(route.s, snap.route_progress))
         hi = int(np.searchsorted(route.s, snap.route_progress + 40.0))
-        pts = route.points[max(lo - 1, 0) : hi + 2]
+        a = max(lo - 1, 0)
+        pts = route.points[a : hi + 2]
         if len(pts) < 3:
             return self.cruise_speed
-        d = np.diff(pts, axis=0)
-        head = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
-        ds = np.maximum(np.linalg.norm(d, axis=1)[1:], 1e-3)
-        kappa = np.abs(np.diff(head)) / ds
-        # smooth over ~3 m so single-segment kinks of the polyline do not dominate
-        kappa = np.convolve(kappa, np.ones(3) / 3, mode="same")
-        v_curve = np.sqrt(LATERAL_ACCEL / np.maximum(kappa, 1e-4))
-        dist = np.maximum(
-            route.s[max(lo - 1, 0) + 1 : max(lo - 1, 0) + 1 + len(kappa)] - snap.route_progress, 0.0
-        )
-        n = len(dist)  # shorter than kappa where the stretch runs into the route's end
-        return float(np.min(np.sqrt(v_curve[:n] ** 2 + 2 * CURVE_DECEL * dist)))
+        return curve_speed_limit(pts, route.s[a : a + len(pts)] - snap.route_progress)
 
     def _preview_pitch(self, snap: WorldSnapshot) -> float:
         """Pitch [rad] for the feed-forward: now blended with the road ``GRADE_PREVIEW`` s ahead."""

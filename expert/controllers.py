@@ -20,6 +20,37 @@ TAU_SPEED = 1.0  # time constant of speed-error correction [s]
 TAU_INTEGRAL = 4.0  # integrator time constant [s]
 INTEGRAL_LIMIT = 1.0  # bound of the integrated acceleration correction [m/s²]
 HOLD_SPEED = 0.3  # below this speed a stop command holds the car on full brake [m/s]
+LATERAL_ACCEL = 2.0  # comfortable lateral acceleration in curves [m/s²]
+CURVE_DECEL = 2.0  # deceleration used to slow down ahead of a curve [m/s²]
+
+
+def curve_speed_limit(
+    points: np.ndarray,
+    dist: np.ndarray,
+    lateral_accel: float = LATERAL_ACCEL,
+    decel: float = CURVE_DECEL,
+) -> float:
+    """Highest speed [m/s] from which every curve of a polyline ahead is taken comfortably.
+
+    ``points`` ``(N, 2+)`` [m] is the track ahead (about 1 m apart: the route's lane centres, or
+    a learned path with the car's position first); ``dist`` ``(N,)`` [m] is each point's
+    distance ahead of the car along it (clipped at 0). The curvature ``κ`` at each interior point
+    is its heading change per metre, smoothed over three points so that a single kink of the
+    polyline does not dominate; the curve there allows ``√(lateral_accel / κ)``, and braking at
+    ``decel`` from the returned speed reaches it by then. ``inf`` for fewer than three points.
+    """
+    pts = np.asarray(points, float)[:, :2]
+    if len(pts) < 3:
+        return math.inf
+    d = np.diff(pts, axis=0)
+    head = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    ds = np.maximum(np.linalg.norm(d, axis=1)[1:], 1e-3)
+    kappa = np.abs(np.diff(head)) / ds
+    kappa = np.convolve(kappa, np.ones(3) / 3, mode="same")
+    v_curve = np.sqrt(lateral_accel / np.maximum(kappa, 1e-4))
+    ahead = np.maximum(np.asarray(dist, float)[1 : 1 + len(kappa)], 0.0)
+    n = len(ahead)
+    return float(np.min(np.sqrt(v_curve[:n] ** 2 + 2 * decel * ahead)))
 
 
 def pure_pursuit_steer(params: VehicleParams, aim_x: float, aim_y: float) -> float:

@@ -18,7 +18,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, fields
 
-from expert.controllers import HOLD_SPEED
+from expert.controllers import CURVE_DECEL, HOLD_SPEED, LATERAL_ACCEL
 from expert.crest import CREST_DECEL, PREVIEW, PREVIEW_STEP
 from nmr_env.dynamics import VehicleParams
 from nmr_env.town import CRUISE_SPEED
@@ -29,7 +29,7 @@ VEHICLE = VehicleParams()
 _MAY_BE_ZERO = frozenset({"steer_ki", "steer_kd", "speed_ki", "speed_kd", "grade_gain",
                           "route_gain", "brake_deadband", "commit_reaction", "speed_floor",
                           "light_off", "actor_on", "actor_hysteresis", "actor_override",
-                          "red_hold_gap"})  # fmt: skip
+                          "red_hold_gap", "target_min_ahead"})  # fmt: skip
 #: Fields that are probabilities.
 _PROBABILITIES = frozenset({"light_on", "light_off", "actor_on", "actor_hysteresis"})
 
@@ -61,6 +61,11 @@ class DrivingConfig:
             almost only at red lights, so at speed 0 the clones predict red stop zones and
             standing waypoints whatever the light shows (the copycat shortcut of behaviour
             cloning; Codevilla et al. 2019); given a rolling speed they still see a real red.
+        target_min_ahead: a route target nearer than this [m] (ego frame, horizontal) is
+            replaced by the one after it (the observation's ``next_target_point``) for the model
+            and the controller (0: the env's own switch, 2 m before it along the route). The
+            route's targets are 30 m apart along it, wherever the junctions lie: one at a turn's
+            entry hides the turn from the model until the car is on it.
         grade_near: distance ahead where the predicted grade is measured from [m].
         grade_far: distance ahead where it is measured to [m].
         path_steer: a model with a path head steers along its path (else by its waypoints).
@@ -70,6 +75,12 @@ class DrivingConfig:
         sight_preview: eye points of that rule up to this far ahead [m].
         sight_step: between those eye points [m].
         sight_decel: braking [m/s²] that reaches each eye point's speed.
+        curve_speed: cap the speed so that each curve of the predicted path (the waypoints
+            without a path head) is taken within ``curve_accel`` of lateral acceleration,
+            braking at ``curve_decel`` before it (the expert's curve rule,
+            :func:`expert.controllers.curve_speed_limit`, on the predicted path).
+        curve_accel: the lateral acceleration of that rule [m/s²].
+        curve_decel: its deceleration before a curve [m/s²].
 
     Decision rules (:mod:`nmr_agent.driving.rules`):
 
@@ -137,6 +148,7 @@ class DrivingConfig:
     min_hazard_points: int = 2
     obstacle_window: float = 1.0
     speed_floor: float = 3.0
+    target_min_ahead: float = 0.0
     grade_near: float = 4.0
     grade_far: float = 12.0
     path_steer: bool = True
@@ -144,6 +156,9 @@ class DrivingConfig:
     sight_preview: float = PREVIEW
     sight_step: float = PREVIEW_STEP
     sight_decel: float = CREST_DECEL
+    curve_speed: bool = False
+    curve_accel: float = LATERAL_ACCEL
+    curve_decel: float = CURVE_DECEL
     light_on: float = 0.5
     light_off: float = 0.3
     commit_decel: float = 3.5

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from expert.controllers import curve_speed_limit
 from nmr_agent.driving.config import DEFAULT, DrivingConfig
 from nmr_agent.driving.controller import WaypointController
 from nmr_agent.driving.planner import plan
@@ -28,6 +29,22 @@ from nmr_agent.model.checkpoint import default_checkpoint, model_from_checkpoint
 from nmr_env import bezier
 from nmr_env.agent import BeliefMap, Explanation
 from nmr_env.snapshot import WorldSnapshot
+
+
+def route_target(obs: dict, min_ahead: float = 0.0) -> np.ndarray:
+    """The route target ``(x, y, z)`` [m, ego frame] a learned agent reads in ``obs``.
+
+    The observation's ``target_point``, or its ``next_target_point`` where the first lies nearer
+    than ``min_ahead`` [m] (horizontal; 0: never).
+    """
+    target = np.asarray(obs["target_point"], np.float32)
+    if (
+        min_ahead > 0
+        and "next_target_point" in obs
+        and math.hypot(target[0], target[1]) < min_ahead
+    ):
+        return np.asarray(obs["next_target_point"], np.float32)
+    return target
 
 
 class LearnedAgent:
@@ -97,7 +114,7 @@ class LearnedAgent:
         grade = self._grade(out["ctrl"]) if "ctrl" in out else 0.0
         path = out["path"][0].numpy() if "path" in out and cfg.path_steer else None
         hazard, creeping = self.creep.update(hazard, speed)
-        limit = self._sight_limit(out)
+        limit = min(self._sight_limit(out), self._curve_limit(out, waypoints))
         action, terms = self.controller.control(
             waypoints, speed, hazard, grade, distance, target_point, path, creeping, limit
         )
@@ -149,10 +166,9 @@ class LearnedAgent:
         height = pts[0, :, 2].numpy().reshape(shape) if self.kind == "nmr" else None
         return BeliefMap(classes, height)
 
-    @staticmethod
-    def route_target(obs: dict) -> np.ndarray:
+    def route_target(self, obs: dict) -> np.ndarray:
         """The route target the model reads and the controller steers for (ego frame [m])."""
-        return np.asarray(obs["target_point"], np.float32)
+        return route_target(obs, self.cfg.target_min_ahead)
 
     def _adjust_encoding(self, enc: dict, snapshot: WorldSnapshot | None) -> dict:
         """The frame's encoding as the planner reads it (the model's own here)."""
@@ -179,6 +195,20 @@ class LearnedAgent:
         return sight_speed_limit(
             out["ctrl"][0], path, cfg.sight_preview, cfg.sight_step, cfg.sight_decel
         )
+
+    def _curve_limit(self, out: dict, waypoints: np.ndarray) -> float:
+        """The speed cap [m/s] from the curves of the predicted path (``curve_speed``; else inf).
+
+        The track is the car's contact point, then the predicted path (the waypoints for a
+        model without a path head), horizontal distances along it [m].
+        """
+        cfg = self.cfg
+        if not cfg.curve_speed:
+            return math.inf
+        ahead = out["path"][0].numpy() if "path" in out else waypoints
+        pts = np.vstack([np.zeros(2), np.asarray(ahead, float)[:, :2]])
+        dist = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        return curve_speed_limit(pts, dist, cfg.curve_accel, cfg.curve_decel)
 
     def _grade(self, ctrl: torch.Tensor) -> float:
         """Pitch [rad] of the predicted road ahead relative to the body."""

@@ -4,7 +4,7 @@ import pytest
 
 import nmr_env  # noqa: F401
 from expert.autopilot import Autopilot
-from expert.controllers import SpeedController, pure_pursuit_steer
+from expert.controllers import SpeedController, curve_speed_limit, pure_pursuit_steer
 from expert.hazards import light_hazard
 from nmr_env.dynamics import VehicleParams, longitudinal_accel
 
@@ -31,6 +31,25 @@ def test_pure_pursuit_signs():
     assert pure_pursuit_steer(params, 10.0, 0.0) == 0.0
     assert pure_pursuit_steer(params, 10.0, 2.0) > 0.0  # aim to the left: steer left (+)
     assert pure_pursuit_steer(params, 10.0, -2.0) < 0.0
+
+
+@pytest.mark.parametrize("radius, straight", [(8.0, 0.0), (8.0, 10.0), (25.0, 4.0)])
+def test_curve_speed_on_an_arc_after_a_straight_is_the_comfortable_speed_braked_back(
+    radius, straight
+):
+    # a straight of `straight` m, then a 90° arc of `radius` m, points 1 m apart
+    s = np.arange(0.0, straight + radius * np.pi / 2 + 1e-9, 1.0)
+    on_arc = np.maximum(s - straight, 0.0) / radius
+    x = np.where(s <= straight, s, straight + radius * np.sin(on_arc))
+    y = np.where(s <= straight, 0.0, -radius * (1 - np.cos(on_arc)))  # a right turn
+    pts = np.stack([x, y], 1)
+    v = curve_speed_limit(pts, s, lateral_accel=2.0, decel=2.0)
+    # √(a R) braked back at b from the arc's start; the three-point smoothing reaches the full
+    # curvature 1/R within 2 m of it
+    assert np.sqrt(2.0 * radius + 2 * 2.0 * straight) <= v
+    assert v <= np.sqrt(2.0 * radius + 2 * 2.0 * (straight + 2.0)) + 1e-9
+    assert curve_speed_limit(np.stack([s, 0 * s], 1), s) > 100  # a straight: no limit
+    assert curve_speed_limit(pts[:2], s[:2]) == np.inf
 
 
 def test_expert_drives_a_short_graded_route_without_infractions():

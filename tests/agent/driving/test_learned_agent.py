@@ -215,6 +215,18 @@ def _heads(p_light, p_actor=0.0, dist=12.0, state=3):
                            "light_distance": torch.tensor([dist])})  # fmt: skip
 
 
+def test_a_near_route_target_gives_way_to_the_next_only_when_asked():
+    from nmr_agent.driving.learned import route_target
+
+    near = np.array([5.0, -1.0, 0.25], np.float32)
+    after = np.array([9.0, -28.0, 0.5], np.float32)
+    obs = {"target_point": near, "next_target_point": after}
+    assert np.array_equal(route_target(obs), near)  # 0: the env's own switch
+    assert np.array_equal(route_target(obs, 8.0), after)  # √26 m < 8 m
+    assert np.array_equal(route_target(obs, 5.0), near)  # √26 m ≥ 5 m
+    assert np.array_equal(route_target({"target_point": near}, 8.0), near)  # no next: kept
+
+
 def test_driving_settings_change_the_rule_and_bad_ones_are_named():
     assert _rule().decide(_heads(0.6), "", None, 6.0) == ("red_light", 12.0)
     assert _rule(light_on=0.7).decide(_heads(0.6), "", None, 6.0) == ("", None)
