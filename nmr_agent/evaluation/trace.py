@@ -44,6 +44,10 @@ class TraceRow:
         actor_distance: the ego's front bumper to that actor along the route [m] (NaN: none).
         actor_visible: whether a line of sight from the ego's cameras to it is clear
             (:func:`nmr_env.line_of_sight.visible`; ``False`` where there is none).
+        path_bearing: bearing of the predicted path's last point from the car, left positive
+            [deg] (NaN without a path: the expert, a model without a path head).
+        route_bearing: bearing of the route's lane centre as far ahead
+            (:func:`nmr_env.labels.route_path`, the path head's label) [deg].
         waypoints: the planned ``(x, y)`` [m] in the ego frame (empty for the expert).
     """
 
@@ -63,6 +67,8 @@ class TraceRow:
     actor: str = ""
     actor_distance: float = math.nan
     actor_visible: bool = False
+    path_bearing: float = math.nan
+    route_bearing: float = math.nan
     waypoints: list[tuple[float, float]] = field(default_factory=list)
 
     def line(self) -> str:
@@ -76,13 +82,14 @@ class TraceRow:
             f"{self.light:6s} {self.light_distance:5.1f} "
             f"({self.target[0]:5.1f},{self.target[1]:+5.1f}) "
             f"{self.brake_p:4.2f} {self.actor[:4]:4s} {self.actor_distance:5.1f} "
-            f"{'seen' if self.actor_visible else '-':4s} {wp}"
+            f"{'seen' if self.actor_visible else '-':4s} "
+            f"{self.path_bearing:+6.1f} {self.route_bearing:+6.1f} {wp}"
         )
 
 
 HEADER = (
     "   t s  prog m  lat m  head°  v m/s steer  thr   brk   aim° hazard     at m"
-    " light  line m  target (x, y) m  brkp actr  at m sight waypoints (x, y) m"
+    " light  line m  target (x, y) m  brkp actr  at m sight  path° route° waypoints (x, y) m"
 )
 
 
@@ -90,6 +97,7 @@ def trace_row(snap, step, e: Explanation) -> TraceRow:
     """The row of the state ``snap`` after ``step``, with the agent's explanation ``e``."""
     from expert.hazards import RouteWindow, actor_hazards
     from nmr_agent.evaluation.attribution import LIGHT_HORIZON, route_heading_error, route_offset
+    from nmr_env.labels import route_path
     from nmr_env.lights import governing_light
     from nmr_env.line_of_sight import visible
 
@@ -99,6 +107,8 @@ def trace_row(snap, step, e: Explanation) -> TraceRow:
     actors = sorted(actor_hazards(snap, RouteWindow(snap)), key=lambda h: h.distance)
     by_id = {a.actor_id: a for a in snap.actors}
     seen = bool(actors) and visible(snap, by_id[actors[0].actor_id])
+    route_end = route_path(snap)[-1]
+    path_end = (math.nan, math.nan) if e.path is None or not len(e.path) else e.path[-1]
     return TraceRow(
         time=float(snap.time),
         progress=float(snap.route_progress),
@@ -116,6 +126,8 @@ def trace_row(snap, step, e: Explanation) -> TraceRow:
         actor=actors[0].kind if actors else "",
         actor_distance=actors[0].distance if actors else math.nan,
         actor_visible=seen,
+        path_bearing=math.degrees(math.atan2(path_end[1], path_end[0])),
+        route_bearing=math.degrees(math.atan2(route_end[1], route_end[0])),
         waypoints=waypoints,
     )
 

@@ -19,6 +19,9 @@ def test_the_expert_starts_on_its_route_and_the_trace_says_so():
     assert all(abs(r.lateral) < 0.3 and abs(r.heading_error) < 5.0 for r in rows)
     assert rows[-1].progress > rows[0].progress > 0
     assert all(math.isnan(r.aim) and r.waypoints == [] for r in rows)  # no plan to show
+    assert all(math.isnan(r.path_bearing) for r in rows)
+    # the route's lane centre 10 m ahead of a car on it, along it: ahead, not behind
+    assert all(abs(r.route_bearing) < 60.0 for r in rows)
     # the true light governing the lane: none within 60 m, or a state and its line's distance
     for r in rows:
         assert (r.light == "" and math.isnan(r.light_distance)) or (
@@ -41,7 +44,7 @@ def test_trace_cli_prints_the_rows_and_the_score_and_checks_its_arguments():
 
 def test_trace_row_line_is_one_fixed_width_line():
     row = TraceRow(1.0, 2.0, -0.5, 3.0, 4.0, (0.1, 0.5, 0.0), "obstacle", 7.25, "red", 12.5,
-                   2.5, (20.0, -1.0), 0.75, "pedestrian", 9.5, True,
+                   2.5, (20.0, -1.0), 0.75, "pedestrian", 9.5, True, -12.5, -40.0,
                    waypoints=[(1.0, 0.0), (2.0, 0.1)])  # fmt: skip
     text = row.line()
     assert "\n" not in text and "obstacle" in text and "( 2.0,+0.1)" in text
@@ -51,3 +54,5 @@ def test_trace_row_line_is_one_fixed_width_line():
     assert fields[9:13] == ["obstacle", "7.2", "red", "12.5"]
     # the agent's brake p, then the actor the expert would stop for and its distance
     assert fields[16:20] == ["0.75", "pede", "9.5", "seen"]
+    # the predicted path's bearing at its end, then the route's as far ahead
+    assert fields[20:22] == ["-12.5", "-40.0"]
