@@ -18,7 +18,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, fields
 
-from expert.controllers import CURVE_DECEL, HOLD_SPEED, LATERAL_ACCEL
+from expert.controllers import HOLD_SPEED
 from expert.crest import CREST_DECEL, PREVIEW, PREVIEW_STEP
 from nmr_env.dynamics import VehicleParams
 from nmr_env.town import CRUISE_SPEED
@@ -75,12 +75,6 @@ class DrivingConfig:
         sight_preview: eye points of that rule up to this far ahead [m].
         sight_step: between those eye points [m].
         sight_decel: braking [m/s²] that reaches each eye point's speed.
-        curve_speed: cap the speed so that each curve of the predicted path (the waypoints
-            without a path head) is taken within ``curve_accel`` of lateral acceleration,
-            braking at ``curve_decel`` before it (the expert's curve rule,
-            :func:`expert.controllers.curve_speed_limit`, on the predicted path).
-        curve_accel: the lateral acceleration of that rule [m/s²].
-        curve_decel: its deceleration before a curve [m/s²].
 
     Decision rules (:mod:`nmr_agent.driving.rules`):
 
@@ -156,9 +150,6 @@ class DrivingConfig:
     sight_preview: float = PREVIEW
     sight_step: float = PREVIEW_STEP
     sight_decel: float = CREST_DECEL
-    curve_speed: bool = False
-    curve_accel: float = LATERAL_ACCEL
-    curve_decel: float = CURVE_DECEL
     light_on: float = 0.5
     light_off: float = 0.3
     commit_decel: float = 3.5

@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from expert.controllers import curve_speed_limit
 from nmr_agent.driving.config import DEFAULT, DrivingConfig
 from nmr_agent.driving.controller import WaypointController
 from nmr_agent.driving.planner import plan
@@ -114,7 +113,7 @@ class LearnedAgent:
         grade = self._grade(out["ctrl"]) if "ctrl" in out else 0.0
         path = out["path"][0].numpy() if "path" in out and cfg.path_steer else None
         hazard, creeping = self.creep.update(hazard, speed)
-        limit = min(self._sight_limit(out), self._curve_limit(out, waypoints))
+        limit = self._sight_limit(out)
         action, terms = self.controller.control(
             waypoints, speed, hazard, grade, distance, target_point, path, creeping, limit
         )
@@ -195,20 +194,6 @@ class LearnedAgent:
         return sight_speed_limit(
             out["ctrl"][0], path, cfg.sight_preview, cfg.sight_step, cfg.sight_decel
         )
-
-    def _curve_limit(self, out: dict, waypoints: np.ndarray) -> float:
-        """The speed cap [m/s] from the curves of the predicted path (``curve_speed``; else inf).
-
-        The track is the car's contact point, then the predicted path (the waypoints for a
-        model without a path head), horizontal distances along it [m].
-        """
-        cfg = self.cfg
-        if not cfg.curve_speed:
-            return math.inf
-        ahead = out["path"][0].numpy() if "path" in out else waypoints
-        pts = np.vstack([np.zeros(2), np.asarray(ahead, float)[:, :2]])
-        dist = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-        return curve_speed_limit(pts, dist, cfg.curve_accel, cfg.curve_decel)
 
     def _grade(self, ctrl: torch.Tensor) -> float:
         """Pitch [rad] of the predicted road ahead relative to the body."""
