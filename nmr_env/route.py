@@ -20,6 +20,10 @@ SEARCH_BACK = 10.0  # progress search window behind the last progress [m]
 SEARCH_AHEAD = 40.0  # and ahead of it [m]
 
 
+#: [m] a route target is dropped (the next one shown) this far before the progress reaches it.
+TARGET_DROP = 2.0
+
+
 @dataclass(frozen=True)
 class Route:
     """A planned route.
@@ -114,7 +118,7 @@ class RouteTracker:
             self.index = i
         return gain
 
-    def next_target(self, min_ahead: float = 2.0) -> int:
+    def next_target(self, min_ahead: float = TARGET_DROP) -> int:
         """Index of the first target more than ``min_ahead`` [m] ahead of the progress."""
         ahead = np.nonzero(self.route.target_s > self.progress + min_ahead)[0]
         return int(ahead[0]) if len(ahead) else len(self.route.target_s) - 1

@@ -20,7 +20,9 @@ from dataclasses import dataclass, fields
 
 from expert.controllers import HOLD_SPEED
 from expert.crest import CREST_DECEL, PREVIEW, PREVIEW_STEP
+from nmr_env.config import EnvConfig
 from nmr_env.dynamics import VehicleParams
+from nmr_env.route import TARGET_DROP
 from nmr_env.town import CRUISE_SPEED
 
 #: The ego's physical parameters (the env's default vehicle).
@@ -66,6 +68,10 @@ class DrivingConfig:
             and the controller (0: the env's own switch, 2 m before it along the route). The
             route's targets are 30 m apart along it, wherever the junctions lie: one at a turn's
             entry hides the turn from the model until the car is on it.
+        target_next_reach: ... but only for a next target at most this far [m] (horizontal):
+            the farthest target the model was trained on, the targets' spacing plus the env's
+            drop (:data:`nmr_env.route.TARGET_DROP`). A next target within it lies past a bend
+            of the route (30 m of route between the two), where the near one hides the turn.
         grade_near: distance ahead where the predicted grade is measured from [m].
         grade_far: distance ahead where it is measured to [m].
         path_steer: a model with a path head steers along its path (else by its waypoints).
@@ -143,6 +149,7 @@ class DrivingConfig:
     obstacle_window: float = 1.0
     speed_floor: float = 3.0
     target_min_ahead: float = 0.0
+    target_next_reach: float = EnvConfig.target_spacing + TARGET_DROP
     grade_near: float = 4.0
     grade_far: float = 12.0
     path_steer: bool = True

@@ -30,11 +30,12 @@ from nmr_env.agent import BeliefMap, Explanation
 from nmr_env.snapshot import WorldSnapshot
 
 
-def route_target(obs: dict, min_ahead: float = 0.0) -> np.ndarray:
+def route_target(obs: dict, min_ahead: float = 0.0, next_reach: float = math.inf) -> np.ndarray:
     """The route target ``(x, y, z)`` [m, ego frame] a learned agent reads in ``obs``.
 
-    The observation's ``target_point``, or its ``next_target_point`` where the first lies nearer
-    than ``min_ahead`` [m] (horizontal; 0: never).
+    The observation's ``target_point``, or its ``next_target_point`` where the first lies
+    nearer than ``min_ahead`` [m] (0: never) and the next within ``next_reach`` [m] (both
+    horizontal).
     """
     target = np.asarray(obs["target_point"], np.float32)
     if (
@@ -42,7 +43,9 @@ def route_target(obs: dict, min_ahead: float = 0.0) -> np.ndarray:
         and "next_target_point" in obs
         and math.hypot(target[0], target[1]) < min_ahead
     ):
-        return np.asarray(obs["next_target_point"], np.float32)
+        after = np.asarray(obs["next_target_point"], np.float32)
+        if math.hypot(after[0], after[1]) <= next_reach:
+            return after
     return target
 
 
@@ -167,7 +170,7 @@ class LearnedAgent:
 
     def route_target(self, obs: dict) -> np.ndarray:
         """The route target the model reads and the controller steers for (ego frame [m])."""
-        return route_target(obs, self.cfg.target_min_ahead)
+        return route_target(obs, self.cfg.target_min_ahead, self.cfg.target_next_reach)
 
     def _adjust_encoding(self, enc: dict, snapshot: WorldSnapshot | None) -> dict:
         """The frame's encoding as the planner reads it (the model's own here)."""

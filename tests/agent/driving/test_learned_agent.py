@@ -225,6 +225,10 @@ def test_a_near_route_target_gives_way_to_the_next_only_when_asked():
     assert np.array_equal(route_target(obs, 8.0), after)  # √26 m < 8 m
     assert np.array_equal(route_target(obs, 5.0), near)  # √26 m ≥ 5 m
     assert np.array_equal(route_target({"target_point": near}, 8.0), near)  # no next: kept
+    # a next target farther than the model was trained on (√865 ≈ 29.4 m) is not taken
+    assert np.array_equal(route_target(obs, 8.0, next_reach=29.0), near)
+    assert np.array_equal(route_target(obs, 8.0, next_reach=30.0), after)
+    assert CFG.target_next_reach == 32.0  # the env's 30 m spacing + its 2 m drop
 
 
 def test_driving_settings_change_the_rule_and_bad_ones_are_named():
