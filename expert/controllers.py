@@ -49,7 +49,7 @@ def curve_speed_limit(
     kappa = np.convolve(kappa, np.ones(3) / 3, mode="same")
     v_curve = np.sqrt(lateral_accel / np.maximum(kappa, 1e-4))
     ahead = np.maximum(np.asarray(dist, float)[1 : 1 + len(kappa)], 0.0)
-    n = len(ahead)
+    n = len(ahead)  # shorter than kappa where dist is (a route's stretch runs into its end)
     return float(np.min(np.sqrt(v_curve[:n] ** 2 + 2 * decel * ahead)))
 
 
