@@ -17,6 +17,7 @@ import numpy as np
 
 from expert import dataset as ds
 from expert import reader
+from nmr_env.dynamics import ACTION_HIGH, ACTION_LOW
 from nmr_env.labels import CLASSES
 
 HEIGHT_LIMIT = 50.0  # |ego-frame height| above this is not a terrain label [m]
@@ -131,7 +132,7 @@ def _verify_episode(ep_dir: Path, meta: dict, check_images: bool) -> list[tuple[
         if not ok(lab[name]):
             out.append((where, f"label {name!r} out of range"))
     actions = ep.actions[:-1]
-    lo, hi = np.array([-1.0, 0.0, 0.0]), np.array([1.0, 1.0, 1.0])
+    lo, hi = np.array(ACTION_LOW), np.array(ACTION_HIGH)
     if not (np.all(np.isfinite(actions)) and np.all(actions >= lo) and np.all(actions <= hi)):
         out.append((where, "actions outside the action space"))
     if check_images:

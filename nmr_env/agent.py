@@ -39,7 +39,8 @@ class ControlTerms:
         follow_accel: the car-following law's acceleration behind the hazard [m/s²]
             (``None`` without a hazard at a distance).
         mode: ``drive``, ``follow`` (the hazard caps the acceleration), ``hazard_brake``,
-            ``full_stop`` or ``overspeed`` (``""`` where unknown).
+            ``full_stop``, ``overspeed`` or ``reverse`` (backing off a body it pushes against)
+            (``""`` where unknown).
     """
 
     target_speed: float = math.nan

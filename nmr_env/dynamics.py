@@ -7,7 +7,9 @@ Longitudinal (along the body X axis, speed ``v`` [m/s], negative when rolling ba
 with ``θ`` the pitch of the body on the surface (positive nose-up), so uphill needs throttle and
 downhill needs brake. ``F_engine = throttle · min(F_max, P_max / |v|)`` (force-limited at low
 speed, power-limited above ``P_max / F_max``); brake and rolling resistance act against the
-motion and, at standstill, hold the car like static friction up to their maximum. Lateral: the
+motion and, at standstill, hold the car like static friction up to their maximum. A negative
+throttle is the reverse gear: the engine force acts backwards (``F_engine < 0``), so a car
+rolling forwards slows to a stop and then backs up. Lateral: the
 kinematic bicycle with slip angle ``β = atan(l_r tan δ / L)`` about the centre of gravity, the
 steering angle ``δ = steer · δ_max`` (positive steer turns left, i.e. counter-clockwise about
 world z; CARLA's action ranges, the right-handed sign of the ego frame).
@@ -21,6 +23,9 @@ from dataclasses import dataclass
 from nmr_env.terrain import Heightfield
 
 GRAVITY = 9.81  # [m/s²]
+#: Bounds of the controls ``(steer, throttle, brake)``: throttle < 0 is the reverse gear.
+ACTION_LOW = (-1.0, -1.0, 0.0)
+ACTION_HIGH = (1.0, 1.0, 1.0)
 STANDSTILL = 0.05  # below this speed [m/s] static friction may hold the car
 
 
@@ -82,6 +87,7 @@ def longitudinal_accel(
 ) -> float:
     """Acceleration [m/s²] along body X for the given controls on a slope of ``pitch`` [rad].
 
+    ``throttle`` in ``[-1, 1]`` (negative: the reverse gear, the engine force backwards).
     At standstill, brake and rolling resistance hold the car (acceleration 0) unless drive and
     gravity together exceed them; then it starts to move in the direction of the net force.
     """

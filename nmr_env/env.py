@@ -15,7 +15,7 @@ from gymnasium.error import ClosedEnvironmentError
 from nmr_env import episode_state
 from nmr_env.camera import CameraRig
 from nmr_env.config import EnvConfig
-from nmr_env.dynamics import EgoState, step_ego
+from nmr_env.dynamics import ACTION_HIGH, ACTION_LOW, EgoState, step_ego
 from nmr_env.episode_state import WorldState
 from nmr_env.events import Events, build_events, permissive_plan
 from nmr_env.infractions import CollisionMemory, collision_label, red_light_crossings
@@ -51,6 +51,7 @@ from nmr_env.world import Scene
 # [m] actors whose ground points are farther than this from the ego's cannot touch it: half the
 # longest vehicle (5 m) and of the ego, with room for a step's travel of both.
 CONTACT_REACH = 15.0
+CONTACT_SLACK = 1e-4  # [m] a contact this little deeper after a step counts as no deeper
 
 
 @lru_cache(maxsize=8)
@@ -69,9 +70,12 @@ class NMRDrivingEnv(EnvViews, gym.Env):
     detects collisions and renders a body-mounted surround camera rig (TinyRenderer on a CPU).
 
     ## Action Space
-    ``Box([-1, 0, 0], [1, 1, 1], float32)``: ``(steer, throttle, brake)``, CARLA's ranges.
-    Positive steer turns left (counter-clockwise about z, the ego frame's +Y side). Values
-    outside the bounds are clipped; NaN/inf or a wrong shape raise ``ValueError``.
+    ``Box([-1, -1, 0], [1, 1, 1], float32)``: ``(steer, throttle, brake)``, CARLA's ranges
+    with the reverse gear folded into the throttle's sign: ``throttle < 0`` drives backwards
+    at ``|throttle|`` (CARLA's ``reverse`` flag; a car rolling forwards is slowed by it to a
+    stop first). Positive steer turns left (counter-clockwise about z, the ego frame's +Y
+    side). Values outside the bounds are clipped; NaN/inf or a wrong shape raise
+    ``ValueError``.
 
     ## Observation Space
     ``Dict``: ``images`` uint8 ``(S, H, W, 3)`` (front, left, right, rear for S = 4; absent with
@@ -132,9 +136,7 @@ class NMRDrivingEnv(EnvViews, gym.Env):
             relief=cfg.relief,
         )
         self.action_space = spaces.Box(
-            np.array([-1.0, 0.0, 0.0], np.float32),
-            np.array([1.0, 1.0, 1.0], np.float32),
-            dtype=np.float32,
+            np.array(ACTION_LOW, np.float32), np.array(ACTION_HIGH, np.float32), dtype=np.float32
         )
         obs = {
             "speed": spaces.Box(-SPEED_LIMIT_OBS, SPEED_LIMIT_OBS, (1,), np.float32),
@@ -343,12 +345,16 @@ class NMRDrivingEnv(EnvViews, gym.Env):
         return float(a[0]), float(a[1]), float(a[2])
 
     # -- world updates ----------------------------------------------------------------------
-    def _sync_scene(self) -> None:
+    def _place_ego(self) -> None:
+        """The ego's body where :attr:`ego` is, on the terrain."""
         ego_o, ego_r = surface_frames(self.town.terrain, [[self.ego.x, self.ego.y]], [self.ego.yaw])
         self._ego_origin, self._ego_rot = ego_o[0], ego_r[0]
         self.scene.place(
             self.scene.ego_body, self._ego_origin, self._ego_rot, self.config.vehicle.size
         )
+
+    def _sync_scene(self) -> None:
+        self._place_ego()
         vxy, vyaw, _ = self.traffic.poses()
         pxy = self.crowd.positions()
         pyaw = np.array([q.heading() for q in self.crowd.people])
@@ -378,12 +384,15 @@ class NMRDrivingEnv(EnvViews, gym.Env):
     def _collisions(self, before: EgoState) -> list[Infraction]:
         """New collisions of the step (:class:`~nmr_env.infractions.CollisionMemory`).
 
-        Obstacles are solid: on any contact the ego stays where it was and loses its speed; a
+        Obstacles are solid: a step that brings the ego into a body, or deeper into one it
+        already touches, is undone (the ego stays where it was and loses its speed); a step
+        out of a touching body, or along it, stands (so a car against a wall can back off). A
         vehicle it hits stands still for :data:`~nmr_env.traffic.FREEZE_AFTER_CRASH`.
         """
-        contacts = set(self.scene.ego_contacts())
+        depths = self.scene.ego_contact_depths()
+        contacts = set(depths)
         new = self._collision_memory.new(contacts, np.array([before.x, before.y]), self.time)
-        if contacts:
+        if contacts and not self._backing_out(before, depths):
             self.ego = EgoState(before.x, before.y, before.yaw, 0.0)
             self._sync_scene()
         out = []
@@ -395,6 +404,20 @@ class NMRDrivingEnv(EnvViews, gym.Env):
                 Infraction(label, int(actor_id), tuple(map(float, self._ego_origin)), self.time)
             )
         return out
+
+    def _backing_out(self, before: EgoState, depths: dict[tuple[str, int], float]) -> bool:
+        """Whether the step from ``before`` goes no deeper into any body it touches.
+
+        ``depths``: the contact distances [m] after the step; each must be a body touched at
+        ``before`` too, at a distance no smaller there (within :data:`CONTACT_SLACK`).
+        """
+        moved = self.ego
+        self.ego = before
+        self._place_ego()
+        was = self.scene.ego_contact_depths()
+        self.ego = moved
+        self._place_ego()
+        return all(k in was and d >= was[k] - CONTACT_SLACK for k, d in depths.items())
 
     def _red_lights(self, before: EgoState) -> list[Infraction]:
         """A red-light infraction when the ego's front crosses a stop line on yellow or red."""

@@ -281,15 +281,25 @@ class Scene:
 
     def ego_contacts(self) -> list[tuple[str, int]]:
         """``("actor" | "static", id)`` of every body in contact with the ego."""
+        return sorted(self.ego_contact_depths())
+
+    def ego_contact_depths(self) -> dict[tuple[str, int], float]:
+        """``("actor" | "static", id)`` → contact distance [m] of every body touching the ego.
+
+        pybullet's distance at the deepest contact point: negative where the boxes overlap.
+        """
         p.performCollisionDetection(physicsClientId=self.client)
-        hits = []
+        depths: dict[tuple[str, int], float] = {}
         for c in p.getContactPoints(bodyA=self.ego_body, physicsClientId=self.client):
             other = c[2]
             if other in self.actor_bodies:
-                hits.append(("actor", self.actor_bodies[other]))
+                key = ("actor", self.actor_bodies[other])
             elif other in self.static_bodies:
-                hits.append(("static", self.static_bodies[other]))
-        return sorted(set(hits))
+                key = ("static", self.static_bodies[other])
+            else:
+                continue
+            depths[key] = min(depths.get(key, np.inf), float(c[8]))
+        return depths
 
     def set_lights(self, states: np.ndarray) -> None:
         """Light up the lamp of each approach's state (0 green, 1 yellow, 2 red)."""

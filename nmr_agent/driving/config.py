@@ -31,9 +31,11 @@ VEHICLE = VehicleParams()
 _MAY_BE_ZERO = frozenset({"steer_ki", "steer_kd", "speed_ki", "speed_kd", "grade_gain",
                           "route_gain", "brake_deadband", "commit_reaction", "speed_floor",
                           "light_off", "actor_on", "actor_hysteresis", "actor_override",
-                          "red_hold_gap", "target_min_ahead"})  # fmt: skip
+                          "red_hold_gap", "target_min_ahead", "reverse_after"})  # fmt: skip
 #: Fields that are probabilities.
-_PROBABILITIES = frozenset({"light_on", "light_off", "actor_on", "actor_hysteresis"})
+_PROBABILITIES = frozenset(
+    {"light_on", "light_off", "actor_on", "actor_hysteresis", "reverse_push"}
+)
 
 
 @dataclass(frozen=True)
@@ -135,6 +137,13 @@ class DrivingConfig:
         red_patience: standstill at a predicted red before it is taken for false [s]
             (longer than any red phase: reds last ≤ 40.5 s).
         red_override: how long that override creeps [s] (enough to clear a stop zone).
+        reverse_after: standstill under a throttle of at least ``reverse_push`` before
+            backing off [s] (0: never; the env's reverse gear,
+            :class:`~nmr_agent.driving.rules.BackOff`).
+        reverse_push: the throttle that moves the car wherever nothing holds it: full throttle
+            climbs a 30 % grade at 1.1 m/s², 0.9 still at 0.7 m/s² (the env's default vehicle).
+        reverse_duration: how long a back-off reverses [s].
+        reverse_speed: the back-off's target speed backwards [m/s].
     """
 
     light_step: float = 1.0
@@ -197,6 +206,10 @@ class DrivingConfig:
     creep_speed: float = 2.0
     red_patience: float = 45.0
     red_override: float = 5.0
+    reverse_after: float = 0.0
+    reverse_push: float = 0.9
+    reverse_duration: float = 2.0
+    reverse_speed: float = 1.5
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -185,6 +185,13 @@ class WaypointController:
         self.slope.record(speed, action)
         return action, terms
 
+    def overridden(self) -> None:
+        """The last step's action was not the controller's (a back-off's reverse gear).
+
+        The slope observer learns nothing from that step and keeps its estimate.
+        """
+        self.slope.last = None
+
     def _control(
         self,
         waypoints: np.ndarray,

@@ -22,7 +22,7 @@ from nmr_agent.driving.config import DEFAULT, DrivingConfig
 from nmr_agent.driving.controller import WaypointController
 from nmr_agent.driving.planner import plan
 from nmr_agent.driving.queries import cell_points, lift_to_surface
-from nmr_agent.driving.rules import Creep, HeadReading, StopRules, path_hazard
+from nmr_agent.driving.rules import BackOff, Creep, HeadReading, StopRules, path_hazard
 from nmr_agent.driving.surface import sight_speed_limit
 from nmr_agent.model.checkpoint import default_checkpoint, model_from_checkpoint
 from nmr_env import bezier
@@ -79,6 +79,7 @@ class LearnedAgent:
         self.controller = WaypointController(dt, self.cfg)
         self.rules = StopRules(self.cfg, dt)
         self.creep = Creep(self.cfg, dt)
+        self.back_off = BackOff(self.cfg, dt)
         self.reset()
 
     def reset(self) -> None:
@@ -86,6 +87,7 @@ class LearnedAgent:
         self.controller.reset()
         self.rules.reset()
         self.creep.reset()
+        self.back_off.reset()
         self._explanation = Explanation(agent=self.kind)
 
     def explain(self) -> Explanation:
@@ -120,6 +122,9 @@ class LearnedAgent:
         action, terms = self.controller.control(
             waypoints, speed, hazard, grade, distance, target_point, path, creeping, limit
         )
+        action, terms = self.back_off.update(action, terms, speed)
+        if terms.mode == "reverse":
+            self.controller.overridden()
         self._explanation = self._explain(
             enc, target, waypoints, path, hazard, distance, creeping, heads, grade, terms
         )

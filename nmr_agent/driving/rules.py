@@ -9,11 +9,13 @@ state it needs, its numbers from :class:`~nmr_agent.driving.config.DrivingConfig
 * :class:`ActorBrake`: the brake head's actor cause, with patience at standstill;
 * :class:`Creep`: the controller's unsticking after a standstill behind nothing, or behind a
   predicted red held past any real red phase;
-* :class:`StopRules`: the first three combined into the hazard the controller follows.
+* :class:`StopRules`: the first three combined into the hazard the controller follows;
+* :class:`BackOff`: the reverse gear after pushing against something at standstill.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +23,7 @@ import torch
 
 from nmr_agent.driving.config import DrivingConfig
 from nmr_agent.driving.queries import stopping_reach
+from nmr_env.agent import ControlTerms
 from nmr_env.labels import BRAKE_CAUSES, GREEN_LIGHT, LIGHT_CLASSES, OBSTACLE, RED_LIGHT
 
 
@@ -259,3 +262,51 @@ class Creep:
         if self.left > 0:
             self.left -= dt
         return hazard, creeping
+
+
+class BackOff:
+    """Backing off an obstacle the car is pushing against.
+
+    The env's bodies are solid: a car that has driven into a wall, a parked car or the car it
+    hit stands there under any forward throttle, and without a way back it is blocked for good
+    (the CARLA Leaderboard's agent-blocked end). After ``reverse_after`` [s] below
+    ``standstill_speed`` under a throttle of at least ``reverse_push``, the car reverses for
+    ``reverse_duration`` [s] towards ``-reverse_speed`` [m/s] (throttle
+    ``-(reverse_speed + v)`` per m/s, at most 1): straight back for its first half (turning in
+    a contact would press a corner deeper into the body, which the env does not allow), then
+    with the negative of the controller's steer, which swings the nose towards the
+    controller's aim. Then the controller drives again, and backs off again if it is still
+    pushing. ``reverse_after`` = 0: never.
+    """
+
+    def __init__(self, cfg: DrivingConfig, dt: float) -> None:
+        self.cfg, self.dt = cfg, dt
+        self.reset()
+
+    def reset(self) -> None:
+        """No timers running."""
+        self.pushing = 0  # steps stood under a pushing throttle
+        self.left = 0  # steps of reversing left
+
+    def update(
+        self, action: np.ndarray, terms: ControlTerms, speed: float
+    ) -> tuple[np.ndarray, ControlTerms]:
+        """The controller's ``(action, terms)``, or the reverse gear's while backing off."""
+        cfg = self.cfg
+        if cfg.reverse_after <= 0:
+            return action, terms
+        if self.left > 0:
+            straight = 2 * self.left > self._steps(cfg.reverse_duration)  # out of the contact
+            self.left -= 1
+            throttle = -float(np.clip(cfg.reverse_speed + speed, 0.0, 1.0))
+            back = np.array([0.0 if straight else -action[0], throttle, 0.0], np.float32)
+            return back, dataclasses.replace(terms, mode="reverse")
+        stopped = abs(speed) < cfg.standstill_speed
+        self.pushing = self.pushing + 1 if stopped and action[1] >= cfg.reverse_push else 0
+        if self.pushing >= self._steps(cfg.reverse_after):
+            self.pushing, self.left = 0, self._steps(cfg.reverse_duration)
+        return action, terms
+
+    def _steps(self, seconds: float) -> int:
+        """Control steps in ``seconds`` (at least one)."""
+        return max(1, round(seconds / self.dt))

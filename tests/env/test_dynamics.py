@@ -93,3 +93,17 @@ def test_a_30_percent_descent_lengthens_braking_by_gravity_along_the_road():
     assert along == pytest.approx(v0**2 / (2 * decel), rel=3e-2)
     level = _run(Terrain.flat(), 0.0, 1.0, 3.0, state=EgoState(0.0, 0.0, 0.0, v0))
     assert along > 1.4 * level.x
+
+
+def test_negative_throttle_is_the_reverse_gear():
+    # from rest on the flat: dv/dt = -(F_max / m) |throttle| + c_rr g (the engine backwards)
+    throttle, t = -0.5, 1.0
+    a = throttle * P.max_engine_force / P.mass + P.rolling_coeff * GRAVITY
+    state = _run(Terrain.flat(), throttle, 0.0, t)
+    drag = P.drag_coeff * state.speed**2 / P.mass  # at most 4e-3 m/s² at 1.9 m/s
+    assert state.speed == pytest.approx(a * t, abs=drag * t)
+    assert state.x == pytest.approx(a * t**2 / 2, rel=2e-2)
+    # rolling forwards, the reverse gear first stops the car (never through zero in a step)
+    # (from 2 m/s at -4.12 m/s²: stopped after 0.49 s and 0.49 m, then about 0.1 s backwards)
+    state = _run(Terrain.flat(), -1.0, 0.0, 0.6, state=EgoState(0.0, 0.0, 0.0, 2.0))
+    assert -0.5 < state.speed < 0.0 and 0.40 < state.x < 0.49

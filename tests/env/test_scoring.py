@@ -96,3 +96,42 @@ def test_expert_completes_a_quiet_route():
         assert info["score"]["infractions"]["red_light"] == 0
     finally:
         env.close()
+
+
+def test_a_car_against_a_body_backs_off_it_but_cannot_push_in(blind_driver):
+    env = _quiet_env(traffic_density=0.3)
+    try:
+        env.reset(seed=0)
+        u = env.unwrapped
+        u.traffic.vehicles = u.traffic.vehicles[:1]
+        victim = u.traffic.vehicles[0]
+        lane, s, _ = u._ego_lane
+        victim.lane, victim.s, victim.plan, victim.lateral = lane, s + 15.0, [], 0.0
+        victim.frozen_until = 1e9
+        kinds = []
+        for _ in range(150):
+            *_, info = env.step(blind_driver(u.snapshot()))
+            kinds += [i["kind"] for i in info["infractions"]]
+            if kinds:
+                break
+        assert kinds == ["collision_vehicle"]
+        victim.frozen_until = 1e9  # (the crash froze it for 5 s only)
+        here = np.array([u.ego.x, u.ego.y])  # the step into it undone: just short of it
+        for _ in range(30):  # 3 s of full throttle (18 m when free): it closes the gap only
+            *_, info = env.step(np.array([0.0, 1.0, 0.0], np.float32))
+            kinds += [i["kind"] for i in info["infractions"]]
+        assert np.linalg.norm(here - [u.ego.x, u.ego.y]) < 0.5 and u.ego.speed == 0.0
+        here = np.array([u.ego.x, u.ego.y])
+        for _ in range(10):  # the reverse gear: out of the contact, backwards
+            *_, info = env.step(np.array([0.0, -1.0, 0.0], np.float32))
+            kinds += [i["kind"] for i in info["infractions"]]
+        back = here - np.array([u.ego.x, u.ego.y])
+        assert u.ego.speed < -1.0
+        assert np.dot(back, [np.cos(u.ego.yaw), np.sin(u.ego.yaw)]) > 1.0
+        assert not u.scene.ego_contact_depths()
+        for k in range(80):  # stop, and into it again at the same place: the same collision
+            *_, info = env.step(np.array([0.0, 0.5, 0.0] if k >= 20 else [0, 0, 1], np.float32))
+            kinds += [i["kind"] for i in info["infractions"]]
+        assert np.linalg.norm(here - [u.ego.x, u.ego.y]) < 0.5 and kinds == ["collision_vehicle"]
+    finally:
+        env.close()

@@ -3,7 +3,7 @@ import pytest
 
 from nmr_agent.driving.config import DrivingConfig
 from nmr_agent.driving.controller import PID, WaypointController
-from nmr_agent.driving.rules import Creep, HeadReading, StopRules, path_hazard
+from nmr_agent.driving.rules import BackOff, Creep, HeadReading, StopRules, path_hazard
 from nmr_env.dynamics import EgoState, VehicleParams, longitudinal_accel, step_ego
 
 CFG = DrivingConfig()
@@ -74,6 +74,27 @@ def test_creep_after_being_stuck_behind_nothing():
     c.reset()
     held = [c.control(_straight(0.05), 0.0, hazard="obstacle") for _ in range(800)]
     assert all(a[1] == 0 for a in held)  # never into a flagged obstacle
+
+
+def test_back_off_after_pushing_at_standstill_then_drive_again():
+    from nmr_env.agent import ControlTerms
+
+    cfg = DrivingConfig(reverse_after=1.0, reverse_duration=2.0, reverse_speed=1.5)
+    rule, terms = BackOff(cfg, 0.1), ControlTerms(mode="drive")
+    push = np.array([0.4, 1.0, 0.0], np.float32)
+    out = [rule.update(push, terms, 0.0) for _ in range(10)]
+    assert all(a is push for a, _ in out)  # 1 s of pushing before it reacts
+    back = [rule.update(push, terms, speed) for speed in (0.0, -0.5, -1.5, -2.0)]
+    assert [float(a[1]) for a, _ in back] == [-1.0, -1.0, -0.0, -0.0]  # towards -1.5 m/s
+    assert all(t.mode == "reverse" for _, t in back)
+    back += [rule.update(push, terms, -1.0) for _ in range(16)]
+    assert all(a[0] == 0.0 for a, _ in back[:10])  # 1 s straight out of the contact
+    assert all(a[0] == pytest.approx(-0.4) and a[1] == pytest.approx(-0.5) for a, _ in back[10:])
+    assert rule.update(push, terms, -1.0)[0] is push  # 2 s: the controller's again
+    weak = np.array([0.4, 0.5, 0.0], np.float32)  # a throttle that may hold on a grade
+    assert all(rule.update(weak, terms, 0.0)[0] is weak for _ in range(100))
+    never = BackOff(DrivingConfig(), 0.1)  # the default: off
+    assert all(never.update(push, terms, 0.0)[0] is push for _ in range(100))
 
 
 def test_a_red_held_past_any_real_red_phase_is_overridden_by_a_creep():
@@ -260,8 +281,8 @@ def test_every_driving_field_is_settable_by_its_text_and_derived_values_follow_t
             text = ",".join(str(2 * x) for x in value)
         elif isinstance(value, int):
             text = str(value + 1)
-        else:
-            text = str(value * 1.5 if value else 0.1)
+        else:  # (a probability near 1 changes downwards)
+            text = str((value * 1.5 if value * 1.5 <= 1 else value / 2) if value else 0.1)
         changed = CFG.with_changes({f.name: text})
         assert getattr(changed, f.name) != value and set(changed.changes()) == {f.name}, f.name
     assert FRONT == VehicleParams().size[0] / 2 and CFG.max_speed == CRUISE_SPEED
