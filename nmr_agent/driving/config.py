@@ -143,6 +143,9 @@ class DrivingConfig:
         reverse_push: the throttle that moves the car wherever nothing holds it: full throttle
             climbs a 30 % grade at 1.1 m/s², 0.9 still at 0.7 m/s² (the env's default vehicle).
         reverse_duration: how long a back-off reverses [s].
+        reverse_straight: how long it reverses straight, out of the contact, first [s].
+        reverse_turn: the route target's bearing [rad] beyond which the rest of it reverses at
+            full lock (less: proportionally less).
         reverse_speed: the back-off's target speed backwards [m/s].
     """
 
@@ -208,7 +211,9 @@ class DrivingConfig:
     red_override: float = 5.0
     reverse_after: float = 0.0
     reverse_push: float = 0.9
-    reverse_duration: float = 2.0
+    reverse_duration: float = 3.0
+    reverse_straight: float = 1.0
+    reverse_turn: float = 0.5
     reverse_speed: float = 1.5
 
     def __post_init__(self) -> None:
@@ -238,6 +243,8 @@ class DrivingConfig:
             raise ValueError("driving setting 'actor_hysteresis' must not exceed 'actor_on'")
         if self.grade_far <= self.grade_near:
             raise ValueError("driving setting 'grade_far' must exceed 'grade_near'")
+        if self.reverse_straight >= self.reverse_duration:
+            raise ValueError("driving setting 'reverse_straight' must be below 'reverse_duration'")
         if self.route_max_x <= self.route_min_x:
             raise ValueError("driving setting 'route_max_x' must exceed 'route_min_x'")
 

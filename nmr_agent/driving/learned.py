@@ -122,7 +122,7 @@ class LearnedAgent:
         action, terms = self.controller.control(
             waypoints, speed, hazard, grade, distance, target_point, path, creeping, limit
         )
-        action, terms = self.back_off.update(action, terms, speed)
+        action, terms = self.back_off.update(action, terms, speed, target_point)
         if terms.mode == "reverse":
             self.controller.overridden()
         self._explanation = self._explain(

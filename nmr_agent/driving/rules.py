@@ -16,6 +16,7 @@ state it needs, its numbers from :class:`~nmr_agent.driving.config.DrivingConfig
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -272,11 +273,14 @@ class BackOff:
     (the CARLA Leaderboard's agent-blocked end). After ``reverse_after`` [s] below
     ``standstill_speed`` under a throttle of at least ``reverse_push``, the car reverses for
     ``reverse_duration`` [s] towards ``-reverse_speed`` [m/s] (throttle
-    ``-(reverse_speed + v)`` per m/s, at most 1): straight back for its first half (turning in
-    a contact would press a corner deeper into the body, which the env does not allow), then
-    with the negative of the controller's steer, which swings the nose towards the
-    controller's aim. Then the controller drives again, and backs off again if it is still
-    pushing. ``reverse_after`` = 0: never.
+    ``-(reverse_speed + v)`` per m/s, at most 1): straight back for ``reverse_straight`` [s]
+    (turning in a contact would press a corner deeper into the body, which the env does not
+    allow), then steering to swing the nose towards the route target, in full beyond
+    ``reverse_turn`` [rad] of bearing. Then the controller drives again, and backs off again if
+    it is still pushing: a car that drove into a wall off its route turns towards the route a
+    little more with each back-off, as in a three-point turn (the learned path follows the
+    car's own heading there, and the controller leaves a route target that far off the plan
+    alone). ``reverse_after`` = 0: never.
     """
 
     def __init__(self, cfg: DrivingConfig, dt: float) -> None:
@@ -289,17 +293,24 @@ class BackOff:
         self.left = 0  # steps of reversing left
 
     def update(
-        self, action: np.ndarray, terms: ControlTerms, speed: float
+        self, action: np.ndarray, terms: ControlTerms, speed: float, target: np.ndarray
     ) -> tuple[np.ndarray, ControlTerms]:
-        """The controller's ``(action, terms)``, or the reverse gear's while backing off."""
+        """The controller's ``(action, terms)``, or the reverse gear's while backing off.
+
+        ``target``: the route target ``(x, y, ...)`` [m, ego frame].
+        """
         cfg = self.cfg
         if cfg.reverse_after <= 0:
             return action, terms
         if self.left > 0:
-            straight = 2 * self.left > self._steps(cfg.reverse_duration)  # out of the contact
+            done = self._steps(cfg.reverse_duration) - self.left
             self.left -= 1
+            steer = 0.0
+            if done >= self._steps(cfg.reverse_straight):  # out of the contact: turn
+                bearing = math.atan2(float(target[1]), float(target[0]))
+                steer = -float(np.clip(bearing / cfg.reverse_turn, -1.0, 1.0))  # backwards
             throttle = -float(np.clip(cfg.reverse_speed + speed, 0.0, 1.0))
-            back = np.array([0.0 if straight else -action[0], throttle, 0.0], np.float32)
+            back = np.array([steer, throttle, 0.0], np.float32)
             return back, dataclasses.replace(terms, mode="reverse")
         stopped = abs(speed) < cfg.standstill_speed
         self.pushing = self.pushing + 1 if stopped and action[1] >= cfg.reverse_push else 0

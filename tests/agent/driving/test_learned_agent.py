@@ -79,22 +79,24 @@ def test_creep_after_being_stuck_behind_nothing():
 def test_back_off_after_pushing_at_standstill_then_drive_again():
     from nmr_env.agent import ControlTerms
 
-    cfg = DrivingConfig(reverse_after=1.0, reverse_duration=2.0, reverse_speed=1.5)
+    cfg = DrivingConfig(reverse_after=1.0, reverse_duration=2.0, reverse_straight=1.0)
     rule, terms = BackOff(cfg, 0.1), ControlTerms(mode="drive")
-    push = np.array([0.4, 1.0, 0.0], np.float32)
-    out = [rule.update(push, terms, 0.0) for _ in range(10)]
+    push, ahead = np.array([0.4, 1.0, 0.0], np.float32), np.array([10.0, 0.0, 0.0])
+    right = np.array([10.0, -10.0 * np.tan(0.25), 0.0])  # bearing -0.25 rad: half of reverse_turn
+    out = [rule.update(push, terms, 0.0, right) for _ in range(10)]
     assert all(a is push for a, _ in out)  # 1 s of pushing before it reacts
-    back = [rule.update(push, terms, speed) for speed in (0.0, -0.5, -1.5, -2.0)]
+    back = [rule.update(push, terms, v, right) for v in (0.0, -0.5, -1.5, -2.0)]
     assert [float(a[1]) for a, _ in back] == [-1.0, -1.0, -0.0, -0.0]  # towards -1.5 m/s
+    back += [rule.update(push, terms, -1.0, right) for _ in range(16)]
     assert all(t.mode == "reverse" for _, t in back)
-    back += [rule.update(push, terms, -1.0) for _ in range(16)]
     assert all(a[0] == 0.0 for a, _ in back[:10])  # 1 s straight out of the contact
-    assert all(a[0] == pytest.approx(-0.4) and a[1] == pytest.approx(-0.5) for a, _ in back[10:])
-    assert rule.update(push, terms, -1.0)[0] is push  # 2 s: the controller's again
+    # then the nose swings right, towards the target: backwards, that is steering left
+    assert all(a[0] == pytest.approx(0.5) and a[1] == pytest.approx(-0.5) for a, _ in back[10:])
+    assert rule.update(push, terms, -1.0, right)[0] is push  # 2 s: the controller's again
     weak = np.array([0.4, 0.5, 0.0], np.float32)  # a throttle that may hold on a grade
-    assert all(rule.update(weak, terms, 0.0)[0] is weak for _ in range(100))
+    assert all(rule.update(weak, terms, 0.0, ahead)[0] is weak for _ in range(100))
     never = BackOff(DrivingConfig(), 0.1)  # the default: off
-    assert all(never.update(push, terms, 0.0)[0] is push for _ in range(100))
+    assert all(never.update(push, terms, 0.0, ahead)[0] is push for _ in range(100))
 
 
 def test_a_red_held_past_any_real_red_phase_is_overridden_by_a_creep():
