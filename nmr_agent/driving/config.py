@@ -139,7 +139,7 @@ class DrivingConfig:
         red_override: how long that override creeps [s] (enough to clear a stop zone).
         reverse_after: standstill under a throttle of at least ``reverse_push`` before
             backing off [s] (0: never; the env's reverse gear,
-            :class:`~nmr_agent.driving.rules.BackOff`).
+            :class:`~nmr_agent.driving.rules.BackOff`; on by default since experiments row 101).
         reverse_push: the throttle that moves the car wherever nothing holds it: full throttle
             climbs a 30 % grade at 1.1 m/s², 0.9 still at 0.7 m/s² (the env's default vehicle).
         reverse_duration: how long a back-off reverses [s].
@@ -209,7 +209,7 @@ class DrivingConfig:
     creep_speed: float = 2.0
     red_patience: float = 45.0
     red_override: float = 5.0
-    reverse_after: float = 0.0
+    reverse_after: float = 2.0
     reverse_push: float = 0.9
     reverse_duration: float = 3.0
     reverse_straight: float = 1.0

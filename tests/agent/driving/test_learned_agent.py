@@ -95,7 +95,7 @@ def test_back_off_after_pushing_at_standstill_then_drive_again():
     assert rule.update(push, terms, -1.0, right)[0] is push  # 2 s: the controller's again
     weak = np.array([0.4, 0.5, 0.0], np.float32)  # a throttle that may hold on a grade
     assert all(rule.update(weak, terms, 0.0, ahead)[0] is weak for _ in range(100))
-    never = BackOff(DrivingConfig(), 0.1)  # the default: off
+    never = BackOff(DrivingConfig(reverse_after=0.0), 0.1)  # 0: off
     assert all(never.update(push, terms, 0.0, ahead)[0] is push for _ in range(100))
 
 
