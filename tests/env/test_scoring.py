@@ -13,21 +13,35 @@ def _quiet_env(**kwargs):
     )
 
 
-def test_scripted_collision_costs_0_60(blind_driver):
+def _env_with_a_car_stopped_ahead():
+    """A quiet env, reset, whose one vehicle stands for good 15 m ahead in the ego's lane."""
     env = _quiet_env(traffic_density=0.3)
+    env.reset(seed=0)
+    u = env.unwrapped
+    assert len(u.traffic.vehicles) >= 1
+    u.traffic.vehicles = u.traffic.vehicles[:1]
+    victim = u.traffic.vehicles[0]
+    lane, s, _ = u._ego_lane
+    victim.lane, victim.s, victim.plan, victim.lateral = lane, s + 15.0, [], 0.0
+    victim.frozen_until = 1e9
+    return env, victim
+
+
+def _blind_drive(env, driver, steps: int, until_hit: bool = False) -> tuple[list[str], dict]:
+    """Infraction kinds of ``steps`` steps of ``driver`` (to the first with ``until_hit``)."""
+    kinds = []
+    for _ in range(steps):
+        *_, info = env.step(driver(env.unwrapped.snapshot()))
+        kinds += [i["kind"] for i in info["infractions"]]
+        if until_hit and kinds:
+            break
+    return kinds, info
+
+
+def test_scripted_collision_costs_0_60(blind_driver):
+    env, victim = _env_with_a_car_stopped_ahead()
     try:
-        env.reset(seed=0)
-        u = env.unwrapped
-        assert len(u.traffic.vehicles) >= 1
-        u.traffic.vehicles = u.traffic.vehicles[:1]
-        victim = u.traffic.vehicles[0]
-        lane, s, _ = u._ego_lane
-        victim.lane, victim.s, victim.plan, victim.lateral = lane, s + 15.0, [], 0.0
-        victim.frozen_until = 1e9
-        kinds = []
-        for _ in range(150):
-            *_, info = env.step(blind_driver(u.snapshot()))
-            kinds += [i["kind"] for i in info["infractions"]]
+        kinds, info = _blind_drive(env, blind_driver, 150)
         assert kinds == ["collision_vehicle"]
         assert info["score"]["infraction_penalty"] == pytest.approx(0.60)
     finally:
@@ -99,21 +113,10 @@ def test_expert_completes_a_quiet_route():
 
 
 def test_a_car_against_a_body_backs_off_it_but_cannot_push_in(blind_driver):
-    env = _quiet_env(traffic_density=0.3)
+    env, victim = _env_with_a_car_stopped_ahead()
     try:
-        env.reset(seed=0)
         u = env.unwrapped
-        u.traffic.vehicles = u.traffic.vehicles[:1]
-        victim = u.traffic.vehicles[0]
-        lane, s, _ = u._ego_lane
-        victim.lane, victim.s, victim.plan, victim.lateral = lane, s + 15.0, [], 0.0
-        victim.frozen_until = 1e9
-        kinds = []
-        for _ in range(150):
-            *_, info = env.step(blind_driver(u.snapshot()))
-            kinds += [i["kind"] for i in info["infractions"]]
-            if kinds:
-                break
+        kinds, info = _blind_drive(env, blind_driver, 150, until_hit=True)
         assert kinds == ["collision_vehicle"]
         victim.frozen_until = 1e9  # (the crash froze it for 5 s only)
         here = np.array([u.ego.x, u.ego.y])  # the step into it undone: just short of it
