@@ -279,10 +279,6 @@ class Scene:
                 body, (o + r[:, 2] * lift).tolist(), q.tolist(), physicsClientId=self.client
             )
 
-    def ego_contacts(self) -> list[tuple[str, int]]:
-        """``("actor" | "static", id)`` of every body in contact with the ego."""
-        return sorted(self.ego_contact_depths())
-
     def ego_contact_depths(self) -> dict[tuple[str, int], float]:
         """``("actor" | "static", id)`` → contact distance [m] of every body touching the ego.
 

@@ -38,6 +38,11 @@ def _blind_drive(env, driver, steps: int, until_hit: bool = False) -> tuple[list
     return kinds, info
 
 
+def _constant(action: list[float]):
+    """A driver that applies ``action`` whatever it sees."""
+    return lambda _snapshot: np.array(action, np.float32)
+
+
 def test_scripted_collision_costs_0_60(blind_driver):
     env, victim = _env_with_a_car_stopped_ahead()
     try:
@@ -120,21 +125,18 @@ def test_a_car_against_a_body_backs_off_it_but_cannot_push_in(blind_driver):
         assert kinds == ["collision_vehicle"]
         victim.frozen_until = 1e9  # (the crash froze it for 5 s only)
         here = np.array([u.ego.x, u.ego.y])  # the step into it undone: just short of it
-        for _ in range(30):  # 3 s of full throttle (18 m when free): it closes the gap only
-            *_, info = env.step(np.array([0.0, 1.0, 0.0], np.float32))
-            kinds += [i["kind"] for i in info["infractions"]]
+        # 3 s of full throttle (18 m when free): it closes the gap only
+        kinds += _blind_drive(env, _constant([0.0, 1.0, 0.0]), 30)[0]
         assert np.linalg.norm(here - [u.ego.x, u.ego.y]) < 0.5 and u.ego.speed == 0.0
         here = np.array([u.ego.x, u.ego.y])
-        for _ in range(10):  # the reverse gear: out of the contact, backwards
-            *_, info = env.step(np.array([0.0, -1.0, 0.0], np.float32))
-            kinds += [i["kind"] for i in info["infractions"]]
+        kinds += _blind_drive(env, _constant([0.0, -1.0, 0.0]), 10)[0]  # out, backwards
         back = here - np.array([u.ego.x, u.ego.y])
         assert u.ego.speed < -1.0
         assert np.dot(back, [np.cos(u.ego.yaw), np.sin(u.ego.yaw)]) > 1.0
         assert not u.scene.ego_contact_depths()
-        for k in range(80):  # stop, and into it again at the same place: the same collision
-            *_, info = env.step(np.array([0.0, 0.5, 0.0] if k >= 20 else [0, 0, 1], np.float32))
-            kinds += [i["kind"] for i in info["infractions"]]
+        # stop, and into it again at the same place: the same collision
+        kinds += _blind_drive(env, _constant([0.0, 0.0, 1.0]), 20)[0]
+        kinds += _blind_drive(env, _constant([0.0, 0.5, 0.0]), 60)[0]
         assert np.linalg.norm(here - [u.ego.x, u.ego.y]) < 0.5 and kinds == ["collision_vehicle"]
     finally:
         env.close()
