@@ -558,8 +558,14 @@ def compare(
 
 @app.command()
 @config_options(TraceConfig)
-def trace(fields: dict, agent_set: list[str] = _agent_set_option()) -> None:
+def trace(
+    fields: dict,
+    agent_set: list[str] = _agent_set_option(),
+    json_path: Path = typer.Option(None, "--json", help="write the rows and the score here"),
+) -> None:
     """One bench route step by step: offset from the route, action, hazard, target, plan."""
+    import dataclasses
+
     from nmr_agent.evaluation.bench import Suite
     from nmr_agent.evaluation.trace import HEADER, trace_route
 
@@ -577,6 +583,7 @@ def trace(fields: dict, agent_set: list[str] = _agent_set_option()) -> None:
         f"IP {score['infraction_penalty']:.3f}  DS {score['driving_score']:.1f}  "
         f"end {score['end_reason']} at {score['time']:.1f} s  infractions {score['infractions']}"
     )
+    _write_json(json_path, {"score": score, "rows": [dataclasses.asdict(r) for r in rows]})
 
 
 @app.command()

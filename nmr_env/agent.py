@@ -84,6 +84,8 @@ class Explanation:
         brake_cause: the most likely cause the expert would brake for, as the driver reads it
             (:data:`nmr_env.labels.BRAKE_CAUSES`; ``""`` where unknown).
         brake_p: p(the expert would brake) as the driver reads it (NaN where unknown).
+        actor_p: p(the expert would brake for a pedestrian or a vehicle) as the driver reads it
+            (NaN where unknown).
         waypoints: the planned waypoints ``(H, 3)`` (``None``: no plan).
         path: the predicted lane centre ahead ``(P, 3)`` (``None``: no path head).
         target: the route target the driver read ``(3,)``.
@@ -106,6 +108,7 @@ class Explanation:
     light_distance: float | None = None
     brake_cause: str = ""
     brake_p: float = math.nan
+    actor_p: float = math.nan
     waypoints: np.ndarray | None = None
     path: np.ndarray | None = None
     target: np.ndarray | None = None

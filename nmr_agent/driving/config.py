@@ -31,10 +31,11 @@ VEHICLE = VehicleParams()
 _MAY_BE_ZERO = frozenset({"steer_ki", "steer_kd", "speed_ki", "speed_kd", "grade_gain",
                           "route_gain", "brake_deadband", "commit_reaction", "speed_floor",
                           "light_off", "actor_on", "actor_hysteresis", "actor_override",
-                          "red_hold_gap", "target_min_ahead", "reverse_after"})  # fmt: skip
+                          "red_hold_gap", "target_min_ahead", "reverse_after",
+                          "caution_on"})  # fmt: skip
 #: Fields that are probabilities.
 _PROBABILITIES = frozenset(
-    {"light_on", "light_off", "actor_on", "actor_hysteresis", "reverse_push"}
+    {"light_on", "light_off", "actor_on", "actor_hysteresis", "caution_on", "reverse_push"}
 )
 
 
@@ -98,6 +99,11 @@ class DrivingConfig:
         actor_hysteresis: how far below ``actor_on`` p must fall to end that brake (0: none).
         actor_patience: standstill held by the actor cause alone before it is ignored [s].
         actor_override: how long it is then ignored [s] (long enough for a creep).
+        caution_on: p(the expert brakes for a pedestrian or a vehicle) from which, below
+            ``actor_on``, the target speed is capped at ``caution_speed`` (0: never): the head
+            rises as a walker nears the path, and from the cap the car stops within the metres
+            left when p reaches ``actor_on``.
+        caution_speed: that cap [m/s].
 
     Controller (:mod:`nmr_agent.driving.controller`):
 
@@ -178,6 +184,8 @@ class DrivingConfig:
     actor_hysteresis: float = 0.0
     actor_patience: float = 8.0
     actor_override: float = 6.0
+    caution_on: float = 0.0
+    caution_speed: float = 3.0
     max_speed: float = CRUISE_SPEED
     stop_speed: float = 0.4
     overspeed: float = 1.25
@@ -241,6 +249,8 @@ class DrivingConfig:
             raise ValueError("driving setting 'light_off' must not exceed 'light_on'")
         if self.actor_hysteresis > self.actor_on:
             raise ValueError("driving setting 'actor_hysteresis' must not exceed 'actor_on'")
+        if self.caution_on > self.actor_on:
+            raise ValueError("driving setting 'caution_on' must not exceed 'actor_on'")
         if self.grade_far <= self.grade_near:
             raise ValueError("driving setting 'grade_far' must exceed 'grade_near'")
         if self.reverse_straight >= self.reverse_duration:

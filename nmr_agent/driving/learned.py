@@ -22,7 +22,14 @@ from nmr_agent.driving.config import DEFAULT, DrivingConfig
 from nmr_agent.driving.controller import WaypointController
 from nmr_agent.driving.planner import plan
 from nmr_agent.driving.queries import cell_points, lift_to_surface
-from nmr_agent.driving.rules import BackOff, Creep, HeadReading, StopRules, path_hazard
+from nmr_agent.driving.rules import (
+    BackOff,
+    Creep,
+    HeadReading,
+    StopRules,
+    caution_limit,
+    path_hazard,
+)
 from nmr_agent.driving.surface import sight_speed_limit
 from nmr_agent.model.checkpoint import default_checkpoint, model_from_checkpoint
 from nmr_env import bezier
@@ -119,6 +126,8 @@ class LearnedAgent:
         path = out["path"][0].numpy() if "path" in out and cfg.path_steer else None
         hazard, creeping = self.creep.update(hazard, speed)
         limit = self._sight_limit(out)
+        if heads is not None:
+            limit = min(limit, caution_limit(heads.actor_p, cfg))
         action, terms = self.controller.control(
             waypoints, speed, hazard, grade, distance, target_point, path, creeping, limit
         )
@@ -151,6 +160,7 @@ class LearnedAgent:
             light_distance=None if heads is None else heads.line,
             brake_cause="" if heads is None else heads.brake_cause,
             brake_p=math.nan if heads is None else 1.0 - float(heads.brake[0]),
+            actor_p=math.nan if heads is None else heads.actor_p,
             waypoints=waypoints,
             path=path,
             target=target[0].numpy(),

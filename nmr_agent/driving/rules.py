@@ -7,6 +7,7 @@ state it needs, its numbers from :class:`~nmr_agent.driving.config.DrivingConfig
   within stopping range, or an obstacle where the car will be when it gets there);
 * :class:`LightStop`: the light head's stop, with hysteresis and the dilemma zone;
 * :class:`ActorBrake`: the brake head's actor cause, with patience at standstill;
+* :func:`caution_limit`: the speed cap where that cause is likely but not yet a brake;
 * :class:`Creep`: the controller's unsticking after a standstill behind nothing, or behind a
   predicted red held past any real red phase;
 * :class:`StopRules`: the first three combined into the hazard the controller follows;
@@ -186,6 +187,17 @@ class ActorBrake:
             return False
         self.hold = 0.0
         return False
+
+
+def caution_limit(actor_p: float, cfg: DrivingConfig) -> float:
+    """The target-speed cap [m/s] for a brake head's actor p below its brake (inf: none).
+
+    ``caution_speed`` from ``caution_on`` (0: never) up; above ``actor_on`` the
+    :class:`ActorBrake` stops the car anyway.
+    """
+    if cfg.caution_on > 0 and actor_p >= cfg.caution_on:
+        return cfg.caution_speed
+    return math.inf
 
 
 class StopRules:

@@ -39,6 +39,8 @@ class TraceRow:
         target: the route target the agent steered for, ego frame ``(x, y)`` [m].
         brake_p: p(the expert would brake) as the agent reads it (its brake head; NaN where
             unknown).
+        actor_p: p(the expert would brake for a pedestrian or a vehicle) as the agent reads
+            it (NaN where unknown).
         actor: the nearest actor the privileged expert would stop for here
             (:func:`expert.hazards.actor_hazards`: ``vehicle``, ``pedestrian`` or empty).
         actor_distance: the ego's front bumper to that actor along the route [m] (NaN: none).
@@ -64,6 +66,7 @@ class TraceRow:
     aim: float
     target: tuple[float, float]
     brake_p: float = math.nan
+    actor_p: float = math.nan
     actor: str = ""
     actor_distance: float = math.nan
     actor_visible: bool = False
@@ -81,7 +84,8 @@ class TraceRow:
             f"{self.aim:+6.1f} {self.hazard:9s} {self.hazard_distance:5.1f} "
             f"{self.light:6s} {self.light_distance:5.1f} "
             f"({self.target[0]:5.1f},{self.target[1]:+5.1f}) "
-            f"{self.brake_p:4.2f} {self.actor[:4]:4s} {self.actor_distance:5.1f} "
+            f"{self.brake_p:4.2f} {self.actor_p:4.2f} "
+            f"{self.actor[:4]:4s} {self.actor_distance:5.1f} "
             f"{'seen' if self.actor_visible else '-':4s} "
             f"{self.path_bearing:+6.1f} {self.route_bearing:+6.1f} {wp}"
         )
@@ -89,7 +93,7 @@ class TraceRow:
 
 HEADER = (
     "   t s  prog m  lat m  head°  v m/s steer  thr   brk   aim° hazard     at m"
-    " light  line m  target (x, y) m  brkp actr  at m sight  path° route° waypoints (x, y) m"
+    " light  line m  target (x, y) m  brkp actp actr  at m sight  path° route° waypoints (x, y) m"
 )
 
 
@@ -123,6 +127,7 @@ def trace_row(snap, step, e: Explanation) -> TraceRow:
         aim=math.degrees(e.control.aim_angle),
         target=(float(target[0]), float(target[1])),
         brake_p=float(e.brake_p),
+        actor_p=float(e.actor_p),
         actor=actors[0].kind if actors else "",
         actor_distance=actors[0].distance if actors else math.nan,
         actor_visible=seen,

@@ -3,7 +3,14 @@ import pytest
 
 from nmr_agent.driving.config import DrivingConfig
 from nmr_agent.driving.controller import PID, WaypointController
-from nmr_agent.driving.rules import BackOff, Creep, HeadReading, StopRules, path_hazard
+from nmr_agent.driving.rules import (
+    BackOff,
+    Creep,
+    HeadReading,
+    StopRules,
+    caution_limit,
+    path_hazard,
+)
 from nmr_env.dynamics import EgoState, VehicleParams, longitudinal_accel, step_ego
 
 CFG = DrivingConfig()
@@ -455,3 +462,16 @@ def test_the_actor_brake_holds_through_a_dip_of_the_head_only_with_hysteresis():
     assert held.decide(_heads(0.0, 0.45), "", None, v) == ("", None)  # a new start needs 0.5
     with pytest.raises(ValueError, match="actor_hysteresis"):
         CFG.with_changes({"actor_hysteresis": "0.6"})
+
+
+def test_caution_caps_the_speed_while_the_actor_cause_is_likely_but_below_its_brake():
+    off = CFG  # caution_on 0: never
+    assert caution_limit(0.45, off) == np.inf
+    cfg = CFG.with_changes({"caution_on": "0.2", "caution_speed": "3.0"})
+    assert [caution_limit(p, cfg) for p in (0.1, 0.2, 0.45)] == [np.inf, 3.0, 3.0]
+    # the controller's target follows the cap: 9 m/s waypoints, 3 m/s target
+    controller = WaypointController(0.1, cfg)
+    _, terms = controller.control(_straight(9.0), 9.0, speed_limit=caution_limit(0.3, cfg))
+    assert terms.target_speed == pytest.approx(3.0)
+    with pytest.raises(ValueError, match="caution_on"):
+        CFG.with_changes({"caution_on": "0.6"})  # above actor_on 0.5
