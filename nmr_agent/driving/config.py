@@ -32,10 +32,18 @@ _MAY_BE_ZERO = frozenset({"steer_ki", "steer_kd", "speed_ki", "speed_kd", "grade
                           "route_gain", "brake_deadband", "commit_reaction", "speed_floor",
                           "light_off", "actor_on", "actor_hysteresis", "actor_override",
                           "red_hold_gap", "target_min_ahead", "reverse_after",
-                          "caution_on"})  # fmt: skip
+                          "caution_on", "caution_hold"})  # fmt: skip
 #: Fields that are probabilities.
 _PROBABILITIES = frozenset(
-    {"light_on", "light_off", "actor_on", "actor_hysteresis", "caution_on", "reverse_push"}
+    {
+        "light_on",
+        "light_off",
+        "actor_on",
+        "actor_hysteresis",
+        "caution_on",
+        "caution_brake",
+        "reverse_push",
+    }
 )
 
 
@@ -101,9 +109,13 @@ class DrivingConfig:
         actor_override: how long it is then ignored [s] (long enough for a creep).
         caution_on: p(the expert brakes for a pedestrian or a vehicle) from which, below
             ``actor_on``, the target speed is capped at ``caution_speed`` (0: never): the head
-            rises as a walker nears the path, and from the cap the car stops within the metres
-            left when p reaches ``actor_on``.
+            rises as a walker nears the path, often to ``actor_on`` only a metre or two before
+            it, and from the cap the car stops within those metres
+            (:class:`~nmr_agent.driving.rules.ActorCaution`).
         caution_speed: that cap [m/s].
+        caution_brake: the brake command above the cap (the controller's overspeed test).
+        caution_hold: the cap holds this long after p last reached ``caution_on`` [s] (the head
+            dips for a step or three as a walker nears).
 
     Controller (:mod:`nmr_agent.driving.controller`):
 
@@ -186,6 +198,8 @@ class DrivingConfig:
     actor_override: float = 6.0
     caution_on: float = 0.0
     caution_speed: float = 3.0
+    caution_brake: float = 1.0
+    caution_hold: float = 1.0
     max_speed: float = CRUISE_SPEED
     stop_speed: float = 0.4
     overspeed: float = 1.25

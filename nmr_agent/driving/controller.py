@@ -204,6 +204,7 @@ class WaypointController:
         creeping: bool = False,
         speed_limit: float = math.inf,
         resistance: float = 0.0,
+        limit_brake: float | None = None,
     ) -> tuple[np.ndarray, ControlTerms]:
         """``(steer, throttle, brake)`` for ``waypoints`` ``(H, 3)`` at ``speed`` [m/s], and terms.
 
@@ -217,12 +218,15 @@ class WaypointController:
         target speed to the creep speed (:class:`~nmr_agent.driving.rules.Creep`).
         ``speed_limit`` [m/s] caps the target speed (:func:`~.surface.sight_speed_limit`);
         ``resistance`` [m/s²] (:class:`SlopeObserver`) joins the grade's feed-forward.
+        ``limit_brake`` is the brake command of an overspeed over a target that ``speed_limit``
+        set (``None``: ``overspeed_brake``, as for any other).
         """
         cfg = self.cfg
         wp = np.asarray(waypoints, np.float64)
         steer, aim, angle = self._lateral(wp, speed, target_point, path)
         spacing = np.linalg.norm(np.diff(np.vstack([np.zeros(2), wp[:, :2]]), axis=0), axis=1)
         target = float(min(np.mean(spacing[-cfg.speed_segments :]) / LABEL_DT, cfg.max_speed))
+        capped = speed_limit < target
         target = min(target, speed_limit)
         if creeping:
             target = max(target, cfg.creep_speed)
@@ -231,7 +235,11 @@ class WaypointController:
         full_stop = (bool(hazard) and hazard_distance is None) or target < cfg.stop_speed
         if full_stop or speed > cfg.overspeed * target + cfg.overspeed_margin:
             self.longitudinal.reset()
-            brake = 1.0 if full_stop else cfg.overspeed_brake
+            brake = cfg.overspeed_brake
+            if full_stop:
+                brake = 1.0
+            elif capped and limit_brake is not None:
+                brake = limit_brake
             mode = "full_stop" if full_stop else "overspeed"
             return np.array([steer, 0.0, brake], np.float32), ControlTerms(**terms, mode=mode)
         ff = cfg.grade_gain * GRAVITY * math.sin(grade) + resistance

@@ -23,11 +23,11 @@ from nmr_agent.driving.controller import WaypointController
 from nmr_agent.driving.planner import plan
 from nmr_agent.driving.queries import cell_points, lift_to_surface
 from nmr_agent.driving.rules import (
+    ActorCaution,
     BackOff,
     Creep,
     HeadReading,
     StopRules,
-    caution_limit,
     path_hazard,
 )
 from nmr_agent.driving.surface import sight_speed_limit
@@ -87,6 +87,7 @@ class LearnedAgent:
         self.rules = StopRules(self.cfg, dt)
         self.creep = Creep(self.cfg, dt)
         self.back_off = BackOff(self.cfg, dt)
+        self.caution = ActorCaution(self.cfg, dt)
         self.reset()
 
     def reset(self) -> None:
@@ -95,6 +96,7 @@ class LearnedAgent:
         self.rules.reset()
         self.creep.reset()
         self.back_off.reset()
+        self.caution.reset()
         self._explanation = Explanation(agent=self.kind)
 
     def explain(self) -> Explanation:
@@ -126,11 +128,11 @@ class LearnedAgent:
         path = out["path"][0].numpy() if "path" in out and cfg.path_steer else None
         hazard, creeping = self.creep.update(hazard, speed)
         limit = self._sight_limit(out)
-        if heads is not None:
-            limit = min(limit, caution_limit(heads.actor_p, cfg))
+        caution = self.caution.update(heads.actor_p) if heads is not None else math.inf
         action, terms = self.controller.control(
-            waypoints, speed, hazard, grade, distance, target_point, path, creeping, limit
-        )
+            waypoints, speed, hazard, grade, distance, target_point, path, creeping,
+            min(limit, caution), limit_brake=cfg.caution_brake if caution < limit else None,
+        )  # fmt: skip
         action, terms = self.back_off.update(action, terms, speed, target_point)
         if terms.mode == "reverse":
             self.controller.overridden()

@@ -7,7 +7,7 @@ state it needs, its numbers from :class:`~nmr_agent.driving.config.DrivingConfig
   within stopping range, or an obstacle where the car will be when it gets there);
 * :class:`LightStop`: the light head's stop, with hysteresis and the dilemma zone;
 * :class:`ActorBrake`: the brake head's actor cause, with patience at standstill;
-* :func:`caution_limit`: the speed cap where that cause is likely but not yet a brake;
+* :class:`ActorCaution`: the speed cap where that cause is likely but not yet a brake;
 * :class:`Creep`: the controller's unsticking after a standstill behind nothing, or behind a
   predicted red held past any real red phase;
 * :class:`StopRules`: the first three combined into the hazard the controller follows;
@@ -189,15 +189,30 @@ class ActorBrake:
         return False
 
 
-def caution_limit(actor_p: float, cfg: DrivingConfig) -> float:
-    """The target-speed cap [m/s] for a brake head's actor p below its brake (inf: none).
+class ActorCaution:
+    """Slow down where the brake head's actor cause is likely but below its brake.
 
-    ``caution_speed`` from ``caution_on`` (0: never) up; above ``actor_on`` the
-    :class:`ActorBrake` stops the car anyway.
+    From p ``caution_on`` (0: never), and for ``caution_hold`` after p last reached it, the
+    target speed is capped at ``caution_speed``, braked down to with ``caution_brake``: a
+    walker nearing the path raises the head's p, but often to ``actor_on`` (the
+    :class:`ActorBrake`) only a metre or two before it; from the cap the car stops within them.
     """
-    if cfg.caution_on > 0 and actor_p >= cfg.caution_on:
-        return cfg.caution_speed
-    return math.inf
+
+    def __init__(self, cfg: DrivingConfig, dt: float) -> None:
+        self.cfg, self.dt = cfg, dt
+        self.reset()
+
+    def reset(self) -> None:
+        """No cap."""
+        self.left = 0.0  # [s] left of the cap
+
+    def update(self, actor_p: float) -> float:
+        """The target-speed cap [m/s] this step (inf: none)."""
+        cfg = self.cfg
+        self.left = max(self.left - self.dt, 0.0)
+        if cfg.caution_on > 0 and actor_p >= cfg.caution_on:
+            self.left = cfg.caution_hold
+        return cfg.caution_speed if self.left > 0 else math.inf
 
 
 class StopRules:

@@ -4,11 +4,11 @@ import pytest
 from nmr_agent.driving.config import DrivingConfig
 from nmr_agent.driving.controller import PID, WaypointController
 from nmr_agent.driving.rules import (
+    ActorCaution,
     BackOff,
     Creep,
     HeadReading,
     StopRules,
-    caution_limit,
     path_hazard,
 )
 from nmr_env.dynamics import EgoState, VehicleParams, longitudinal_accel, step_ego
@@ -464,14 +464,22 @@ def test_the_actor_brake_holds_through_a_dip_of_the_head_only_with_hysteresis():
         CFG.with_changes({"actor_hysteresis": "0.6"})
 
 
-def test_caution_caps_the_speed_while_the_actor_cause_is_likely_but_below_its_brake():
-    off = CFG  # caution_on 0: never
-    assert caution_limit(0.45, off) == np.inf
-    cfg = CFG.with_changes({"caution_on": "0.2", "caution_speed": "3.0"})
-    assert [caution_limit(p, cfg) for p in (0.1, 0.2, 0.45)] == [np.inf, 3.0, 3.0]
-    # the controller's target follows the cap: 9 m/s waypoints, 3 m/s target
+def test_caution_caps_the_speed_while_the_actor_cause_is_likely_and_brakes_down_to_it():
+    assert ActorCaution(CFG, 0.1).update(0.45) == np.inf  # caution_on 0: never
+    cfg = CFG.with_changes({"caution_on": "0.2", "caution_speed": "3.0", "caution_hold": "0.3"})
+    caution = ActorCaution(cfg, 0.1)
+    # on from 0.2, held 0.3 s after p last reached it (a dip of two steps), then released
+    caps = [caution.update(p) for p in (0.1, 0.25, 0.1, 0.1, 0.3, 0.1, 0.1, 0.1, 0.1)]
+    assert caps == [np.inf, 3.0, 3.0, 3.0, 3.0, 3.0, 3.0, np.inf, np.inf]
+    # above the cap the controller brakes with caution_brake, not the gentler overspeed brake
     controller = WaypointController(0.1, cfg)
-    _, terms = controller.control(_straight(9.0), 9.0, speed_limit=caution_limit(0.3, cfg))
-    assert terms.target_speed == pytest.approx(3.0)
+    action, terms = controller.control(_straight(9.0), 9.0, speed_limit=3.0, limit_brake=1.0)
+    assert terms.target_speed == pytest.approx(3.0) and terms.mode == "overspeed"
+    assert action[1] == 0.0 and action[2] == pytest.approx(1.0)
+    action, _ = controller.control(_straight(9.0), 9.0, speed_limit=3.0)
+    assert action[2] == pytest.approx(cfg.overspeed_brake)
+    # a cap above the plan's own speed is no cap: no brake from it
+    action, terms = controller.control(_straight(2.5), 2.6, speed_limit=3.0, limit_brake=1.0)
+    assert terms.mode != "overspeed" and action[2] == 0.0
     with pytest.raises(ValueError, match="caution_on"):
         CFG.with_changes({"caution_on": "0.6"})  # above actor_on 0.5
