@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from nmr_env.labels import LIGHT_CLASSES
+from nmr_env.labels import BRAKE_CAUSES, LIGHT_CLASSES
 
 #: One frame's decision: ``(light, light_true, distance, distance_true, cause, cause_true)``,
 #: classes as indices of :data:`LIGHT_CLASSES` / :data:`~nmr_env.labels.BRAKE_CAUSES`, distances
@@ -33,7 +33,8 @@ def decision_metrics(decisions: list[Decision], bins: list[int], bin_names: list
     Light-state accuracy, recall per class and the confusion (``light_confusion[true][pred]``
     frames, :data:`LIGHT_CLASSES` order); the stop-line distance error [m] over frames governed
     by a light, overall and per inclination bin (``bins``: each frame's bin index, ``bin_names``
-    the key suffixes); brake precision / recall (any cause against none) and cause accuracy.
+    the key suffixes); brake precision / recall (any cause against none), each cause's recall
+    (the frames it is the label of, predicted as it) and the cause accuracy.
     Empty without decisions.
     """
     if not decisions:
@@ -61,5 +62,8 @@ def decision_metrics(decisions: list[Decision], bins: list[int], bin_names: list
     tp = int(np.sum(brake & brake_true))
     out["brake_precision"] = float(tp / brake.sum()) if brake.any() else None
     out["brake_recall"] = float(tp / brake_true.sum()) if brake_true.any() else None
+    for k, name in enumerate(BRAKE_CAUSES[1:], start=1):
+        sel = cause_true == k
+        out[f"brake_recall_{name}"] = float(np.mean(cause[sel] == k)) if sel.any() else None
     out["brake_cause_accuracy"] = float(np.mean(cause == cause_true))
     return out
