@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from nmr_agent.model.config import MODELS, ModelConfig, preset
 from nmr_agent.training.paths import TRAIN_DATA, TRAIN_RUNS, VAL_DATA
 from nmr_agent.training.precision import PRECISIONS
-from nmr_env.labels import LIGHT_CLASSES
+from nmr_env.labels import BRAKE_CAUSES, LIGHT_CLASSES
 
 #: Query sampling of a run: edge-aware (:mod:`nmr_agent.training.sampling`) or the uniform
 #: ablation.
@@ -36,6 +36,8 @@ class LossWeights:
             of a cycle and is about 1 % of the frames, and unweighted it was never predicted;
             green is about 7 % of the Hills mix's frames (red 44 %), and weighted 1 it was
             read as red (docs/experiments.md rows 77–78).
+        brake_weights: class weights of the brake-cause cross-entropy, in the order of
+            :data:`~nmr_env.labels.BRAKE_CAUSES` (none, red light, pedestrian, vehicle).
     """
 
     eta_pc: float = 1.0
@@ -47,6 +49,7 @@ class LossWeights:
     eta_brake: float = 1.0
     eta_path: float = 1.0
     light_weights: tuple[float, ...] = (1.0, 4.0, 8.0, 1.0)
+    brake_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -56,6 +59,11 @@ class LossWeights:
             raise ValueError(
                 f"light_weights must be {len(LIGHT_CLASSES)} positive weights "
                 f"({', '.join(LIGHT_CLASSES)}), got {self.light_weights}"
+            )
+        if len(self.brake_weights) != len(BRAKE_CAUSES) or min(self.brake_weights) <= 0:
+            raise ValueError(
+                f"brake_weights must be {len(BRAKE_CAUSES)} positive weights "
+                f"({', '.join(BRAKE_CAUSES)}), got {self.brake_weights}"
             )
 
 
@@ -132,6 +140,8 @@ class TrainConfig:
         eta_path: loss weight of the path-offset L1 [1/m] (path head).
         light_weights: class weights of the light-state cross-entropy (none, green, yellow,
             red).
+        brake_weights: class weights of the brake-cause cross-entropy (none, red light,
+            pedestrian, vehicle).
     """
 
     model: str = "nmr"
@@ -168,6 +178,7 @@ class TrainConfig:
     eta_brake: float = LossWeights.eta_brake
     eta_path: float = LossWeights.eta_path
     light_weights: tuple[float, ...] = LossWeights.light_weights
+    brake_weights: tuple[float, ...] = LossWeights.brake_weights
 
     def __post_init__(self) -> None:
         data = (self.data,) if isinstance(self.data, str) else tuple(self.data)
@@ -176,7 +187,8 @@ class TrainConfig:
             raise ValueError("data must name at least one dataset")
         if self.model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
-        object.__setattr__(self, "light_weights", tuple(float(w) for w in self.light_weights))
+        for name in ("light_weights", "brake_weights"):
+            object.__setattr__(self, name, tuple(float(w) for w in getattr(self, name)))
         self.model_config()
         self.query_sampling()
         self.loss_weights()

@@ -4,7 +4,7 @@ The offset and class terms are averaged over all attention-field iterations; NMR
 arc-length supervision ``η_arc·L1(MLP(u, v | P*), quadrature on P*)`` on the true surface ``P*``.
 With ``decision_heads``: ``η_light·CE(light state, class-weighted)``
 ``+ η_light_distance·L1(stop-line distance)`` (frames a light governs)
-``+ η_brake·CE(brake cause)``.
+``+ η_brake·CE(brake cause, class-weighted)``.
 With ``path_head``: ``+ η_path·L1(path offsets)`` at the path priors of frames with a ``path``
 label, averaged over the iterations.
 Offsets count only for queries whose label time has a waypoint (t ≥ 1, inside the episode, and
@@ -41,7 +41,9 @@ def compute_losses(
         s_pred = model.arc_length(batch["arc_uv"], batch["surface_ctrl"])
         terms["arc"] = w.eta_arc * (s_pred - batch["arc_s"]).abs().mean()
     if cfg.decision_heads:
-        weights = torch.tensor(w.light_weights, device=out["light_logits"].device)
+        weights = torch.tensor(
+            w.light_weights, dtype=torch.float32, device=out["light_logits"].device
+        )
         light_ce = F.cross_entropy(
             out["light_logits"].float(), batch["light_state"], weight=weights
         )
@@ -49,7 +51,11 @@ def compute_losses(
         governed = (batch["light_state"] > 0).float()
         dist = ((out["light_distance"] - batch["light_distance"]).abs() * governed).sum()
         terms["light_distance"] = w.eta_light_distance * dist / governed.sum().clamp_min(1.0)
-        terms["brake"] = w.eta_brake * F.cross_entropy(out["brake_logits"], batch["brake_cause"])
+        causes = torch.tensor(
+            w.brake_weights, dtype=torch.float32, device=out["brake_logits"].device
+        )
+        brake_ce = F.cross_entropy(out["brake_logits"].float(), batch["brake_cause"], weight=causes)
+        terms["brake"] = w.eta_brake * brake_ce
     terms["total"] = sum(terms.values())
     return terms
 
