@@ -7,7 +7,7 @@ and compares; it replays the stored actions (``drive(name, replay=...)``) so tha
 agent sees are the reference's on any CPU, and compares each step's action the agent chose.
 First written by the code before the driving stack became one component (commit 56315bc), so
 the test said the refactor left the closed loop as it was; rewritten by this code when the
-shipped files changed (``scripts/reproduce.sh``)::
+shipped files (``scripts/reproduce.sh``) or the default driving stack changed::
 
     python scripts/short_route_reference.py
 """

@@ -103,7 +103,9 @@ class DrivingConfig:
         commit_reaction: reaction time of the dilemma-zone test [s].
         commit_reset: growth of the stop-line distance [m] that ends a commitment (the next
             light).
-        actor_on: p(the expert brakes for a pedestrian or a vehicle) that brakes the car.
+        actor_on: p(the expert brakes for a pedestrian or a vehicle) that brakes the car
+            (0.25, with ``actor_hysteresis`` 0.1 and the caution, since experiments row 103; the
+            head reaches 0.5 only a metre or two before a walker, row 102).
         actor_hysteresis: how far below ``actor_on`` p must fall to end that brake (0: none).
         actor_patience: standstill held by the actor cause alone before it is ignored [s].
         actor_override: how long it is then ignored [s] (long enough for a creep).
@@ -192,12 +194,12 @@ class DrivingConfig:
     commit_decel: float = 3.5
     commit_reaction: float = 0.3
     commit_reset: float = 10.0
-    actor_on: float = 0.5
-    actor_hysteresis: float = 0.0
+    actor_on: float = 0.25
+    actor_hysteresis: float = 0.1
     actor_patience: float = 8.0
     actor_override: float = 6.0
-    caution_on: float = 0.0
-    caution_speed: float = 3.0
+    caution_on: float = 0.15
+    caution_speed: float = 5.0
     caution_brake: float = 1.0
     caution_hold: float = 1.0
     max_speed: float = CRUISE_SPEED

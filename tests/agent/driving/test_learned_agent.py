@@ -453,19 +453,20 @@ def test_red_hold_gap_holds_a_car_stopped_at_its_line_while_the_predicted_line_d
 def test_the_actor_brake_holds_through_a_dip_of_the_head_only_with_hysteresis():
     v = 4.0  # [m/s]
     dips = [0.6, 0.35, 0.45, 0.2]  # p(brake for an actor) over four steps
-    plain = StopRules(CFG, 0.1)
+    at_half = CFG.with_changes({"actor_on": "0.5", "actor_hysteresis": "0"})
+    plain = StopRules(at_half, 0.1)
     assert [plain.decide(_heads(0.0, p), "", None, v)[0] for p in dips] == [
         "obstacle", "", "", ""]  # fmt: skip
-    held = StopRules(CFG.with_changes({"actor_hysteresis": "0.2"}), 0.1)
+    held = StopRules(at_half.with_changes({"actor_hysteresis": "0.2"}), 0.1)
     assert [held.decide(_heads(0.0, p), "", None, v)[0] for p in dips] == [
         "obstacle", "obstacle", "obstacle", ""]  # fmt: skip
     assert held.decide(_heads(0.0, 0.45), "", None, v) == ("", None)  # a new start needs 0.5
     with pytest.raises(ValueError, match="actor_hysteresis"):
-        CFG.with_changes({"actor_hysteresis": "0.6"})
+        at_half.with_changes({"actor_hysteresis": "0.6"})
 
 
 def test_caution_caps_the_speed_while_the_actor_cause_is_likely_and_brakes_down_to_it():
-    assert ActorCaution(CFG, 0.1).update(0.45) == np.inf  # caution_on 0: never
+    assert ActorCaution(CFG.with_changes({"caution_on": "0"}), 0.1).update(0.2) == np.inf  # never
     cfg = CFG.with_changes({"caution_on": "0.2", "caution_speed": "3.0", "caution_hold": "0.3"})
     caution = ActorCaution(cfg, 0.1)
     # on from 0.2, held 0.3 s after p last reached it (a dip of two steps), then released

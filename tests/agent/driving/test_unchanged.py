@@ -3,12 +3,12 @@
 ``data/short_route.npz`` holds every action of the shipped agents and the expert on a short
 Graded route (``scripts/short_route_reference.py``; first written by the code before the
 driving stack became one component, at commit 56315bc, and rewritten when the shipped files
-changed). The test replays those actions, so the car passes through the stored states on any
-CPU, and compares the action the agent chooses at each step: float32 rounding of
-the model on another CPU (about 1e-5 of its outputs) moves it by far less than the tolerance,
-while any change of a rule or a gain moves it by more (or flips a followed hazard). (Driving
-the agent's own actions instead, another CPU's rounding grows over the closed loop: on an
-AVX-512 machine the first step off by more than 1e-3 was step 23.)
+or the default stack changed). The test replays those actions, so the car passes through the
+stored states on any CPU, and compares the action the agent chooses at each step: float32
+rounding of the model on another CPU (about 1e-5 of its outputs) moves it by far less than the
+tolerance, while any change of a rule or a gain moves it by more (or flips a followed hazard).
+(Driving the agent's own actions instead, another CPU's rounding grows over the closed loop: on
+an AVX-512 machine the first step off by more than 1e-3 was step 23.)
 """
 
 from pathlib import Path
