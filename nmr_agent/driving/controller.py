@@ -216,30 +216,21 @@ class WaypointController:
         [m], the route's lane centre ahead), the car steers by pure pursuit on it
         (:func:`path_aim`) instead, without the route correction. ``creeping`` raises the
         target speed to the creep speed (:class:`~nmr_agent.driving.rules.Creep`).
-        ``speed_limit`` [m/s] caps the target speed (:func:`~.surface.sight_speed_limit`);
+        ``speed_limit`` [m/s] caps the target speed (:func:`~.surface.sight_speed_limit`), braked
+        down to with ``limit_brake`` where it sets it (``None``: ``overspeed_brake``);
         ``resistance`` [m/s²] (:class:`SlopeObserver`) joins the grade's feed-forward.
-        ``limit_brake`` is the brake command of an overspeed over a target that ``speed_limit``
-        set (``None``: ``overspeed_brake``, as for any other).
         """
         cfg = self.cfg
         wp = np.asarray(waypoints, np.float64)
         steer, aim, angle = self._lateral(wp, speed, target_point, path)
-        spacing = np.linalg.norm(np.diff(np.vstack([np.zeros(2), wp[:, :2]]), axis=0), axis=1)
-        target = float(min(np.mean(spacing[-cfg.speed_segments :]) / LABEL_DT, cfg.max_speed))
-        capped = speed_limit < target
-        target = min(target, speed_limit)
-        if creeping:
-            target = max(target, cfg.creep_speed)
+        target, capped = self._target_speed(wp, speed_limit, creeping)
         terms = {"target_speed": target, "speed_limit": speed_limit,
                  "aim": (float(aim[0]), float(aim[1])), "aim_angle": angle}  # fmt: skip
         full_stop = (bool(hazard) and hazard_distance is None) or target < cfg.stop_speed
         if full_stop or speed > cfg.overspeed * target + cfg.overspeed_margin:
             self.longitudinal.reset()
-            brake = cfg.overspeed_brake
-            if full_stop:
-                brake = 1.0
-            elif capped and limit_brake is not None:
-                brake = limit_brake
+            over = limit_brake if capped and limit_brake is not None else cfg.overspeed_brake
+            brake = 1.0 if full_stop else over
             mode = "full_stop" if full_stop else "overspeed"
             return np.array([steer, 0.0, brake], np.float32), ControlTerms(**terms, mode=mode)
         ff = cfg.grade_gain * GRAVITY * math.sin(grade) + resistance
@@ -260,6 +251,21 @@ class WaypointController:
                 accel, mode = follow + ff, "follow"
         throttle = float(np.clip(accel / cfg.accel_scale, 0.0, cfg.max_throttle))
         return np.array([steer, throttle, 0.0], np.float32), ControlTerms(**terms, mode=mode)
+
+    def _target_speed(
+        self, wp: np.ndarray, speed_limit: float, creeping: bool
+    ) -> tuple[float, bool]:
+        """``(target speed [m/s], whether speed_limit set it)`` of the waypoints ``wp``.
+
+        From the last ``speed_segments`` waypoint spacings, capped at ``max_speed`` and
+        ``speed_limit``; a creep raises it to ``creep_speed``.
+        """
+        cfg = self.cfg
+        spacing = np.linalg.norm(np.diff(np.vstack([np.zeros(2), wp[:, :2]]), axis=0), axis=1)
+        target = float(min(np.mean(spacing[-cfg.speed_segments :]) / LABEL_DT, cfg.max_speed))
+        capped = speed_limit < target
+        target = min(target, speed_limit)
+        return (max(target, cfg.creep_speed) if creeping else target), capped
 
     def _held_at_red(self, hazard: str, speed: float, distance: float) -> bool:
         """Stopped at a predicted red's line (``distance`` [m]): held, not crept on.
