@@ -55,16 +55,13 @@ class LossWeights:
         for f in dataclasses.fields(self):
             if f.name.startswith("eta_") and not getattr(self, f.name) >= 0:
                 raise ValueError(f"{f.name} must be >= 0, got {getattr(self, f.name)}")
-        if len(self.light_weights) != len(LIGHT_CLASSES) or min(self.light_weights) <= 0:
-            raise ValueError(
-                f"light_weights must be {len(LIGHT_CLASSES)} positive weights "
-                f"({', '.join(LIGHT_CLASSES)}), got {self.light_weights}"
-            )
-        if len(self.brake_weights) != len(BRAKE_CAUSES) or min(self.brake_weights) <= 0:
-            raise ValueError(
-                f"brake_weights must be {len(BRAKE_CAUSES)} positive weights "
-                f"({', '.join(BRAKE_CAUSES)}), got {self.brake_weights}"
-            )
+        for name, classes in (("light_weights", LIGHT_CLASSES), ("brake_weights", BRAKE_CAUSES)):
+            weights = getattr(self, name)
+            if len(weights) != len(classes) or min(weights) <= 0:
+                raise ValueError(
+                    f"{name} must be {len(classes)} positive weights "
+                    f"({', '.join(classes)}), got {weights}"
+                )
 
 
 @dataclass(frozen=True)

@@ -41,23 +41,24 @@ def compute_losses(
         s_pred = model.arc_length(batch["arc_uv"], batch["surface_ctrl"])
         terms["arc"] = w.eta_arc * (s_pred - batch["arc_s"]).abs().mean()
     if cfg.decision_heads:
-        weights = torch.tensor(
-            w.light_weights, dtype=torch.float32, device=out["light_logits"].device
-        )
-        light_ce = F.cross_entropy(
-            out["light_logits"].float(), batch["light_state"], weight=weights
-        )
+        light_ce = _weighted_ce(out["light_logits"], batch["light_state"], w.light_weights)
         terms["light"] = w.eta_light * light_ce
         governed = (batch["light_state"] > 0).float()
         dist = ((out["light_distance"] - batch["light_distance"]).abs() * governed).sum()
         terms["light_distance"] = w.eta_light_distance * dist / governed.sum().clamp_min(1.0)
-        causes = torch.tensor(
-            w.brake_weights, dtype=torch.float32, device=out["brake_logits"].device
-        )
-        brake_ce = F.cross_entropy(out["brake_logits"].float(), batch["brake_cause"], weight=causes)
+        brake_ce = _weighted_ce(out["brake_logits"], batch["brake_cause"], w.brake_weights)
         terms["brake"] = w.eta_brake * brake_ce
     terms["total"] = sum(terms.values())
     return terms
+
+
+def _weighted_ce(logits: torch.Tensor, labels: torch.Tensor, weights: tuple[float, ...]):
+    """Cross-entropy of ``logits`` ``(B, C)`` against ``labels`` ``(B,)``, class-weighted.
+
+    In float32 whatever the logits' precision; the mean is weighted by each frame's class weight.
+    """
+    w = torch.tensor(weights, dtype=torch.float32, device=logits.device)
+    return F.cross_entropy(logits.float(), labels, weight=w)
 
 
 def _masked_l1(per_iteration: torch.Tensor, target: torch.Tensor, mask: torch.Tensor):

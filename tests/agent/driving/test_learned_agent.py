@@ -483,4 +483,4 @@ def test_caution_caps_the_speed_while_the_actor_cause_is_likely_and_brakes_down_
     action, terms = controller.control(_straight(2.5), 2.6, speed_limit=3.0, limit_brake=1.0)
     assert terms.mode != "overspeed" and action[2] == 0.0
     with pytest.raises(ValueError, match="caution_on"):
-        CFG.with_changes({"caution_on": "0.6"})  # above actor_on 0.5
+        CFG.with_changes({"caution_on": "0.6"})  # above actor_on (0.25)
