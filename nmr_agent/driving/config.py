@@ -18,10 +18,13 @@ import dataclasses
 import math
 from dataclasses import dataclass, fields
 
+from expert.autopilot import STANDSTILL_GAP
 from expert.controllers import HOLD_SPEED
 from expert.crest import CREST_DECEL, PREVIEW, PREVIEW_STEP
+from expert.overtake import CLEAR_AFTER, CLEAR_BEFORE, PASS_SPEED, RAMP
 from nmr_env.config import EnvConfig
 from nmr_env.dynamics import VehicleParams
+from nmr_env.road_network import LANE_WIDTH
 from nmr_env.route import TARGET_DROP
 from nmr_env.town import CRUISE_SPEED
 
@@ -32,7 +35,7 @@ _MAY_BE_ZERO = frozenset({"steer_ki", "steer_kd", "speed_ki", "speed_kd", "grade
                           "route_gain", "brake_deadband", "commit_reaction", "speed_floor",
                           "light_off", "actor_on", "actor_hysteresis", "actor_override",
                           "red_hold_gap", "target_min_ahead", "reverse_after",
-                          "caution_on", "caution_hold"})  # fmt: skip
+                          "caution_on", "caution_hold", "pass_after"})  # fmt: skip
 #: Fields that are probabilities.
 _PROBABILITIES = frozenset(
     {
@@ -119,6 +122,23 @@ class DrivingConfig:
         caution_hold: the cap holds this long after p last reached ``caution_on`` [s] (the head
             dips for a step or three as a walker nears).
 
+    The pass of a stalled car through the lane to the left (:mod:`nmr_agent.driving.overtake`;
+    the expert's numbers, :mod:`expert.overtake`, where it has them):
+
+    Attributes:
+        pass_after: standstill behind an obstacle before a pass is tried [s] (0: never;
+            ``red_patience`` where the light head predicts a stop within the pass).
+        pass_reach: the obstacle's distance from the front bumper within which it is [m].
+        pass_max_length: the longest obstacle passed [m] (longer: a queue).
+        pass_min_gap: a nearer car first backs up past this bumper gap [m] (room for the ramp; the
+            expert waits 9 m behind, :data:`expert.overtake.WAIT_GAP`).
+        pass_reverse_max: the longest that backing up lasts [s].
+        pass_lane: the pass's offset to the left [m] (one lane).
+        pass_clear_before: the offset is full this far behind the obstacle [m].
+        pass_clear_after: and held this far past it [m].
+        pass_ramp: length of the ramp back [m].
+        pass_speed: the pass's speed [m/s].
+
     Controller (:mod:`nmr_agent.driving.controller`):
 
     Attributes:
@@ -144,6 +164,9 @@ class DrivingConfig:
         standstill_speed: below this the car counts as standing for the timers [m/s].
         hold_speed: below this a hazard that still asks to slow holds the full brake [m/s]
             (the expert's speed loop's hold).
+        obstacle_gap: the standstill gap behind an obstacle on the plan [m] (the IDM's s0; the
+            expert's behind a vehicle, :data:`expert.autopilot.STANDSTILL_GAP`): room to pull
+            out around it.
         red_hold_gap: a car below ``hold_speed`` behind a predicted red whose line is predicted
             within the IDM's standstill gap plus this [m] holds the full brake instead of
             creeping on to the gap (0: it creeps, as the expert does on the true distance). The
@@ -202,6 +225,16 @@ class DrivingConfig:
     caution_speed: float = 5.0
     caution_brake: float = 1.0
     caution_hold: float = 1.0
+    pass_after: float = 0.0
+    pass_reach: float = 12.0
+    pass_max_length: float = 8.0
+    pass_min_gap: float = 6.0
+    pass_reverse_max: float = 6.0
+    pass_lane: float = LANE_WIDTH
+    pass_clear_before: float = CLEAR_BEFORE
+    pass_clear_after: float = CLEAR_AFTER
+    pass_ramp: float = RAMP
+    pass_speed: float = PASS_SPEED
     max_speed: float = CRUISE_SPEED
     stop_speed: float = 0.4
     overspeed: float = 1.25
@@ -223,6 +256,7 @@ class DrivingConfig:
     brake_deadband: float = 0.3
     standstill_speed: float = 0.1
     hold_speed: float = HOLD_SPEED
+    obstacle_gap: float = STANDSTILL_GAP["vehicle"]
     red_hold_gap: float = 2.0
     route_gain: float = 1.0
     route_min_x: float = 10.0

@@ -237,7 +237,7 @@ class WaypointController:
         accel = cfg.accel_scale * self.longitudinal(target - speed) + ff
         terms["feedforward"], mode = ff, "drive"
         if hazard:
-            leader = Hazard(max(float(hazard_distance), 0.0), 0.0, IDM_LEADER[hazard])
+            leader = self._leader(hazard, float(hazard_distance))
             follow = idm_accel(speed, target, leader)
             terms["follow_accel"] = follow
             held = self._held_at_red(hazard, speed, float(hazard_distance))
@@ -266,6 +266,16 @@ class WaypointController:
         capped = speed_limit < target
         target = min(target, speed_limit)
         return (max(target, cfg.creep_speed) if creeping else target), capped
+
+    def _leader(self, hazard: str, distance: float) -> Hazard:
+        """The IDM's standing leader for ``hazard`` at ``distance`` [m] from the bumper.
+
+        An obstacle's is moved nearer so that the car stands ``obstacle_gap`` behind it.
+        """
+        kind = IDM_LEADER[hazard]
+        if hazard == "obstacle":
+            distance -= self.cfg.obstacle_gap - STANDSTILL_GAP[kind]
+        return Hazard(max(distance, 0.0), 0.0, kind)
 
     def _held_at_red(self, hazard: str, speed: float, distance: float) -> bool:
         """Stopped at a predicted red's line (``distance`` [m]): held, not crept on.

@@ -12,6 +12,7 @@ expert's car-following law (NMR adds the grade feed-forward from its predicted s
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -20,6 +21,7 @@ import torch
 
 from nmr_agent.driving.config import DEFAULT, DrivingConfig
 from nmr_agent.driving.controller import WaypointController
+from nmr_agent.driving.overtake import Overtake
 from nmr_agent.driving.planner import plan
 from nmr_agent.driving.queries import cell_points, lift_to_surface
 from nmr_agent.driving.rules import (
@@ -34,6 +36,7 @@ from nmr_agent.driving.surface import sight_speed_limit
 from nmr_agent.model.checkpoint import default_checkpoint, model_from_checkpoint
 from nmr_env import bezier
 from nmr_env.agent import BeliefMap, Explanation
+from nmr_env.labels import OBSTACLE
 from nmr_env.snapshot import WorldSnapshot
 
 
@@ -88,6 +91,7 @@ class LearnedAgent:
         self.creep = Creep(self.cfg, dt)
         self.back_off = BackOff(self.cfg, dt)
         self.caution = ActorCaution(self.cfg, dt)
+        self.overtake = Overtake(self.cfg, dt, self.model.cfg.horizon)
         self.reset()
 
     def reset(self) -> None:
@@ -97,6 +101,7 @@ class LearnedAgent:
         self.creep.reset()
         self.back_off.reset()
         self.caution.reset()
+        self.overtake.reset()
         self._explanation = Explanation(agent=self.kind)
 
     def explain(self) -> Explanation:
@@ -110,36 +115,73 @@ class LearnedAgent:
             raise ValueError("the learned agents need camera images in the observation")
         cfg = self.cfg
         speed = float(obs["speed"][0])
+        self.overtake.advance(speed)
         images = self.model.cfg.views(torch.from_numpy(np.asarray(obs["images"]))[None])
         enc = self.model.encode(images, torch.tensor([[max(speed, cfg.speed_floor)]]))
         enc = self._adjust_encoding(enc, snapshot)
         target_point = self.route_target(obs)
         target = torch.from_numpy(target_point)[None]
-        out = self._adjust_plan(plan(self.model, enc, target, speed, cfg), snapshot)
+        out = plan(self.model, enc, target, speed, cfg, self.overtake.reshape)
+        out = self._adjust_plan(out, snapshot)
         waypoints = out["waypoints"][0].numpy()
         hazard, distance = path_hazard(
             out["check_arc"], out["check_light"], out["check_classes"][0].numpy(), speed, cfg
         )
         decision = self._adjust_decision(enc.get("decision"), snapshot)
         heads = HeadReading.of(decision) if decision is not None else None
+        self._consider_pass(enc, target, out, hazard, distance, heads, speed, snapshot)
         if heads is not None:
+            if self.overtake.passing:  # the passed car is no actor to brake for
+                heads = heads.without_actors()
             hazard, distance = self.rules.decide(heads, hazard, distance, speed)
         grade = self._grade(out["ctrl"]) if "ctrl" in out else 0.0
         path = out["path"][0].numpy() if "path" in out and cfg.path_steer else None
         hazard, creeping = self.creep.update(hazard, speed)
-        limit = self._sight_limit(out)
+        limit = min(self._sight_limit(out), cfg.pass_speed if self.overtake.passing else math.inf)
         caution = self.caution.update(heads.actor_p) if heads is not None else math.inf
         action, terms = self.controller.control(
-            waypoints, speed, hazard, grade, distance, target_point, path, creeping,
-            min(limit, caution), limit_brake=cfg.caution_brake if caution < limit else None,
+            waypoints, speed, hazard, grade, distance, target_point, path,
+            creeping or self.overtake.passing, min(limit, caution),
+            limit_brake=cfg.caution_brake if caution < limit else None,
         )  # fmt: skip
         action, terms = self.back_off.update(action, terms, speed, target_point)
+        if (backing := self.overtake.reverse_action(speed)) is not None:
+            action, terms = backing, dataclasses.replace(terms, mode="reverse")
         if terms.mode == "reverse":
             self.controller.overridden()
+        self.overtake.record(action)
         self._explanation = self._explain(
             enc, target, waypoints, path, hazard, distance, creeping, heads, grade, terms
         )
         return action
+
+    def _consider_pass(self, enc, target, out, hazard, distance, heads, speed, snapshot) -> None:
+        """The pass rule's step (:class:`~nmr_agent.driving.overtake.Overtake`) on this plan."""
+        if self.cfg.pass_after <= 0 or self.overtake.passing:
+            return
+        line = heads.stop_line(self.cfg.light_off) if heads is not None else None
+        self.overtake.update(
+            speed,
+            distance if hazard == "obstacle" else None,
+            line,
+            out["path"][0].numpy() if "path" in out else None,
+            lambda pts, t: self._occupied(enc, target, pts, t, snapshot),
+        )
+
+    @torch.inference_mode()
+    def _occupied(
+        self, enc: dict, target: torch.Tensor, points: np.ndarray, t: np.ndarray, snapshot
+    ) -> np.ndarray:
+        """Whether the model predicts an obstacle at ``points`` ``(Q, 3)`` [m, ego frame].
+
+        At label times ``t`` ``(Q,)``; on its predicted surface for NMR.
+        """
+        pts = torch.from_numpy(np.asarray(points, np.float32))[None]
+        if self.kind == "nmr":
+            pts = lift_to_surface(pts, enc["ctrl"])
+        t = torch.from_numpy(np.asarray(t, np.int64))[None]
+        out = self.model.query(enc, target, pts, t, heads=frozenset({"logits"}))
+        return out["logits"][-1][0].argmax(-1).numpy() == OBSTACLE
 
     def _explain(
         self, enc, target, waypoints, path, hazard, distance, creeping, heads, grade, terms

@@ -114,6 +114,20 @@ class OracleAgent(LearnedAgent):
         classes = np.where(decided, truth, model)
         return {**out, "check_classes": torch.from_numpy(classes)[None]}
 
+    def _occupied(
+        self, enc: dict, target: torch.Tensor, points: np.ndarray, t: np.ndarray, snapshot
+    ) -> np.ndarray:
+        """With ``obstacles``, the true obstacles at ``points`` at label times ``t``."""
+        if "obstacles" not in self.parts:
+            return super()._occupied(enc, target, points, t, snapshot)
+        snap = self._need(snapshot)
+        t = np.asarray(t)
+        hit = np.zeros(len(points), bool)
+        for k in np.unique(t):
+            at = t == k
+            hit[at] = present_classes(snap, points[at], ahead=float(k) * LABEL_DT) == OBSTACLE
+        return hit
+
     def _adjust_decision(self, decision: dict | None, snapshot: WorldSnapshot | None):
         """The decision heads' outputs of the replaced parts set to the truth.
 

@@ -11,6 +11,9 @@ their path offsets give the path the same way (one point per prior).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
+import numpy as np
 import torch
 
 from nmr_agent.driving.config import DEFAULT, DrivingConfig
@@ -70,9 +73,18 @@ def _goals(model, enc: dict, points: torch.Tensor, out: dict, nw: int) -> torch.
     return torch.cat([xy, torch.zeros_like(xy[..., :1])], -1)
 
 
+#: ``reshape(waypoints (H, 3), path (P, 3) or None) -> (waypoints, path)`` [m, ego frame].
+Reshape = Callable[[np.ndarray, np.ndarray | None], tuple[np.ndarray, np.ndarray | None]]
+
+
 @torch.no_grad()
 def plan(
-    model, enc: dict, target: torch.Tensor, speed: float, cfg: DrivingConfig = DEFAULT
+    model,
+    enc: dict,
+    target: torch.Tensor,
+    speed: float,
+    cfg: DrivingConfig = DEFAULT,
+    reshape: Reshape | None = None,
 ) -> dict:
     """Waypoints ``(B, H_z, 3)`` [m] and the path checks' classes for one encoded frame.
 
@@ -83,7 +95,9 @@ def plan(
     ``check_t``, ``check_arc`` [m], ``check_light`` ``(Qc,)``, ``check_classes`` ``(B, Qc)``
     (the last iteration's argmax), for NMR the surface ``ctrl``, and with a path head the
     ``path`` ``(B, P, 3)`` [m] (the path priors moved by their path offsets; on the predicted
-    surface for NMR). ``cfg`` sets the path checks.
+    surface for NMR). ``cfg`` sets the path checks. ``reshape`` (a batch of one) replaces the
+    predicted waypoints and path before the checks follow them (a pass,
+    :meth:`nmr_agent.driving.overtake.Overtake.reshape`).
     """
     mc = model.cfg
     points, t = waypoint_queries(speed, mc.horizon)
@@ -99,6 +113,11 @@ def plan(
     out = model.query(enc, target, points, t, heads=_GOAL_HEADS)
     goals = _goals(model, enc, points, out, nw)
     waypoints = goals[:, : mc.horizon]
+    path = goals[:, mc.horizon :] if mc.path_head else None
+    if reshape is not None:
+        wp, p = reshape(waypoints[0].numpy(), None if path is None else path[0].numpy())
+        waypoints = torch.from_numpy(np.asarray(wp)).to(goals.dtype)[None]
+        path = None if p is None else torch.from_numpy(np.asarray(p)).to(goals.dtype)[None]
     checks = path_checks(waypoints[0].numpy(), speed, mc.horizon, not mc.decision_heads, cfg)
     c_pts = torch.from_numpy(checks["points"]).to(points.dtype)[None].expand(b, -1, -1)
     c_t = torch.from_numpy(checks["t"])[None].expand(b, -1)
@@ -115,6 +134,6 @@ def plan(
     }
     if model.kind == "nmr":
         result["ctrl"] = enc["ctrl"]
-    if mc.path_head:
-        result["path"] = goals[:, mc.horizon :]
+    if path is not None:
+        result["path"] = path
     return result

@@ -125,6 +125,19 @@ def path_checks(
     return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
 
 
+def first_dense(arcs: np.ndarray, window: float, need: int) -> float | None:
+    """The first arc [m] from which ``need`` of ``arcs`` fall within ``window``, else ``None``.
+
+    One stray occupied sample is noise; ``need`` within ``window`` of path is an obstacle.
+    """
+    if len(arcs) == 0:
+        return None
+    a = np.sort(np.asarray(arcs, float))
+    dense = np.searchsorted(a, a + window, side="right") - np.arange(len(a))
+    first = np.flatnonzero(dense >= need)
+    return float(a[first[0]]) if len(first) else None
+
+
 def cell_points(stride: int = 1) -> torch.Tensor:
     """Every ``stride``-th cell centre of the region on the ego plane, ``(1, Q, 3)`` [m].
 

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from nmr_agent.driving.config import DrivingConfig
-from nmr_agent.driving.queries import stopping_reach
+from nmr_agent.driving.queries import first_dense, stopping_reach
 from nmr_env.agent import ControlTerms
 from nmr_env.labels import BRAKE_CAUSES, GREEN_LIGHT, LIGHT_CLASSES, OBSTACLE, RED_LIGHT
 
@@ -53,12 +53,9 @@ def path_hazard(
         line = samples[gaps[0]] if len(gaps) else samples[-1]  # end of the first red run
         found.append((max(float(line) - front, 0.0), "red_light"))
     hit = ~light & (classes == OBSTACLE) & (arc > front)
-    if hit.any():
-        a = np.sort(arc[hit])
-        dense = np.searchsorted(a, a + cfg.obstacle_window, side="right") - np.arange(len(a))
-        first = np.flatnonzero(dense >= need)
-        if len(first):
-            found.append((max(float(a[first[0]]) - front, 0.0), "obstacle"))
+    first = first_dense(arc[hit], cfg.obstacle_window, need)
+    if first is not None:
+        found.append((max(first - front, 0.0), "obstacle"))
     if not found:
         return "", None
     distance, kind = min(found)
@@ -97,6 +94,18 @@ class HeadReading:
         """p(the expert brakes for a pedestrian or a vehicle)."""
         b = self.brake
         return float(b[BRAKE_CAUSES.index("pedestrian")] + b[BRAKE_CAUSES.index("vehicle")])
+
+    def without_actors(self) -> HeadReading:
+        """The same reading with the brake head's actor causes' p moved to ``none``."""
+        b = self.brake.copy()
+        actors = [BRAKE_CAUSES.index("pedestrian"), BRAKE_CAUSES.index("vehicle")]
+        b[BRAKE_CAUSES.index("none")] += b[actors].sum()
+        b[actors] = 0.0
+        return dataclasses.replace(self, brake=b)
+
+    def stop_line(self, threshold: float) -> float | None:
+        """The predicted stop line [m] if p(yellow or red) reaches ``threshold``, else ``None``."""
+        return self.line if self.p("yellow") + self.p("red") >= threshold else None
 
     @property
     def light_state(self) -> str:
