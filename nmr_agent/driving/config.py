@@ -35,7 +35,8 @@ _MAY_BE_ZERO = frozenset({"steer_ki", "steer_kd", "speed_ki", "speed_kd", "grade
                           "route_gain", "brake_deadband", "commit_reaction", "speed_floor",
                           "light_off", "actor_on", "actor_hysteresis", "actor_override",
                           "red_hold_gap", "target_min_ahead", "reverse_after",
-                          "caution_on", "caution_hold", "pass_after"})  # fmt: skip
+                          "caution_on", "caution_hold", "pass_after",
+                          "pass_min_gap"})  # fmt: skip
 #: Fields that are probabilities.
 _PROBABILITIES = frozenset(
     {
@@ -128,10 +129,12 @@ class DrivingConfig:
     Attributes:
         pass_after: standstill behind an obstacle before a pass is tried [s] (0: never;
             ``red_patience`` where the light head predicts a stop within the pass).
-        pass_reach: the obstacle's distance from the front bumper within which it is [m].
+        pass_reach: an obstacle on the lane at t = 0 this near the front bumper is waited
+            behind, held there, and passed [m].
         pass_max_length: the longest obstacle passed [m] (longer: a queue).
-        pass_min_gap: a nearer car first backs up past this bumper gap [m] (room for the ramp; the
-            expert waits 9 m behind, :data:`expert.overtake.WAIT_GAP`).
+        pass_min_gap: a nearer car first backs up past this bumper gap [m] (room for the ramp;
+            the expert waits 9 m behind, :data:`expert.overtake.WAIT_GAP`; 0: never: the model
+            does not see a car queued behind, experiments row 107).
         pass_reverse_max: the longest that backing up lasts [s].
         pass_lane: the pass's offset to the left [m] (one lane).
         pass_clear_before: the offset is full this far behind the obstacle [m].
@@ -226,9 +229,9 @@ class DrivingConfig:
     caution_brake: float = 1.0
     caution_hold: float = 1.0
     pass_after: float = 0.0
-    pass_reach: float = 12.0
+    pass_reach: float = 20.0
     pass_max_length: float = 8.0
-    pass_min_gap: float = 6.0
+    pass_min_gap: float = 0.0
     pass_reverse_max: float = 6.0
     pass_lane: float = LANE_WIDTH
     pass_clear_before: float = CLEAR_BEFORE

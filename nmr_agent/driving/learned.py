@@ -129,11 +129,13 @@ class LearnedAgent:
         )
         decision = self._adjust_decision(enc.get("decision"), snapshot)
         heads = HeadReading.of(decision) if decision is not None else None
-        self._consider_pass(enc, target, out, hazard, distance, heads, speed, snapshot)
+        self._consider_pass(enc, target, out, heads, speed, snapshot)
         if heads is not None:
             if self.overtake.passing:  # the passed car is no actor to brake for
                 heads = heads.without_actors()
             hazard, distance = self.rules.decide(heads, hazard, distance, speed)
+        if self.overtake.holding:  # waiting for a pass: stand where it is
+            hazard, distance = "obstacle", None
         grade = self._grade(out["ctrl"]) if "ctrl" in out else 0.0
         path = out["path"][0].numpy() if "path" in out and cfg.path_steer else None
         hazard, creeping = self.creep.update(hazard, speed)
@@ -155,14 +157,13 @@ class LearnedAgent:
         )
         return action
 
-    def _consider_pass(self, enc, target, out, hazard, distance, heads, speed, snapshot) -> None:
+    def _consider_pass(self, enc, target, out, heads, speed, snapshot) -> None:
         """The pass rule's step (:class:`~nmr_agent.driving.overtake.Overtake`) on this plan."""
         if self.cfg.pass_after <= 0 or self.overtake.passing:
             return
         line = heads.stop_line(self.cfg.light_off) if heads is not None else None
         self.overtake.update(
             speed,
-            distance if hazard == "obstacle" else None,
             line,
             out["path"][0].numpy() if "path" in out else None,
             lambda pts, t: self._occupied(enc, target, pts, t, snapshot),

@@ -1,16 +1,17 @@
 """The learned agents' pass of a stalled car through the lane to the left, on their own perception.
 
 The expert passes a ``blocked_lane`` event's car (:mod:`expert.overtake`) knowing which car is
-stalled; a learned agent only sees an obstacle it stands behind (``obstacle_gap`` behind it).
-After ``pass_after`` [s] standing behind an obstacle the path checks flag within ``pass_reach``
-of the bumper (after ``red_patience``, longer than any red phase, where the light head predicts
-a stop up to the end of the pass: a queue at a light moves on by then, and the head often
-predicts one behind any standing car, the clone's copycat red), it measures the obstacle along
-its lane on the model's occupancy at t = 0 (at most ``pass_max_length``: longer is a queue) and
-checks the lane to the left (``pass_lane`` across) free at every label time up to the end of
-the pass: the model's forecast of the oncoming cars within its 40 m. Standing nearer than
-``pass_min_gap`` it first reverses to a metre past it (``pass_reverse_max`` at most) where the
-model sees the lane behind free; else it passes from where it stands.
+stalled; a learned agent only sees an obstacle it stands behind. Standing with an obstacle on
+its lane at t = 0 within ``pass_reach`` of the bumper (the model's occupancy), it is held where
+it stands (creeping up leaves no room to pull out), and after ``pass_after`` [s] (after
+``red_patience``, longer than any red phase, where the light head predicts a stop up to the end
+of the pass: a queue at a light moves on by then, and the head often predicts one behind any
+standing car, the clone's copycat red) it measures the obstacle along its lane at t = 0 (at
+most ``pass_max_length``: longer is a queue) and checks the lane to the left (``pass_lane``
+across) free at every label time up to the end of the pass: the model's forecast of the
+oncoming cars within its 40 m. Standing nearer than ``pass_min_gap`` (0: never) it first
+reverses to a metre past it (``pass_reverse_max`` at most) where the model sees the lane behind
+free; else it passes from where it stands.
 
 The pass has the expert's shape (:class:`expert.overtake.Pass`) in arcs [m] of the lane as the
 model's path showed it when the pass started (the lane centre ahead, extended straight), kept in
@@ -193,17 +194,20 @@ class Overtake:
         throttle = -float(np.clip(self.cfg.reverse_speed + speed, 0.0, 1.0))
         return np.array([0.0, throttle, 0.0], np.float32)
 
+    @property
+    def holding(self) -> bool:
+        """Whether the car is held where it stands, waiting for a pass (no creeping closer)."""
+        return self.wait > 0 and self.plan is None and self.reverse_to is None
+
     def update(
         self,
         speed: float,
-        distance: float | None,
         light_line: float | None,
         path: np.ndarray | None,
         occupied: Occupancy,
     ) -> None:
         """Wait for, back up for or start a pass (nothing while one is driven).
 
-        ``distance``: the path checks' obstacle from the front bumper [m] (``None``: none);
         ``light_line``: the light head's stop line [m] where it predicts a stop (``None``: no
         stop); ``path``: the model's path (ego frame [m], ``None`` without a path head).
         """
@@ -211,9 +215,9 @@ class Overtake:
         if cfg.pass_after <= 0 or self.plan is not None or self.reverse_to is not None:
             return
         standing = abs(speed) < cfg.standstill_speed
-        blocked = distance is not None and distance <= cfg.pass_reach
+        distance = self._ahead(path, occupied) if standing else None
         self.backed_up = self.backed_up and speed < cfg.creep_speed / 2  # not driven on
-        if not (standing and blocked):
+        if distance is None:
             self.wait = self.wait if self.backed_up else 0.0
             return
         span = cfg.pass_max_length + cfg.pass_clear_after + cfg.pass_ramp
@@ -226,7 +230,7 @@ class Overtake:
         if length is None:
             return
         back = cfg.pass_min_gap + 1.0 - distance  # to a metre past the gap
-        if distance < cfg.pass_min_gap and self._free_behind(back, occupied):
+        if 0 < distance < cfg.pass_min_gap and self._free_behind(back, occupied):
             self.reverse_to = self.odo - back
             self.reverse_left = cfg.pass_reverse_max
             return
@@ -237,6 +241,16 @@ class Overtake:
         if self._clear(lane, plan, occupied):
             self.plan, self.lane, self.backed_up = plan, lane, False
             self.pose.reset()
+
+    def _ahead(self, path: np.ndarray | None, occupied: Occupancy) -> float | None:
+        """The obstacle on the lane at t = 0 from the front bumper [m], within ``pass_reach``."""
+        cfg = self.cfg
+        lane = lane_polyline(path, cfg.front + cfg.pass_reach + 1.0)
+        s = np.arange(cfg.front, cfg.front + cfg.pass_reach + 1e-6, cfg.obstacle_step)
+        pts = np.concatenate([along(lane, s, a) for a in (-0.6, 0.0, 0.6)])
+        hit = occupied(pts, np.zeros(len(pts), np.int64))
+        first = first_dense(np.tile(s, 3)[hit], cfg.obstacle_window, cfg.min_hazard_points)
+        return None if first is None else first - cfg.front
 
     def _length(self, lane: np.ndarray, distance: float, occupied: Occupancy) -> float | None:
         """Length [m] of the obstacle ahead along the lane at t = 0.

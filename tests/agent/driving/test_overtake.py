@@ -38,10 +38,10 @@ def _world(car_from=8.0, car_length=4.0, oncoming_at=None, behind=False):
     return occupied
 
 
-def _stand(o, occupied, distance, seconds, light_line=None):
+def _stand(o, occupied, seconds, light_line=None):
     for _ in range(round(seconds / DT)):
         o.advance(0.0)
-        o.update(0.0, distance, light_line, STRAIGHT, occupied)
+        o.update(0.0, light_line, STRAIGHT, occupied)
 
 
 def test_first_dense_needs_enough_samples_within_the_window():
@@ -76,10 +76,10 @@ def test_lane_and_points_across_it():
 def test_a_pass_starts_after_the_wait_and_moves_the_plan_one_lane_left():
     o = Overtake(CFG, DT, horizon=4)
     occupied = _world()
-    _stand(o, occupied, 8.0, 1.5)
-    assert not o.passing  # not yet: pass_after is 2 s
-    _stand(o, occupied, 8.0, 0.6)
-    assert o.passing
+    _stand(o, occupied, 1.5)
+    assert not o.passing and o.holding  # not yet: pass_after is 2 s; held meanwhile
+    _stand(o, occupied, 0.6)
+    assert o.passing and not o.holding
     rear = FRONT + 8.0
     assert o.plan.out1 == pytest.approx(rear - CFG.pass_clear_before)
     # measured on the 0.5 m samples: the car's 4 m, to within a sample
@@ -101,36 +101,42 @@ def test_a_pass_starts_after_the_wait_and_moves_the_plan_one_lane_left():
 
 def test_no_pass_into_an_oncoming_car_a_queue_or_a_long_obstacle():
     o = Overtake(CFG, DT, horizon=4)
-    _stand(o, _world(oncoming_at=3), 8.0, 5.0)  # the forecast sees it come at t = 1.5 s
+    o.update(0.0, None, STRAIGHT, lambda p, t: np.zeros(len(p), bool))  # nothing ahead
+    assert not o.holding
+    _stand(o, _world(oncoming_at=3), 5.0)  # the forecast sees it come at t = 1.5 s
     assert not o.passing
     o.reset()
-    _stand(o, _world(car_length=20.0), 8.0, 5.0)  # longer than pass_max_length: a queue
+    _stand(o, _world(car_length=20.0), 5.0)  # longer than pass_max_length: a queue
     assert not o.passing
     o.reset()
-    _stand(o, _world(), 8.0, 5.0, light_line=15.0)  # a stop predicted within the pass
+    _stand(o, _world(), 5.0, light_line=15.0)  # a stop predicted within the pass
     assert not o.passing
-    _stand(o, _world(), 8.0, CFG.red_patience)  # ... but none lasts that long
+    _stand(o, _world(), CFG.red_patience)  # ... but none lasts that long
     assert o.passing
     never = Overtake(DrivingConfig(), DT, horizon=4)  # pass_after 0 (the default): never
-    _stand(never, _world(), 8.0, 60.0)
+    _stand(never, _world(), 60.0)
     assert not never.passing
 
 
 def test_too_near_it_backs_up_first_unless_the_lane_behind_is_taken():
-    o = Overtake(CFG, DT, horizon=4)
-    _stand(o, _world(car_from=3.0), 3.0, 2.1)
+    cfg = CFG.with_changes({"pass_min_gap": 6.0})
+    o = Overtake(cfg, DT, horizon=4)
+    _stand(o, _world(car_from=3.0), 2.1)
     assert o.reversing and not o.passing
     steps = 0
     while (action := o.reverse_action(-1.0)) is not None:
         assert action[1] == pytest.approx(-0.5) and action[0] == 0.0  # straight back
         o.advance(-1.0)
         steps += 1
-    assert steps * 1.0 * DT == pytest.approx(CFG.pass_min_gap + 1.0 - 3.0, abs=0.15)
-    _stand(o, _world(car_from=7.0), 7.0, 0.1)  # stands again: the wait is kept
+    assert steps * 1.0 * DT == pytest.approx(cfg.pass_min_gap + 1.0 - 3.0, abs=0.15)
+    _stand(o, _world(car_from=7.0), 0.1)  # stands again: the wait is kept
     assert o.passing
-    o = Overtake(CFG, DT, horizon=4)
-    _stand(o, _world(car_from=3.0, behind=True), 3.0, 2.1)
+    o = Overtake(cfg, DT, horizon=4)
+    _stand(o, _world(car_from=3.0, behind=True), 2.1)
     assert o.passing and not o.reversing  # no room behind: from where it stands
+    o = Overtake(CFG, DT, horizon=4)  # pass_min_gap 0 (the default): never backs up
+    _stand(o, _world(car_from=3.0), 2.1)
+    assert o.passing
 
 
 def test_the_obstacle_gap_moves_the_standstill_back_and_the_passed_car_is_no_actor():
