@@ -121,7 +121,8 @@ class LearnedAgent:
         enc = self._adjust_encoding(enc, snapshot)
         target_point = self.route_target(obs)
         target = torch.from_numpy(target_point)[None]
-        out = plan(self.model, enc, target, speed, cfg, self.overtake.reshape)
+        reshape = self.overtake.reshape if self.overtake.passing else None
+        out = plan(self.model, enc, target, speed, cfg, reshape)
         out = self._adjust_plan(out, snapshot)
         waypoints = out["waypoints"][0].numpy()
         hazard, distance = path_hazard(

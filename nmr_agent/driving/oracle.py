@@ -102,13 +102,9 @@ class OracleAgent(LearnedAgent):
         replaced = [c for p in self.parts for c in _PART_CLASSES.get(p, ())]
         if not replaced:
             return out
-        snap = self._need(snapshot)
         points = out["check_points"][0].numpy()
         t = np.asarray(out.get("check_t", np.zeros(len(points), np.int64)))
-        truth = np.empty(len(points), np.int64)
-        for k in np.unique(t):
-            at = t == k
-            truth[at] = present_classes(snap, points[at], ahead=float(k) * LABEL_DT)
+        truth = _true_classes(self._need(snapshot), points, t)
         model = out["check_classes"][0].numpy()
         decided = np.isin(truth, replaced) | np.isin(model, replaced)
         classes = np.where(decided, truth, model)
@@ -120,13 +116,7 @@ class OracleAgent(LearnedAgent):
         """With ``obstacles``, the true obstacles at ``points`` at label times ``t``."""
         if "obstacles" not in self.parts:
             return super()._occupied(enc, target, points, t, snapshot)
-        snap = self._need(snapshot)
-        t = np.asarray(t)
-        hit = np.zeros(len(points), bool)
-        for k in np.unique(t):
-            at = t == k
-            hit[at] = present_classes(snap, points[at], ahead=float(k) * LABEL_DT) == OBSTACLE
-        return hit
+        return _true_classes(self._need(snapshot), points, np.asarray(t)) == OBSTACLE
 
     def _adjust_decision(self, decision: dict | None, snapshot: WorldSnapshot | None):
         """The decision heads' outputs of the replaced parts set to the truth.
@@ -162,3 +152,16 @@ class OracleAgent(LearnedAgent):
         if snapshot is None:
             raise ValueError("an oracle agent is privileged: act() needs the world snapshot")
         return snapshot
+
+
+def _true_classes(snap: WorldSnapshot, points: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The true class ``(Q,)`` at ego-frame ``points`` ``(Q, 2+)`` [m], each at its label time.
+
+    The lights now, the actors where they will be holding their velocity
+    (:func:`nmr_env.labels.present_classes`).
+    """
+    truth = np.empty(len(points), np.int64)
+    for k in np.unique(t):
+        at = t == k
+        truth[at] = present_classes(snap, points[at], ahead=float(k) * LABEL_DT)
+    return truth

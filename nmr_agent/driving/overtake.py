@@ -33,7 +33,7 @@ import numpy as np
 
 from expert.overtake import Pass
 from nmr_agent.driving.config import VEHICLE, DrivingConfig
-from nmr_agent.driving.queries import first_dense
+from nmr_agent.driving.queries import along, first_dense
 from nmr_env.bezier import X_MAX
 from nmr_env.labels import LABEL_DT, PATH_SPACING
 
@@ -41,6 +41,8 @@ from nmr_env.labels import LABEL_DT, PATH_SPACING
 Occupancy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 #: Offsets across the lane of the pass's samples [m] (the body's half width and a margin).
 _ACROSS = (-1.0, 0.0, 1.0)
+#: Offsets across the car's own lane of the samples of what stands in it, or behind it [m].
+_BODY = (-0.6, 0.0, 0.6)
 #: A free stretch this long [m] ends the obstacle being measured.
 _GAP = 1.5
 
@@ -60,20 +62,6 @@ def lane_polyline(path: np.ndarray | None, reach: float) -> np.ndarray:
     if reach > s_end:
         poly = np.vstack([poly, poly[-1] + d * (reach - s_end)])
     return poly
-
-
-def along(poly: np.ndarray, s: np.ndarray, lateral: np.ndarray | float = 0.0) -> np.ndarray:
-    """Points ``(len(s), 3)`` at arcs ``s`` [m] of ``poly``, ``lateral`` [m] to its left."""
-    seg = np.linalg.norm(np.diff(poly[:, :2], axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(seg)])
-    s = np.asarray(s, float)
-    pts = np.stack([np.interp(s, arc, poly[:, k]) for k in range(3)], -1)
-    i = np.clip(np.searchsorted(arc, s) - 1, 0, len(poly) - 2)
-    d = poly[i + 1, :2] - poly[i, :2]
-    norm = np.maximum(np.linalg.norm(d, axis=1), 1e-9)[:, None]
-    normal = np.stack([-d[:, 1], d[:, 0]], -1) / norm
-    pts[:, :2] += np.asarray(lateral, float)[..., None] * normal
-    return pts
 
 
 class Odometry:
@@ -247,9 +235,9 @@ class Overtake:
         cfg = self.cfg
         lane = lane_polyline(path, cfg.front + cfg.pass_reach + 1.0)
         s = np.arange(cfg.front, cfg.front + cfg.pass_reach + 1e-6, cfg.obstacle_step)
-        pts = np.concatenate([along(lane, s, a) for a in (-0.6, 0.0, 0.6)])
+        pts = np.concatenate([along(lane, s, a) for a in _BODY])
         hit = occupied(pts, np.zeros(len(pts), np.int64))
-        first = first_dense(np.tile(s, 3)[hit], cfg.obstacle_window, cfg.min_hazard_points)
+        first = first_dense(np.tile(s, len(_BODY))[hit], cfg.obstacle_window, cfg.min_hazard_points)
         return None if first is None else first - cfg.front
 
     def _length(self, lane: np.ndarray, distance: float, occupied: Occupancy) -> float | None:
@@ -260,8 +248,8 @@ class Overtake:
         cfg = self.cfg
         s0, step = cfg.front + distance, cfg.obstacle_step
         s = np.arange(s0, s0 + cfg.pass_max_length + _GAP + 1e-6, step)
-        pts = np.concatenate([along(lane, s, a) for a in (-0.6, 0.0, 0.6)])
-        hit = occupied(pts, np.zeros(len(pts), np.int64)).reshape(3, len(s)).any(0)
+        pts = np.concatenate([along(lane, s, a) for a in _BODY])
+        hit = occupied(pts, np.zeros(len(pts), np.int64)).reshape(len(_BODY), len(s)).any(0)
         seen = np.flatnonzero(hit)
         if not len(seen):
             return None
@@ -277,8 +265,8 @@ class Overtake:
         """Whether the lane behind the car is free for ``back`` [m] of reversing (and 1 m)."""
         cfg = self.cfg
         x = -np.arange(cfg.front, cfg.front + back + 1.0 + 1e-6, cfg.obstacle_step)
-        y = np.tile([-0.6, 0.0, 0.6], len(x))
-        pts = np.stack([np.repeat(x, 3), y, np.zeros_like(y)], -1)
+        y = np.tile(_BODY, len(x))
+        pts = np.stack([np.repeat(x, len(_BODY)), y, np.zeros_like(y)], -1)
         return not occupied(pts, np.zeros(len(pts), np.int64)).any()
 
     def _clear(self, lane: np.ndarray, plan: Pass, occupied: Occupancy) -> bool:

@@ -107,14 +107,9 @@ def path_checks(
     )
     for light, step, across, upto in sets if lights else sets[1:]:
         s = np.arange(step, upto + 1e-6, step)
-        xy = np.stack([np.interp(s, arc, poly[:, k]) for k in (0, 1)], -1)
-        i = np.clip(np.searchsorted(arc, s) - 1, 0, len(poly) - 2)
-        d = poly[i + 1] - poly[i]
-        normal = np.stack([-d[:, 1], d[:, 0]], -1)
-        normal /= np.maximum(np.linalg.norm(d, axis=1), 1e-9)[:, None]
         t = np.clip(np.round(np.interp(s, arc, times) / LABEL_DT), 0, horizon).astype(np.int64)
         a = np.asarray(across)
-        pts = (xy[:, None, :] + a[None, :, None] * normal[:, None, :]).reshape(-1, 2)
+        pts = np.stack([along(poly, s, x, arc) for x in a], 1).reshape(-1, 2)  # s-major
         n = len(pts)
         rows.append({
             "points": np.c_[pts, np.zeros(n)],
@@ -123,6 +118,31 @@ def path_checks(
             "light": np.full(n, light),
         })  # fmt: skip
     return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
+
+
+def along(
+    poly: np.ndarray,
+    s: np.ndarray,
+    lateral: np.ndarray | float = 0.0,
+    arc: np.ndarray | None = None,
+) -> np.ndarray:
+    """Points at arcs ``s`` [m] of the polyline ``poly`` ``(N, 2+)``, ``lateral`` [m] to its left.
+
+    ``(len(s), poly's columns)``: every column interpolated, ``(x, y)`` moved along the normal
+    of the segment each arc falls on (``lateral`` per point or one for all). ``arc``: the
+    vertices' arcs, if known (else from the segments' lengths).
+    """
+    if arc is None:
+        seg = np.linalg.norm(np.diff(poly[:, :2], axis=0), axis=1)
+        arc = np.concatenate([[0.0], np.cumsum(seg)])
+    s = np.asarray(s, float)
+    pts = np.stack([np.interp(s, arc, poly[:, k]) for k in range(poly.shape[1])], -1)
+    i = np.clip(np.searchsorted(arc, s) - 1, 0, len(poly) - 2)
+    d = poly[i + 1, :2] - poly[i, :2]
+    normal = np.stack([-d[:, 1], d[:, 0]], -1)
+    normal /= np.maximum(np.linalg.norm(d, axis=1), 1e-9)[:, None]
+    pts[:, :2] += np.asarray(lateral, float)[..., None] * normal
+    return pts
 
 
 def first_dense(arcs: np.ndarray, window: float, need: int) -> float | None:

@@ -28,6 +28,9 @@ from nmr_agent.driving.queries import first_dense, stopping_reach
 from nmr_env.agent import ControlTerms
 from nmr_env.labels import BRAKE_CAUSES, GREEN_LIGHT, LIGHT_CLASSES, OBSTACLE, RED_LIGHT
 
+#: Indices in :data:`BRAKE_CAUSES` of the actor causes (pedestrian, vehicle).
+_ACTOR_CAUSES = (BRAKE_CAUSES.index("pedestrian"), BRAKE_CAUSES.index("vehicle"))
+
 
 def path_hazard(
     arc: np.ndarray, light: np.ndarray, classes: np.ndarray, speed: float, cfg: DrivingConfig
@@ -93,14 +96,13 @@ class HeadReading:
     def actor_p(self) -> float:
         """p(the expert brakes for a pedestrian or a vehicle)."""
         b = self.brake
-        return float(b[BRAKE_CAUSES.index("pedestrian")] + b[BRAKE_CAUSES.index("vehicle")])
+        return float(b[_ACTOR_CAUSES[0]] + b[_ACTOR_CAUSES[1]])
 
     def without_actors(self) -> HeadReading:
         """The same reading with the brake head's actor causes' p moved to ``none``."""
         b = self.brake.copy()
-        actors = [BRAKE_CAUSES.index("pedestrian"), BRAKE_CAUSES.index("vehicle")]
-        b[BRAKE_CAUSES.index("none")] += b[actors].sum()
-        b[actors] = 0.0
+        b[BRAKE_CAUSES.index("none")] += b[list(_ACTOR_CAUSES)].sum()
+        b[list(_ACTOR_CAUSES)] = 0.0
         return dataclasses.replace(self, brake=b)
 
     def stop_line(self, threshold: float) -> float | None:

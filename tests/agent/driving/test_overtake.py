@@ -8,8 +8,8 @@ import pytest
 from expert.autopilot import STANDSTILL_GAP
 from nmr_agent.driving.config import VEHICLE, DrivingConfig
 from nmr_agent.driving.controller import WaypointController
-from nmr_agent.driving.overtake import Odometry, Overtake, along, lane_polyline
-from nmr_agent.driving.queries import first_dense
+from nmr_agent.driving.overtake import Odometry, Overtake, lane_polyline
+from nmr_agent.driving.queries import along, first_dense
 from nmr_agent.driving.rules import HeadReading
 
 DT = 0.1
