@@ -35,7 +35,7 @@ _MAY_BE_ZERO = frozenset({"steer_ki", "steer_kd", "speed_ki", "speed_kd", "grade
                           "route_gain", "brake_deadband", "commit_reaction", "speed_floor",
                           "light_off", "actor_on", "actor_hysteresis", "actor_override",
                           "red_hold_gap", "target_min_ahead", "reverse_after",
-                          "caution_on", "caution_hold", "pass_after",
+                          "caution_on", "caution_hold", "pass_after", "anchor_reach",
                           "pass_min_gap"})  # fmt: skip
 #: Fields that are probabilities.
 _PROBABILITIES = frozenset(
@@ -177,6 +177,12 @@ class DrivingConfig:
         route_gain: share of the route target's bearing miss added to the aim.
         route_min_x, route_max_x: where ahead the next route target corrects the aim [m].
         route_max_miss: a larger plan-to-target miss is a turn the plan knows better [m].
+        anchor_reach: the plan is turned onto the next route target within this distance [m]
+            (0: never; :mod:`nmr_agent.driving.anchor`), ...
+        anchor_near: ... and beyond this one [m];
+        anchor_miss: a smaller miss of the target is left alone, from twice it the turn is
+            full [m];
+        anchor_max_turn: the largest turn [rad].
         creep_after: standstill with nothing ahead before creeping [s].
         creep_duration: how long a creep lasts [s].
         creep_speed: the creep's target speed [m/s].
@@ -265,6 +271,10 @@ class DrivingConfig:
     route_min_x: float = 10.0
     route_max_x: float = 40.0
     route_max_miss: float = 2.5
+    anchor_reach: float = 0.0
+    anchor_near: float = 4.0
+    anchor_miss: float = 0.75
+    anchor_max_turn: float = 0.5
     creep_after: float = 4.0
     creep_duration: float = 2.0
     creep_speed: float = 2.0

@@ -8,6 +8,9 @@ with a path head) with the shared
 :class:`~nmr_agent.driving.controller.WaypointController`, which follows the hazard with the
 expert's car-following law (NMR adds the grade feed-forward from its predicted surface, and with
 ``crest_sight`` the sight limit over its predicted crests, :mod:`nmr_agent.driving.surface`).
+With ``anchor_reach`` the plan is first turned onto the route's next target where the path
+misses it (:mod:`nmr_agent.driving.anchor`); during a pass it is the pass's
+(:mod:`nmr_agent.driving.overtake`).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from nmr_agent.driving.anchor import RouteAnchor
 from nmr_agent.driving.config import DEFAULT, DrivingConfig
 from nmr_agent.driving.controller import WaypointController
 from nmr_agent.driving.overtake import Overtake
@@ -92,6 +96,7 @@ class LearnedAgent:
         self.back_off = BackOff(self.cfg, dt)
         self.caution = ActorCaution(self.cfg, dt)
         self.overtake = Overtake(self.cfg, dt, self.model.cfg.horizon)
+        self.anchor = RouteAnchor(self.cfg)
         self.reset()
 
     def reset(self) -> None:
@@ -121,7 +126,12 @@ class LearnedAgent:
         enc = self._adjust_encoding(enc, snapshot)
         target_point = self.route_target(obs)
         target = torch.from_numpy(target_point)[None]
-        reshape = self.overtake.reshape if self.overtake.passing else None
+        reshape = None
+        if self.overtake.passing:
+            reshape = self.overtake.reshape
+        elif cfg.anchor_reach > 0:
+            self.anchor.set_target(target_point)
+            reshape = self.anchor.reshape
         out = plan(self.model, enc, target, speed, cfg, reshape)
         out = self._adjust_plan(out, snapshot)
         waypoints = out["waypoints"][0].numpy()
