@@ -7,12 +7,13 @@ heading, the clone's copy of its motion: pure pursuit on it understeers, the car
 and the path, following the heading further, lets it end across the oncoming lane, standing
 behind a car that waits there at its line (hard protocol, experiments row 108).
 
-Where the next target lies between ``anchor_near`` and ``anchor_reach`` [m] of the car, the plan (waypoints and
-path, ego frame) is turned rigidly about the car so that it meets the target: the point where
-the path (extended straight past its end) crosses the circle through the target is turned onto
-it, by at most ``anchor_max_turn`` [rad]. A miss below ``anchor_miss`` [m] (lane keeping's
-noise) is left alone, and the turn grows linearly up to twice it. The path checks follow the
-turned waypoints, so what the car stops for is checked where it will drive.
+Where the next target lies between ``anchor_near`` and ``anchor_reach`` [m] of the car, the
+plan (waypoints and path, ego frame) is turned rigidly about the car so that it meets the
+target: the point where the path (extended straight past its end) crosses the circle through
+the target is turned onto it, by at most ``anchor_max_turn`` [rad]. A miss below
+``anchor_miss`` [m] (lane keeping's noise) is left alone, and the turn grows linearly up to
+twice it. The path checks follow the turned waypoints, so what the car stops for is checked
+where it will drive.
 """
 
 from __future__ import annotations
