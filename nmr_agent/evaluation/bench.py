@@ -82,7 +82,8 @@ class Suite:
     """A route suite: ``routes`` routes drawn by ``seed`` from the test towns.
 
     ``route_length`` [m] and ``max_grade`` [m/m] override the suite's (``None``: its own);
-    ``events`` switches the scenario events on for a suite that has none.
+    ``events`` switches the scenario events on for a suite that has none; ``first`` drops the
+    routes before that index (each route stays what it is in the whole suite).
     """
 
     name: str
@@ -91,6 +92,7 @@ class Suite:
     route_length: float | None = None
     max_grade: float | None = None
     events: bool = False
+    first: int = 0
 
     def world(self) -> dict:
         """The suite's env options beyond its terrain (:class:`nmr_env.suites.SuiteWorld`)."""
@@ -122,6 +124,8 @@ class Suite:
         """
         if self.routes < 1:
             raise ValueError(f"routes must be >= 1, got {self.routes}")
+        if not 0 <= self.first < self.routes:
+            raise ValueError(f"first must be in [0, {self.routes}), got {self.first}")
         terrain, world = self.terrain(), self.world()
         length = world.pop("route_length")
         towns = np.asarray(split_seeds("test"))
@@ -131,7 +135,7 @@ class Suite:
             town = towns[np.random.default_rng([self.seed, lap]).permutation(len(towns))[pos]]
             seed = np.random.default_rng([self.seed, lap, k]).integers(0, 2**31 - 1)
             out.append(RouteSpec(k, int(town), int(seed), length, **terrain, **world))
-        return out
+        return out[self.first :]
 
 
 def route_agent_and_env(

@@ -59,6 +59,8 @@ class BenchConfig:
         ckpt: checkpoint of a learned agent (empty: the shipped one).
         suite: the route suite: graded, flat, steep, crest, hills or hard.
         routes: routes in the suite (route i is the same for any larger number).
+        first_route: drive only routes from this index on (a run of a suite's later routes,
+            to pair with one of its first; 0: all).
         seed: draws the suite's towns and episode seeds.
         max_grade: override of the suite's max_grade [m/m] (0: the suite's).
         route_length: length of each route [m] (0: the suite's; 300, hard 600).
@@ -73,6 +75,7 @@ class BenchConfig:
     ckpt: str = ""
     suite: str = "graded"
     routes: int = SUITE_ROUTES
+    first_route: int = 0
     seed: int = 0
     max_grade: float = 0.0
     route_length: float = 0.0
@@ -92,13 +95,17 @@ class BenchConfig:
             raise ValueError(f"max_grade must be in (0, {MAX_GRADE_LIMIT:g}), got {self.max_grade}")
         if self.workers < 0:
             raise ValueError(f"workers must be >= 0, got {self.workers}")
+        if not 0 <= self.first_route < self.routes:
+            raise ValueError(
+                f"first_route must be in [0, routes = {self.routes}), got {self.first_route}"
+            )
 
     def suite_of(self):
         """The :class:`~nmr_agent.evaluation.bench.Suite` this run drives."""
         from nmr_agent.evaluation.bench import Suite
 
         return Suite(self.suite, self.routes, self.seed, self.route_length or None,
-                     self.max_grade or None, self.events)  # fmt: skip
+                     self.max_grade or None, self.events, self.first_route)  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -58,6 +58,8 @@ def test_bench_rejects_bad_arguments():
     assert runner.invoke(app, ["bench", "--suite", "moon"]).exit_code != 0
     result = runner.invoke(app, ["bench", "--agent", "pilot"])
     assert result.exit_code != 0 and "agent" in result.output
+    result = runner.invoke(app, ["bench", "--routes", "5", "--first-route", "5"])
+    assert result.exit_code != 0 and "first_route" in result.output
 
 
 def test_bench_agent_settings_are_checked():
@@ -81,6 +83,10 @@ def test_suites_are_prefix_stable():
     assert short == long[:3]
     assert len({s.town_seed for s in long[:100]}) == 100  # a round visits every test town once
     assert Suite("graded", routes=3, seed=7).specs()[0].town_seed == short[0].town_seed
+    later = Suite("hills", routes=120, seed=7, first=100).specs()  # a run of the later routes
+    assert later == long[100:] and later[0].index == 100
+    with pytest.raises(ValueError, match="first"):
+        Suite("hills", routes=3, first=3).specs()
 
 
 def test_hard_suite_world_and_events_switch():
