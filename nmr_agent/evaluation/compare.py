@@ -3,7 +3,8 @@
 The A/B of a driver change (a checkpoint, an agent setting): both runs drove the same suite
 (same name, seed and options), so route *k* is the same route in both and the difference of
 their driving scores is paired. Suites are prefix-stable (route *k* is drawn from
-``(seed, k)``), so runs of different lengths pair over the routes both drove. The pairing is
+``(seed, k)``), so runs of different lengths, or of a suite's later routes only
+(``--first-route``), pair over the route indices both drove. The pairing is
 exact only where both ran on a machine that rounds alike (:func:`nmr_env.records.same_rounding`).
 """
 
@@ -41,8 +42,8 @@ def compare_runs(a: dict, b: dict) -> dict:
     ``b``: :func:`paired_differences`) and ``per_route`` (``(index, DS a, DS b)``).
     """
 
-    def suite(run: dict) -> dict:  # route k is the same whatever the count (prefix-stable)
-        return {k: v for k, v in run["suite"].items() if k != "routes"}
+    def suite(run: dict) -> dict:  # route k is the same whatever the count or first route
+        return {k: v for k, v in run["suite"].items() if k not in ("routes", "first")}
 
     if suite(a) != suite(b):
         raise CompareError(f"the runs drove different suites: {a['suite']} and {b['suite']}")
@@ -51,11 +52,13 @@ def compare_runs(a: dict, b: dict) -> dict:
             f"the runs come from different machines ({a.get('machine')} and {b.get('machine')}):"
             " closed-loop routes pair only on one machine"
         )
-    n = min(len(a["routes"]), len(b["routes"]))
+    in_b = {r["index"]: r for r in b["routes"]}
+    ra = [r for r in a["routes"] if r["index"] in in_b]  # the routes both drove, by index
+    rb = [in_b[r["index"]] for r in ra]
+    n = len(ra)
     if n == 0:
-        raise CompareError("a run holds no route")
-    ra, rb = a["routes"][:n], b["routes"][:n]
-    paired = paired_differences(ra, rb)  # checks that the indices agree
+        raise CompareError("the runs hold no route in common")
+    paired = paired_differences(ra, rb)
 
     def side(run: dict, routes: list[dict]) -> dict:
         return {

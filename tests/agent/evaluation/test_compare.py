@@ -47,6 +47,9 @@ def test_the_difference_is_paired_by_route_over_the_routes_both_drove():
     assert {c: k for c, k in out["a"]["causes"].items() if k} == {
         "red_released": 1, "red_overridden": 1}  # fmt: skip
     assert not any(out["b"]["causes"].values()) and out["a"]["success_rate"] == pytest.approx(1 / 3)
+    later = _run("nmr", [_route(3, 30.0, 30.0)], suite={**SUITE, "routes": 40, "first": 3})
+    out = compare_runs(later, b)  # a run of the later routes (--first-route) pairs with b's
+    assert out["routes"] == 1 and out["paired"]["mean"] == pytest.approx(20.0)
 
 
 def test_runs_that_cannot_be_paired_are_refused():
@@ -57,7 +60,7 @@ def test_runs_that_cannot_be_paired_are_refused():
         compare_runs(a, {**a, "machine": {**machine(), "isa": "another"}})
     with pytest.raises(CompareError, match="no route"):
         compare_runs(a, {**a, "routes": []})
-    with pytest.raises(ValueError, match="same routes"):
+    with pytest.raises(CompareError, match="no route in common"):
         compare_runs(a, {**a, "routes": [_route(5, 100.0, 100.0)]})
 
 
