@@ -5,7 +5,8 @@ centre of the route. The model's path (:mod:`.planner`) is good on straight stre
 tight junction turn (a 6 m radius onto a one-lane street) its first metres follow the car's own
 heading, the clone's copy of its motion: pure pursuit on it understeers, the car runs wide,
 and the path, following the heading further, lets it end across the oncoming lane, standing
-behind a car that waits there at its line (hard protocol, experiments row 108).
+behind a car that waits there at its line (hard protocol, experiments row 108; on by default
+since: hard +8.7 ± 3.5 DS on 40 routes).
 
 Where the next target lies between ``anchor_near`` and ``anchor_reach`` [m] of the car, the
 plan (waypoints and path, ego frame) is turned rigidly about the car so that it meets the

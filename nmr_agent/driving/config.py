@@ -178,7 +178,7 @@ class DrivingConfig:
         route_min_x, route_max_x: where ahead the next route target corrects the aim [m].
         route_max_miss: a larger plan-to-target miss is a turn the plan knows better [m].
         anchor_reach: the plan is turned onto the next route target within this distance [m]
-            (0: never; :mod:`nmr_agent.driving.anchor`), ...
+            (0: never; :mod:`nmr_agent.driving.anchor`; on since experiments row 108), ...
         anchor_near: ... and beyond this one [m];
         anchor_miss: a smaller miss of the target is left alone, from twice it the turn is
             full [m];
@@ -271,7 +271,7 @@ class DrivingConfig:
     route_min_x: float = 10.0
     route_max_x: float = 40.0
     route_max_miss: float = 2.5
-    anchor_reach: float = 0.0
+    anchor_reach: float = 15.0
     anchor_near: float = 4.0
     anchor_miss: float = 0.75
     anchor_max_turn: float = 0.5

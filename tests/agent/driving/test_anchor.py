@@ -8,7 +8,7 @@ import pytest
 from nmr_agent.driving.anchor import RouteAnchor, anchor_turn, crossing, rotate
 from nmr_agent.driving.config import DEFAULT, DrivingConfig
 
-CFG = DrivingConfig(anchor_reach=15.0)
+CFG = DEFAULT  # the shipped stack: anchor_reach 15 m
 STRAIGHT = np.stack([np.arange(1.0, 11.0), np.zeros(10), np.zeros(10)], -1)  # 10 m ahead
 
 
@@ -25,7 +25,7 @@ def test_no_turn_where_the_plan_meets_the_target_or_it_is_out_of_reach():
     assert anchor_turn(STRAIGHT, STRAIGHT[:4], np.array([20.0, -8.0]), CFG) == 0.0  # too far
     assert anchor_turn(STRAIGHT, STRAIGHT[:4], np.array([3.0, -1.0]), CFG) == 0.0  # too near
     assert anchor_turn(STRAIGHT, STRAIGHT[:4], np.array([-6.0, -6.0]), CFG) == 0.0  # behind
-    off = DEFAULT  # anchor_reach 0: the shipped stack never turns the plan
+    off = DrivingConfig(anchor_reach=0.0)  # never
     assert anchor_turn(STRAIGHT, STRAIGHT[:4], np.array([8.0, -4.0]), off) == 0.0
 
 
