@@ -24,6 +24,7 @@ import math
 import numpy as np
 
 from nmr_agent.driving.config import DrivingConfig
+from nmr_agent.driving.planner import Reshape
 
 
 def crossing(poly: np.ndarray, radius: float) -> np.ndarray | None:
@@ -81,33 +82,25 @@ def anchor_turn(
 def rotate(points: np.ndarray, angle: float) -> np.ndarray:
     """``points`` ``(N, 2+)`` [m, ego frame] turned by ``angle`` [rad] about the origin."""
     c, s = math.cos(angle), math.sin(angle)
-    out = np.array(points, dtype=np.asarray(points).dtype, copy=True)
-    x, y = points[:, 0].copy(), points[:, 1].copy()
-    out[:, 0], out[:, 1] = c * x - s * y, s * x + c * y
+    out = np.array(points, copy=True)
+    out[:, 0] = c * points[:, 0] - s * points[:, 1]
+    out[:, 1] = s * points[:, 0] + c * points[:, 1]
     return out
 
 
-class RouteAnchor:
-    """The planner's reshape that turns the plan onto the route's next target.
+def route_anchor(target: np.ndarray, cfg: DrivingConfig) -> Reshape:
+    """The planner's reshape (:data:`~nmr_agent.driving.planner.Reshape`) of this step.
 
-    :meth:`set_target` gives the step's target; :meth:`reshape` is a
-    :data:`~nmr_agent.driving.planner.Reshape`. :attr:`turn` is the last step's rotation [rad].
+    It turns ``(waypoints, path)`` onto the route ``target`` ``(x, y, ...)`` [m, ego frame]
+    (:func:`anchor_turn`; unchanged where the plan meets it).
     """
 
-    def __init__(self, cfg: DrivingConfig) -> None:
-        self.cfg = cfg
-        self.target = np.zeros(2)
-        self.turn = 0.0
-
-    def set_target(self, target: np.ndarray) -> None:
-        """The route target ``(x, y, ...)`` [m, ego frame] of this step."""
-        self.target = np.asarray(target, float)[:2]
-
     def reshape(
-        self, waypoints: np.ndarray, path: np.ndarray | None
+        waypoints: np.ndarray, path: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        """``(waypoints, path)`` turned onto the target (unchanged where the plan meets it)."""
-        self.turn = anchor_turn(path, waypoints, self.target, self.cfg)
-        if self.turn == 0.0:
+        turn = anchor_turn(path, waypoints, target, cfg)
+        if turn == 0.0:
             return waypoints, path
-        return rotate(waypoints, self.turn), None if path is None else rotate(path, self.turn)
+        return rotate(waypoints, turn), None if path is None else rotate(path, turn)
+
+    return reshape

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nmr_agent.driving.anchor import RouteAnchor
+from nmr_agent.driving.anchor import route_anchor
 from nmr_agent.driving.config import DEFAULT, DrivingConfig
 from nmr_agent.driving.controller import WaypointController
 from nmr_agent.driving.overtake import Overtake
@@ -96,7 +96,6 @@ class LearnedAgent:
         self.back_off = BackOff(self.cfg, dt)
         self.caution = ActorCaution(self.cfg, dt)
         self.overtake = Overtake(self.cfg, dt, self.model.cfg.horizon)
-        self.anchor = RouteAnchor(self.cfg)
         self.reset()
 
     def reset(self) -> None:
@@ -130,8 +129,7 @@ class LearnedAgent:
         if self.overtake.passing:
             reshape = self.overtake.reshape
         elif cfg.anchor_reach > 0:
-            self.anchor.set_target(target_point)
-            reshape = self.anchor.reshape
+            reshape = route_anchor(target_point, cfg)
         out = plan(self.model, enc, target, speed, cfg, reshape)
         out = self._adjust_plan(out, snapshot)
         waypoints = out["waypoints"][0].numpy()

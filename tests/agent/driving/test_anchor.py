@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from nmr_agent.driving.anchor import RouteAnchor, anchor_turn, crossing, rotate
+from nmr_agent.driving.anchor import anchor_turn, crossing, rotate, route_anchor
 from nmr_agent.driving.config import DEFAULT, DrivingConfig
 
 CFG = DEFAULT  # the shipped stack: anchor_reach 15 m
@@ -44,11 +44,13 @@ def test_the_turn_puts_the_plan_through_the_target():
 
 
 def test_reshape_turns_waypoints_and_path_alike():
-    anchor = RouteAnchor(CFG)
-    anchor.set_target(np.array([6.0, 6.0, 0.5]))
-    wp, path = anchor.reshape(STRAIGHT[:4].copy(), STRAIGHT.copy())
-    assert anchor.turn == pytest.approx(CFG.anchor_max_turn)  # 45° left, capped
+    target = np.array([6.0, 6.0, 0.5])
+    reshape = route_anchor(target, CFG)
+    wp, path = reshape(STRAIGHT[:4].copy(), STRAIGHT.copy())
+    assert anchor_turn(STRAIGHT, STRAIGHT[:4], target, CFG) == pytest.approx(
+        CFG.anchor_max_turn
+    )  # 45° left, capped
     assert path == pytest.approx(rotate(STRAIGHT, CFG.anchor_max_turn))
     assert wp == pytest.approx(path[:4])
-    same = anchor.reshape(STRAIGHT[:4], None)
+    same = reshape(STRAIGHT[:4], None)
     assert same[1] is None
